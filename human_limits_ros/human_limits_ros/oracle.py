@@ -1,0 +1,239 @@
+"""Vectorised port of Akhter & Black's pose-conditioned validity test (CVPR 2015).
+
+It labels the training data. The tables are the authors' research data and are
+read at run time from a folder (argument, or the environment variable
+``HUMAN_LIMITS_POSEPRIOR``); the project never ships them. The procedure is
+``../shared/docs/ISVALID.md`` step by step, batched over poses: every bone of a
+chain is judged in a local frame built from its parent bone, by a table
+look-up on a 3-degree spherical bin (torso children) or by a plane and a box
+chosen by the parent's bin (the others).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .kinematics import forward_kinematics
+from .limbs import LimbSpec
+
+POSEPRIOR_ENV = "HUMAN_LIMITS_POSEPRIOR"
+POSEPRIOR_FILES = ("jointAngleModel_v2.mat", "staticPose.mat", "testPose.mat")
+N_BONES, N_JOINTS = 16, 17
+TORSO_CHILDREN = (3, 6, 8, 10, 14)
+SHOULDER_LINE_CHILDREN = (3, 6, 8)  # the others hang from the hip line
+N_AZIMUTH, N_ELEVATION = 121, 61
+
+# The fixed neutral body (CONVENTIONS.md) a limb pose is placed into: joints 1..17.
+NEUTRAL_BODY = np.array(
+    [
+        (0, -0.4, 0), (0, 0, 0), (-0.2, 0, 0), (-0.2, -0.4, 0), (-0.2, -0.8, -0.1),
+        (0.2, 0, 0), (0.2, -0.4, 0), (0.2, -0.8, -0.1), (0, 0.2, 0),
+        (-0.15, -0.6, 0), (-0.15, -1.2, 0), (-0.15, -1.6, 0), (-0.15, -1.6, -0.2),
+        (0.15, -0.6, 0), (0.15, -1.2, 0), (0.15, -1.6, 0), (0.15, -1.6, -0.2),
+    ],
+    dtype=float,
+)  # fmt: skip
+
+
+class PosePriorError(RuntimeError):
+    """The oracle's tables are missing or not what they should be."""
+
+
+def default_poseprior_dir() -> Path:
+    """The environment variable, else ``../shared/poseprior`` beside the repository."""
+    if os.environ.get(POSEPRIOR_ENV):
+        return Path(os.environ[POSEPRIOR_ENV])
+    return Path(__file__).resolve().parents[2].parent / "shared" / "poseprior"
+
+
+def poseprior_available(path: str | os.PathLike | None = None) -> bool:
+    folder = Path(path) if path is not None else default_poseprior_dir()
+    return all((folder / name).is_file() for name in POSEPRIOR_FILES)
+
+
+def poseprior_hashes(path: str | os.PathLike | None = None) -> dict[str, str]:
+    """sha256 of each table file, for model cards."""
+    folder = Path(path) if path is not None else default_poseprior_dir()
+    return {name: hashlib.sha256((folder / name).read_bytes()).hexdigest() for name in POSEPRIOR_FILES}
+
+
+def _normalise(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def gram_schmidt(c1: np.ndarray, c2: np.ndarray, c3: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) orthonormal frame whose columns follow c1, c2, c3 in order."""
+    e1 = _normalise(c1)
+    e2 = _normalise(c2 - np.sum(c2 * e1, -1, keepdims=True) * e1)
+    e3 = c3 - np.sum(c3 * e1, -1, keepdims=True) * e1 - np.sum(c3 * e2, -1, keepdims=True) * e2
+    return np.stack([e1, e2, _normalise(e3)], axis=-1)
+
+
+def _spherical_bins(b: np.ndarray, bin_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """0-based (azimuth, elevation) bins of local bone vectors (N, 3)."""
+    theta = np.degrees(np.arctan2(b[:, 1], b[:, 0]))
+    phi = np.degrees(np.arctan2(b[:, 2], np.hypot(b[:, 0], b[:, 1])))
+    t = np.floor((theta + 180.0) / bin_deg).astype(np.intp)
+    p = np.floor((phi + 90.0) / bin_deg).astype(np.intp)
+    return np.clip(t, 0, N_AZIMUTH - 1), np.clip(p, 0, N_ELEVATION - 1)
+
+
+@dataclass(frozen=True)
+class _ChildTable:
+    """What the oracle needs to judge one bone, with per-bin frames precomputed."""
+
+    bone: int
+    parent: int
+    spread: np.ndarray | None  # torso children: (121, 61) bool, non-zero = valid
+    plane: np.ndarray | None  # others: (121, 61, 4) unit-normal plane, NaN = bin never seen
+    frame: np.ndarray | None  # (121, 61, 3, 3) Gram-Schmidt of [e1, e2, e1 x e2]
+    bounds: np.ndarray | None  # (121, 61, 4) lo1, hi1, lo2, hi2
+
+
+class PosePrior:
+    """The oracle: load the tables once, then judge batches of poses."""
+
+    def __init__(self, path: str | os.PathLike | None = None) -> None:
+        self.path = Path(path) if path is not None else default_poseprior_dir()
+        model = self._load("jointAngleModel_v2.mat", ("jmp", "chlds", "prnts", "angleSprd", "sepPlane", "E2", "bounds"))
+        static = self._load("staticPose.mat", ("di", "a"))
+        test = self._load("testPose.mat", ("S1",))
+        name = "jointAngleModel_v2.mat"
+        try:
+            self.bin_deg = float(np.asarray(model["jmp"]).item())
+            children = [int(c) for c in np.asarray(model["chlds"]).ravel()]
+            parents = [int(p) for p in np.asarray(model["prnts"]).ravel()]
+            self.reference_dirs = np.asarray(static["di"], dtype=float).reshape(3, N_BONES).T
+            self.fixed_vector = np.asarray(static["a"], dtype=float).reshape(3)
+            self.test_pose = np.asarray(test["S1"], dtype=float).reshape(3, N_JOINTS).T
+            self._tables = {
+                child: self._child_table(model, i, child, parent)
+                for i, (child, parent) in enumerate(zip(children, parents, strict=True))
+            }
+        except (ValueError, IndexError, TypeError, AttributeError) as error:
+            raise PosePriorError(f"{self.path / name}: malformed oracle table ({error})") from None
+        if len(children) != 11:
+            raise PosePriorError(f"{self.path / name}: expected 11 judged bones, found {len(children)}")
+        self._edges = np.array(
+            [(1, 2), (2, 3), (3, 4), (4, 5), (2, 6), (6, 7), (7, 8), (2, 9),
+             (1, 10), (10, 11), (11, 12), (12, 13), (1, 14), (14, 15), (15, 16), (16, 17)]
+        ) - 1  # fmt: skip
+
+    def _load(self, name: str, keys: tuple[str, ...]) -> dict:
+        from scipy.io import loadmat
+
+        file = self.path / name
+        if not file.is_file():
+            raise PosePriorError(
+                f"oracle table {file} not found: point {POSEPRIOR_ENV} (or --poseprior) at the folder "
+                f"holding {', '.join(POSEPRIOR_FILES)} (Akhter & Black's pose prior)"
+            )
+        try:
+            data = loadmat(file)
+        except Exception as error:  # scipy raises many kinds on a damaged file
+            raise PosePriorError(f"{file}: not a readable MATLAB table ({error})") from None
+        missing = [key for key in keys if key not in data]
+        if missing:
+            raise PosePriorError(f"{file}: malformed oracle table, missing {', '.join(missing)}")
+        return data
+
+    def _child_table(self, model: dict, i: int, child: int, parent: int) -> _ChildTable:
+        shape = (N_AZIMUTH, N_ELEVATION)
+        if child in TORSO_CHILDREN:
+            spread = np.asarray(model["angleSprd"].flat[i])
+            if spread.shape != shape:
+                raise ValueError(f"angleSprd{{{i + 1}}} has shape {spread.shape}, expected {shape}")
+            return _ChildTable(child, parent, spread != 0, None, None, None)
+        plane = np.asarray(model["sepPlane"].flat[i], dtype=float)
+        e2 = np.asarray(model["E2"].flat[i], dtype=float)
+        bounds = np.asarray(model["bounds"].flat[i], dtype=float)
+        for key, table, depth in (("sepPlane", plane, 4), ("E2", e2, 3), ("bounds", bounds, 4)):
+            if table.shape != shape + (depth,):
+                raise ValueError(f"{key}{{{i + 1}}} has shape {table.shape}, expected {shape + (depth,)}")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            plane = plane / np.linalg.norm(plane[..., :3], axis=-1, keepdims=True)
+            e1 = plane[..., :3]
+            frame = gram_schmidt(e1, e2, np.cross(e1, e2))
+        return _ChildTable(child, parent, None, plane, frame, bounds)
+
+    def bone_validity(self, poses: np.ndarray, bones: tuple[int, ...] | None = None) -> np.ndarray:
+        """(N, len(bones)) flags for 1-based bones of (N, 17, 3) joint positions.
+
+        ``bones`` must list whole chains from a torso child outwards (default:
+        every judged bone); a child's flag does not look at its parent's flag.
+        """
+        poses = np.asarray(poses, dtype=float)
+        if poses.ndim != 3 or poses.shape[1:] != (N_JOINTS, 3):
+            raise ValueError(f"poses must have shape (N, {N_JOINTS}, 3), got {poses.shape}")
+        bones = tuple(self._tables) if bones is None else tuple(bones)
+        vectors = poses[:, self._edges[:, 0]] - poses[:, self._edges[:, 1]]  # child -> parent
+
+        def bone(k: int) -> np.ndarray:
+            return vectors[:, k - 1]
+
+        frames: dict[int, np.ndarray] = {}
+        bins: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        flags = []
+        for child in bones:
+            table = self._tables[child]
+            if table.spread is not None:
+                line = bone(5) - bone(2) if child in SHOULDER_LINE_CHILDREN else bone(13) - bone(9)
+                u, v = _normalise(line), _normalise(bone(1))
+            else:
+                if table.parent not in frames:
+                    raise ValueError(f"bone {child} needs its parent bone {table.parent} judged before it")
+                parent_frame = frames[table.parent]
+                u = _normalise(bone(table.parent))
+                reference = parent_frame @ self.reference_dirs[table.parent - 1]
+                ra = parent_frame @ self.fixed_vector
+                degenerate = (np.linalg.norm(u - ra, axis=-1) < 1e-4) | (np.linalg.norm(u + ra, axis=-1) < 1e-4)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    v = np.where(
+                        degenerate[:, None], _normalise(np.cross(u, reference)), _normalise(np.cross(ra, u))
+                    )
+            frame = gram_schmidt(u, v, _normalise(np.cross(u, v)))
+            local = np.einsum("nji,nj->ni", frame, bone(child))
+            frames[child], bins[child] = frame, _spherical_bins(local, self.bin_deg)
+            if table.spread is not None:
+                flags.append(table.spread[bins[child]])
+            else:
+                flags.append(self._conditioned_flags(table, local, bins[table.parent]))
+        return np.stack(flags, axis=1)
+
+    @staticmethod
+    def _conditioned_flags(
+        table: _ChildTable, local: np.ndarray, parent_bin: tuple[np.ndarray, np.ndarray]
+    ) -> np.ndarray:
+        """A non-torso bone: on the valid side of its parent bin's plane and inside its box."""
+        direction = _normalise(local)
+        plane = table.plane[parent_bin]
+        seen = ~np.isnan(plane).any(axis=-1)
+        with np.errstate(invalid="ignore"):
+            in_front = np.sum(plane[:, :3] * direction, -1) + plane[:, 3] > 0
+            coords = np.einsum("nji,nj->ni", table.frame[parent_bin][:, :, 1:], direction)
+            lo1, hi1, lo2, hi2 = np.moveaxis(table.bounds[parent_bin], -1, 0)
+            inside = (coords[:, 0] >= lo1) & (coords[:, 0] <= hi1) & (coords[:, 1] >= lo2) & (coords[:, 1] <= hi2)
+        return seen & ~in_front & inside
+
+    def place_limb(self, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
+        """(N, 17, 3) oracle poses: the neutral body with this limb set to q."""
+        points, _ = forward_kinematics(spec, q)
+        poses = np.broadcast_to(NEUTRAL_BODY, (q.shape[0], N_JOINTS, 3)).copy()
+        poses[:, np.array(spec.oracle_joints) - 1] = points + spec.root
+        return poses
+
+    def limb_validity(self, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
+        """(N, n_bones) flags of the limb's judged bones, root to tip."""
+        return self.bone_validity(self.place_limb(spec, np.asarray(q, dtype=float)), spec.oracle_bones)
+
+
+def categories(flags: np.ndarray) -> np.ndarray:
+    """Algorithm 1's categories: 0 if all bones valid, else n_bones - (index of the first invalid)."""
+    n_bones = flags.shape[1]
+    first_invalid = np.argmin(flags, axis=1)
+    return np.where(flags.all(axis=1), 0, n_bones - first_invalid)

@@ -1,0 +1,67 @@
+"""Algorithm 1 of Jiang & Liu: balanced training data from the oracle.
+
+Poses are drawn uniformly in the limb's training box and labelled by the
+oracle; the category of a pose is 0 when every bone is valid, else
+n_bones - (index of the first invalid bone from the root). Rejection sampling
+keeps the first K poses of each category, so the classes are balanced.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .limbs import LimbSpec
+from .oracle import PosePrior, categories
+
+CHUNK = 100_000  # poses labelled per oracle call: bounded memory, full-speed batches
+
+
+def uniform_poses(spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
+    """(count, n_dof) poses uniform in the training box."""
+    return rng.uniform(spec.lower, spec.upper, size=(count, spec.n_dof))
+
+
+def oracle_categories(oracle: PosePrior, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
+    """(N,) Algorithm 1 categories of poses q, labelled in chunks."""
+    return np.concatenate(
+        [categories(oracle.limb_validity(spec, q[i : i + CHUNK])) for i in range(0, len(q), CHUNK)]
+    )
+
+
+@dataclass(frozen=True)
+class LabelledPoses:
+    poses: np.ndarray  # (N, n_dof)
+    categories: np.ndarray  # (N,) int
+
+    @property
+    def valid(self) -> np.ndarray:
+        """The training label: category 0."""
+        return self.categories == 0
+
+
+def balanced_poses(
+    oracle: PosePrior, spec: LimbSpec, per_category: int, rng: np.random.Generator, progress=None
+) -> LabelledPoses:
+    """Uniform samples kept K per category (the first K of each), categories in order."""
+    n_categories = len(spec.oracle_bones) + 1
+    kept: list[list[np.ndarray]] = [[] for _ in range(n_categories)]
+    counts = np.zeros(n_categories, dtype=int)
+    while counts.min() < per_category:
+        q = uniform_poses(spec, CHUNK, rng)
+        labels = oracle_categories(oracle, spec, q)
+        for category in range(n_categories):
+            take = q[labels == category][: per_category - counts[category]]
+            kept[category].append(take)
+            counts[category] += len(take)
+        if progress is not None:
+            progress(int(counts.clip(max=per_category).sum()))
+    poses = np.concatenate([np.concatenate(chunks) for chunks in kept])
+    return LabelledPoses(poses, np.repeat(np.arange(n_categories), per_category))
+
+
+def uniform_labelled(oracle: PosePrior, spec: LimbSpec, count: int, rng: np.random.Generator) -> LabelledPoses:
+    """Uniform samples of the box with their categories (the unbalanced view)."""
+    q = uniform_poses(spec, count, rng)
+    return LabelledPoses(q, oracle_categories(oracle, spec, q))

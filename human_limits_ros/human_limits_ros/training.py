@@ -1,0 +1,216 @@
+"""Train a limb network on oracle labels (Algorithm 1) and write it with its model card.
+
+``human-limits-train --limb left_arm`` generates balanced data, trains an MLP
+with torch on the CPU, measures it on a fresh balanced test set and on uniform
+samples of the box, and writes ``<limb>.npz``, ``<limb>.json`` (the model card)
+and ``<limb>.curve.csv`` (the learning curve) into the output directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .features import FEATURE_SETS, compute_features
+from .limbs import LIMBS, LimbSpec, get_limb
+from .model import SHIPPED_NETWORKS, LimbModel, load_limb_model, save_limb_model
+from .oracle import PosePrior, PosePriorError, poseprior_hashes
+from .sampling import LabelledPoses, balanced_poses, uniform_labelled
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """What decides a training run; recorded in the model card."""
+
+    per_category: int = 250_000
+    epochs: int = 40
+    batch_size: int = 1024
+    learning_rate: float = 3e-3
+    weight_decay: float = 0.0
+    hidden: tuple[int, ...] = (128, 128, 128)
+    activation: str = "tanh"
+    features: str = "angles+directions"
+    seed: int = 0
+    test_per_category: int = 50_000
+    uniform_test: int = 200_000
+
+    @classmethod
+    def quick(cls, seed: int = 0) -> TrainConfig:
+        """A small end-to-end run (CI): a few thousand samples, two epochs."""
+        return cls(per_category=2_000, epochs=2, test_per_category=2_000, uniform_test=10_000, seed=seed)
+
+
+RATIONALE = (
+    "Inputs: the paper's angle encoding plus the unit segment directions, because the oracle judges "
+    "joint positions only, so its labels are a function of those directions and the network need not "
+    "learn forward kinematics. tanh hidden layers keep C smooth (infinitely differentiable, bounded "
+    "gradients) for the simulator's constraint impulse; the width stays at 128 so that one pose with "
+    "gradient costs microseconds. Balanced data as in Algorithm 1, binary cross-entropy on the logit, "
+    "Adam with a one-cycle learning-rate schedule."
+)
+
+
+def classification_metrics(model: LimbModel, data: LabelledPoses) -> dict:
+    """Accuracy, per-class recall and confusion matrix of C >= 0 against the oracle's labels."""
+    predicted = model.value(data.poses) >= 0.0
+    truth = data.valid
+    confusion = [
+        [int(np.sum(~truth & ~predicted)), int(np.sum(~truth & predicted))],
+        [int(np.sum(truth & ~predicted)), int(np.sum(truth & predicted))],
+    ]
+    per_category = {
+        f"D{c}": float(np.mean(predicted[data.categories == c] == (c == 0)))
+        for c in np.unique(data.categories)
+    }
+    return {
+        "samples": int(len(truth)),
+        "accuracy": float(np.mean(predicted == truth)),
+        "recall_valid": float(np.mean(predicted[truth])) if truth.any() else float("nan"),
+        "recall_invalid": float(np.mean(~predicted[~truth])) if (~truth).any() else float("nan"),
+        "confusion_matrix": {"rows": "true invalid, true valid", "cols": "predicted invalid, valid", "counts": confusion},
+        "accuracy_per_category": per_category,
+    }
+
+
+def _fit(spec: LimbSpec, train: LabelledPoses, test: LabelledPoses, config: TrainConfig, progress: bool):
+    """Adam on binary cross-entropy; returns layer arrays and the learning curve rows."""
+    import torch
+    from tqdm import tqdm
+
+    torch.manual_seed(config.seed)
+    x = torch.tensor(compute_features(spec, train.poses, config.features)[0], dtype=torch.float32)
+    y = torch.tensor(train.valid, dtype=torch.float32)
+    x_test = torch.tensor(compute_features(spec, test.poses, config.features)[0], dtype=torch.float32)
+    y_test = torch.tensor(test.valid, dtype=torch.float32)
+    activation = {"tanh": torch.nn.Tanh, "silu": torch.nn.SiLU}[config.activation]
+    layers, width = [], x.shape[1]
+    for size in config.hidden:
+        layers += [torch.nn.Linear(width, size), activation()]
+        width = size
+    net = torch.nn.Sequential(*layers, torch.nn.Linear(width, 1))
+    steps_per_epoch = max(1, len(x) // config.batch_size)
+    optimiser = torch.optim.AdamW(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(
+        optimiser, max_lr=config.learning_rate, total_steps=config.epochs * steps_per_epoch
+    )
+    loss_fn = torch.nn.BCEWithLogitsLoss()
+    generator = torch.Generator().manual_seed(config.seed)
+    curve = []
+    bar = tqdm(total=config.epochs * steps_per_epoch, desc=f"train {spec.name}", unit="batch", disable=not progress)
+    for epoch in range(1, config.epochs + 1):
+        net.train()
+        order = torch.randperm(len(x), generator=generator)
+        total = 0.0
+        for step in range(steps_per_epoch):
+            batch = order[step * config.batch_size : (step + 1) * config.batch_size]
+            optimiser.zero_grad()
+            loss = loss_fn(net(x[batch])[:, 0], y[batch])
+            loss.backward()
+            optimiser.step()
+            schedule.step()
+            total += loss.item()
+            bar.update()
+        net.eval()
+        with torch.no_grad():
+            logits = net(x_test)[:, 0]
+            test_loss = float(loss_fn(logits, y_test))
+            test_accuracy = float(((logits >= 0) == (y_test > 0.5)).float().mean())
+        curve.append({"epoch": epoch, "train_loss": total / steps_per_epoch, "test_loss": test_loss,
+                      "test_accuracy": test_accuracy})  # fmt: skip
+        bar.set_postfix(loss=f"{test_loss:.4f}", acc=f"{test_accuracy:.4f}")
+    bar.close()
+    linear = [m for m in net if isinstance(m, torch.nn.Linear)]
+    weights = [m.weight.detach().double().numpy().T.copy() for m in linear]
+    biases = [m.bias.detach().double().numpy().copy() for m in linear]
+    return weights, biases, curve
+
+
+def train_limb(
+    spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: Path,
+    mirrored_from: LimbModel | None = None, progress: bool = True,
+) -> LimbModel:  # fmt: skip
+    """Generate data, train, measure and write the network of one limb; returns it loaded back."""
+    rng = np.random.default_rng(config.seed)
+    started = time.perf_counter()
+    train = balanced_poses(oracle, spec, config.per_category, rng)
+    test = balanced_poses(oracle, spec, config.test_per_category, rng)  # fresh draws: never seen
+    uniform = uniform_labelled(oracle, spec, config.uniform_test, rng)
+    weights, biases, curve = _fit(spec, train, test, config, progress)
+    elapsed = time.perf_counter() - started
+    model = LimbModel(spec, config.features, config.activation, tuple(weights), tuple(biases), {})
+    metrics = {"balanced_test": classification_metrics(model, test), "uniform_test": classification_metrics(model, uniform)}
+    if mirrored_from is not None:
+        # The left network evaluated on this limb: features are canonical, so this is its mirror image.
+        mirrored = LimbModel(spec, mirrored_from.feature_set, mirrored_from.activation,
+                             mirrored_from.weights, mirrored_from.biases, {})  # fmt: skip
+        metrics["mirrored_left_network"] = {
+            "balanced_test": classification_metrics(mirrored, test),
+            "uniform_test": classification_metrics(mirrored, uniform),
+        }
+    card = {
+        "training": {
+            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
+            "samples": int(len(train.poses)),
+            "categories": len(spec.oracle_bones) + 1,
+            "oracle_side_bones": list(spec.oracle_bones),
+            "wall_time_s": round(elapsed, 1),
+        },
+        "poseprior_sha256": poseprior_hashes(oracle.path),
+        "metrics": metrics,
+        "rationale": RATIONALE,
+        "learning_curve": f"{spec.name}.curve.csv",
+    }
+    save_limb_model(output, spec, config.features, config.activation, weights, biases, card)
+    with (output / f"{spec.name}.curve.csv").open("w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(curve[0]))
+        writer.writeheader()
+        writer.writerows(curve)
+    return load_limb_model(spec.name, output)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Train the learned joint-limit network C(q) of one or all limbs.")
+    parser.add_argument("--limb", default="all", help=f"limb name or 'all' ({', '.join(LIMBS)})")
+    parser.add_argument("--output", type=Path, default=SHIPPED_NETWORKS, help="directory for networks and cards")
+    parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--quick", action="store_true", help="a small run: a few thousand samples, two epochs")
+    parser.add_argument("--per-category", type=int, help="balanced samples per category (K)")
+    parser.add_argument("--epochs", type=int)
+    parser.add_argument("--features", choices=FEATURE_SETS)
+    parser.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    config = TrainConfig.quick(args.seed) if args.quick else TrainConfig(seed=args.seed)
+    overrides = {"per_category": args.per_category, "epochs": args.epochs, "features": args.features,
+                 "hidden": tuple(args.hidden) if args.hidden else None}  # fmt: skip
+    config = TrainConfig(**(asdict(config) | {k: v for k, v in overrides.items() if v is not None}))
+    try:
+        oracle = PosePrior(args.poseprior)
+        names = list(LIMBS) if args.limb == "all" else [get_limb(args.limb).name]
+    except (PosePriorError, ValueError) as error:
+        print(f"human-limits-train: {error}", file=sys.stderr)
+        return 2
+    trained: dict[str, LimbModel] = {}
+    for name in sorted(names, key=lambda n: not n.startswith("left")):  # left first, for the mirror check
+        spec = get_limb(name)
+        left = f"left_{spec.kind}"
+        mirror = trained.get(left)
+        if mirror is None and spec.side == "right" and (args.output / f"{left}.json").is_file():
+            mirror = load_limb_model(left, args.output)
+        model = trained[name] = train_limb(spec, oracle, config, args.output, mirror, not args.no_progress)
+        test = model.card["metrics"]["balanced_test"]
+        print(f"{name}: balanced accuracy {test['accuracy']:.4f} (recall valid {test['recall_valid']:.4f}, "
+              f"invalid {test['recall_invalid']:.4f}), uniform accuracy "
+              f"{model.card['metrics']['uniform_test']['accuracy']:.4f} -> {args.output / (name + '.npz')}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,37 @@
+import numpy as np
+import pytest
+
+from human_limits_ros.limbs import LIMBS, get_limb
+
+
+def test_four_limbs_with_axis_names():
+    assert list(LIMBS) == ["left_arm", "right_arm", "left_leg", "right_leg"]
+    assert LIMBS["left_arm"].dof_names == ("left_shoulder_z", "left_shoulder_x", "left_shoulder_y", "left_elbow")
+    assert LIMBS["right_leg"].dof_names == tuple(
+        f"right_{n}" for n in ("hip_z", "hip_x", "hip_y", "knee", "ankle_x", "ankle_y")
+    )
+
+
+def test_right_box_is_the_mirrored_left_box():
+    left, right = LIMBS["left_arm"], LIMBS["right_arm"]
+    np.testing.assert_allclose(right.lower, [0, 0, -np.pi / 3, 0])
+    np.testing.assert_allclose(right.upper, [2 * np.pi, 2 * np.pi, 2 * np.pi / 3, np.pi])
+    inside_left = np.array([[1.0, 2.0, -2.0, 3.0]])
+    assert left.in_box(inside_left)[0] and right.in_box(right.to_canonical(inside_left))[0]
+
+
+def test_box_bounds_only_the_bounded_dofs():
+    spec = LIMBS["left_arm"]
+    assert spec.in_box(np.array([[-0.5, 7.0, 0.0, 1.0]]))[0]  # shoulder z/x are full circles
+    assert not spec.in_box(np.array([[0.0, 0.0, 0.0, -0.1]]))[0]  # elbow hyperextended
+    assert spec.in_box(np.array([[0.0, 0.0, np.pi / 3, np.pi]]))[0]  # closed at the edges
+
+
+def test_unknown_limb_names_the_choices():
+    with pytest.raises(ValueError, match="left_arm, right_arm, left_leg, right_leg"):
+        get_limb("tail")
+
+
+def test_table_is_read_only():
+    with pytest.raises(ValueError):
+        LIMBS["left_arm"].lower[0] = 1.0
