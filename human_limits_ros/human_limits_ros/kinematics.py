@@ -21,7 +21,7 @@ def axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
     """(N, 3, 3) right-handed rotations about x (0), y (1) or z (2)."""
     c, s = np.cos(angle), np.sin(angle)
     i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    rot = np.zeros(np.shape(angle) + (3, 3))
+    rot = np.zeros((*np.shape(angle), 3, 3))
     rot[..., axis, axis] = 1.0
     rot[..., i, i] = c
     rot[..., j, j] = c
@@ -35,8 +35,7 @@ def check_poses(spec: LimbSpec, q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != spec.n_dof:
         raise ValueError(
-            f"{spec.name}: poses must have shape (N, {spec.n_dof}) "
-            f"({', '.join(spec.dof_names)}), got {q.shape}"
+            f"{spec.name}: poses must have shape (N, {spec.n_dof}) ({', '.join(spec.dof_names)}), got {q.shape}"
         )
     bad = ~np.isfinite(q)
     if bad.any():
@@ -52,9 +51,7 @@ def check_poses(spec: LimbSpec, q: np.ndarray) -> np.ndarray:
 def _lengths(spec: LimbSpec, lengths: Sequence[float] | None) -> np.ndarray:
     lengths = np.asarray(spec.segment_lengths if lengths is None else lengths, dtype=float)
     if lengths.shape != (len(spec.segment_directions),) or not np.all(lengths > 0):
-        raise ValueError(
-            f"{spec.name}: need {len(spec.segment_directions)} positive segment lengths, got {lengths}"
-        )
+        raise ValueError(f"{spec.name}: need {len(spec.segment_directions)} positive segment lengths, got {lengths}")
     return lengths
 
 

@@ -46,6 +46,7 @@ class LimbSpec:
     joint_axes: tuple[JointAxis, ...]  # one per DOF, in q order
     segment_directions: tuple[tuple[float, float, float], ...]  # unit, parent frame
     end_effector: str  # the point IK reaches: "wrist" or "heel"
+    neutral: np.ndarray  # a relaxed, valid pose: start of IK and of the simulator
 
     @property
     def n_dof(self) -> int:
@@ -55,6 +56,13 @@ class LimbSpec:
         """(N,) bool: every bounded DOF inside its closed box interval."""
         inside = (q >= self.lower) & (q <= self.upper)
         return np.all(inside | self.periodic, axis=-1)
+
+    def clip_to_box(self, q: np.ndarray) -> np.ndarray:
+        """The nearest point of the box: bounded DOFs clipped, periodic ones untouched.
+
+        For optimisers that must stay feasible; input poses are never clipped silently.
+        """
+        return np.where(self.periodic, q, np.clip(q, self.lower, self.upper))
 
     def to_canonical(self, q: np.ndarray) -> np.ndarray:
         """Map this limb's coordinates to the left limb's (identity on the left)."""
@@ -138,6 +146,7 @@ def _limb(kind: str, side: str) -> LimbSpec:
         joint_axes=ARM_JOINT_AXES if arm else LEG_JOINT_AXES,
         segment_directions=(DOWN, DOWN) if arm else (DOWN, DOWN, FORWARD),
         end_effector="wrist" if arm else "heel",
+        neutral=_frozen([0.0, 0.0, 0.0, 0.5] if arm else [0.0, 0.0, 0.0, 0.2, 0.0, 0.0]),
     )
 
 

@@ -69,8 +69,11 @@ class LimbModel:
     def upper(self) -> np.ndarray:
         return self.spec.upper
 
-    def evaluate(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        """C (N,) and dC/dq (N, n_dof) for poses q (N, n_dof) in radians; gradient=False skips it."""
+    def logit(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """The network's pre-sigmoid output z (N,) and dz/dq: C = sigmoid(z) - 0.5.
+
+        Optimisers step on z: it does not saturate far from the boundary, where C's gradient vanishes.
+        """
         q = check_poses(self.spec, q)
         features, feature_jac = compute_features(self.spec, q, self.feature_set, jacobian=gradient)
         activate = ACTIVATIONS[self.activation]
@@ -79,14 +82,20 @@ class LimbModel:
             hidden, slope = activate(hidden @ weight + bias)
             slopes.append(slope)
         logit = (hidden @ self.weights[-1] + self.biases[-1])[:, 0]
-        sigmoid = 0.5 * (1.0 + np.tanh(0.5 * logit))
-        value = sigmoid - 0.5
         if not gradient:
-            return value, None
-        back = (sigmoid * (1.0 - sigmoid))[:, None] * self.weights[-1][:, 0]
+            return logit, None
+        back = np.broadcast_to(self.weights[-1][:, 0], hidden.shape)
         for weight, slope in zip(self.weights[-2::-1], slopes[::-1], strict=True):
             back = (back * slope) @ weight.T
-        return value, np.einsum("nk,nkd->nd", back, feature_jac)
+        return logit, np.einsum("nk,nkd->nd", back, feature_jac)
+
+    def evaluate(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """C (N,) and dC/dq (N, n_dof) for poses q (N, n_dof) in radians; gradient=False skips it."""
+        logit, logit_grad = self.logit(q, gradient)
+        sigmoid = 0.5 * (1.0 + np.tanh(0.5 * logit))  # the logistic function, overflow-free
+        if not gradient:
+            return sigmoid - 0.5, None
+        return sigmoid - 0.5, (sigmoid * (1.0 - sigmoid))[:, None] * logit_grad
 
     def value(self, q: np.ndarray) -> np.ndarray:
         """C (N,) alone."""
@@ -105,9 +114,14 @@ def sha256_file(path: Path) -> str:
 
 
 def save_limb_model(
-    directory: str | os.PathLike, spec: LimbSpec, feature_set: str, activation: str,
-    weights: list[np.ndarray], biases: list[np.ndarray], card: dict,
-) -> Path:  # fmt: skip
+    directory: str | os.PathLike,
+    spec: LimbSpec,
+    feature_set: str,
+    activation: str,
+    weights: list[np.ndarray],
+    biases: list[np.ndarray],
+    card: dict,
+) -> Path:
     """Write ``<limb>.npz`` and its card ``<limb>.json``; returns the card path."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)

@@ -31,13 +31,26 @@ N_AZIMUTH, N_ELEVATION = 121, 61
 # The fixed neutral body (CONVENTIONS.md) a limb pose is placed into: joints 1..17.
 NEUTRAL_BODY = np.array(
     [
-        (0, -0.4, 0), (0, 0, 0), (-0.2, 0, 0), (-0.2, -0.4, 0), (-0.2, -0.8, -0.1),
-        (0.2, 0, 0), (0.2, -0.4, 0), (0.2, -0.8, -0.1), (0, 0.2, 0),
-        (-0.15, -0.6, 0), (-0.15, -1.2, 0), (-0.15, -1.6, 0), (-0.15, -1.6, -0.2),
-        (0.15, -0.6, 0), (0.15, -1.2, 0), (0.15, -1.6, 0), (0.15, -1.6, -0.2),
+        (0, -0.4, 0),
+        (0, 0, 0),
+        (-0.2, 0, 0),
+        (-0.2, -0.4, 0),
+        (-0.2, -0.8, -0.1),
+        (0.2, 0, 0),
+        (0.2, -0.4, 0),
+        (0.2, -0.8, -0.1),
+        (0, 0.2, 0),
+        (-0.15, -0.6, 0),
+        (-0.15, -1.2, 0),
+        (-0.15, -1.6, 0),
+        (-0.15, -1.6, -0.2),
+        (0.15, -0.6, 0),
+        (0.15, -1.2, 0),
+        (0.15, -1.6, 0),
+        (0.15, -1.6, -0.2),
     ],
     dtype=float,
-)  # fmt: skip
+)
 
 
 class PosePriorError(RuntimeError):
@@ -119,10 +132,29 @@ class PosePrior:
             raise PosePriorError(f"{self.path / name}: malformed oracle table ({error})") from None
         if len(children) != 11:
             raise PosePriorError(f"{self.path / name}: expected 11 judged bones, found {len(children)}")
-        self._edges = np.array(
-            [(1, 2), (2, 3), (3, 4), (4, 5), (2, 6), (6, 7), (7, 8), (2, 9),
-             (1, 10), (10, 11), (11, 12), (12, 13), (1, 14), (14, 15), (15, 16), (16, 17)]
-        ) - 1  # fmt: skip
+        self._edges = (
+            np.array(
+                [
+                    (1, 2),
+                    (2, 3),
+                    (3, 4),
+                    (4, 5),
+                    (2, 6),
+                    (6, 7),
+                    (7, 8),
+                    (2, 9),
+                    (1, 10),
+                    (10, 11),
+                    (11, 12),
+                    (12, 13),
+                    (1, 14),
+                    (14, 15),
+                    (15, 16),
+                    (16, 17),
+                ]
+            )
+            - 1
+        )
 
     def _load(self, name: str, keys: tuple[str, ...]) -> dict:
         from scipy.io import loadmat
@@ -153,8 +185,8 @@ class PosePrior:
         e2 = np.asarray(model["E2"].flat[i], dtype=float)
         bounds = np.asarray(model["bounds"].flat[i], dtype=float)
         for key, table, depth in (("sepPlane", plane, 4), ("E2", e2, 3), ("bounds", bounds, 4)):
-            if table.shape != shape + (depth,):
-                raise ValueError(f"{key}{{{i + 1}}} has shape {table.shape}, expected {shape + (depth,)}")
+            if table.shape != (*shape, depth):
+                raise ValueError(f"{key}{{{i + 1}}} has shape {table.shape}, expected {(*shape, depth)}")
         with np.errstate(invalid="ignore", divide="ignore"):
             plane = plane / np.linalg.norm(plane[..., :3], axis=-1, keepdims=True)
             e1 = plane[..., :3]
@@ -193,9 +225,7 @@ class PosePrior:
                 ra = parent_frame @ self.fixed_vector
                 degenerate = (np.linalg.norm(u - ra, axis=-1) < 1e-4) | (np.linalg.norm(u + ra, axis=-1) < 1e-4)
                 with np.errstate(invalid="ignore", divide="ignore"):
-                    v = np.where(
-                        degenerate[:, None], _normalise(np.cross(u, reference)), _normalise(np.cross(ra, u))
-                    )
+                    v = np.where(degenerate[:, None], _normalise(np.cross(u, reference)), _normalise(np.cross(ra, u)))
             frame = gram_schmidt(u, v, _normalise(np.cross(u, v)))
             local = np.einsum("nji,nj->ni", frame, bone(child))
             frames[child], bins[child] = frame, _spherical_bins(local, self.bin_deg)

@@ -25,9 +25,7 @@ def uniform_poses(spec: LimbSpec, count: int, rng: np.random.Generator) -> np.nd
 
 def oracle_categories(oracle: PosePrior, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
     """(N,) Algorithm 1 categories of poses q, labelled in chunks."""
-    return np.concatenate(
-        [categories(oracle.limb_validity(spec, q[i : i + CHUNK])) for i in range(0, len(q), CHUNK)]
-    )
+    return np.concatenate([categories(oracle.limb_validity(spec, q[i : i + CHUNK])) for i in range(0, len(q), CHUNK)])
 
 
 @dataclass(frozen=True)

@@ -65,15 +65,18 @@ def classification_metrics(model: LimbModel, data: LabelledPoses) -> dict:
         [int(np.sum(truth & ~predicted)), int(np.sum(truth & predicted))],
     ]
     per_category = {
-        f"D{c}": float(np.mean(predicted[data.categories == c] == (c == 0)))
-        for c in np.unique(data.categories)
+        f"D{c}": float(np.mean(predicted[data.categories == c] == (c == 0))) for c in np.unique(data.categories)
     }
     return {
-        "samples": int(len(truth)),
+        "samples": len(truth),
         "accuracy": float(np.mean(predicted == truth)),
         "recall_valid": float(np.mean(predicted[truth])) if truth.any() else float("nan"),
         "recall_invalid": float(np.mean(~predicted[~truth])) if (~truth).any() else float("nan"),
-        "confusion_matrix": {"rows": "true invalid, true valid", "cols": "predicted invalid, valid", "counts": confusion},
+        "confusion_matrix": {
+            "rows": "true invalid, true valid",
+            "cols": "predicted invalid, valid",
+            "counts": confusion,
+        },
         "accuracy_per_category": per_category,
     }
 
@@ -121,8 +124,14 @@ def _fit(spec: LimbSpec, train: LabelledPoses, test: LabelledPoses, config: Trai
             logits = net(x_test)[:, 0]
             test_loss = float(loss_fn(logits, y_test))
             test_accuracy = float(((logits >= 0) == (y_test > 0.5)).float().mean())
-        curve.append({"epoch": epoch, "train_loss": total / steps_per_epoch, "test_loss": test_loss,
-                      "test_accuracy": test_accuracy})  # fmt: skip
+        curve.append(
+            {
+                "epoch": epoch,
+                "train_loss": total / steps_per_epoch,
+                "test_loss": test_loss,
+                "test_accuracy": test_accuracy,
+            }
+        )
         bar.set_postfix(loss=f"{test_loss:.4f}", acc=f"{test_accuracy:.4f}")
     bar.close()
     linear = [m for m in net if isinstance(m, torch.nn.Linear)]
@@ -132,9 +141,13 @@ def _fit(spec: LimbSpec, train: LabelledPoses, test: LabelledPoses, config: Trai
 
 
 def train_limb(
-    spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: Path,
-    mirrored_from: LimbModel | None = None, progress: bool = True,
-) -> LimbModel:  # fmt: skip
+    spec: LimbSpec,
+    oracle: PosePrior,
+    config: TrainConfig,
+    output: Path,
+    mirrored_from: LimbModel | None = None,
+    progress: bool = True,
+) -> LimbModel:
     """Generate data, train, measure and write the network of one limb; returns it loaded back."""
     rng = np.random.default_rng(config.seed)
     started = time.perf_counter()
@@ -144,11 +157,15 @@ def train_limb(
     weights, biases, curve = _fit(spec, train, test, config, progress)
     elapsed = time.perf_counter() - started
     model = LimbModel(spec, config.features, config.activation, tuple(weights), tuple(biases), {})
-    metrics = {"balanced_test": classification_metrics(model, test), "uniform_test": classification_metrics(model, uniform)}
+    metrics = {
+        "balanced_test": classification_metrics(model, test),
+        "uniform_test": classification_metrics(model, uniform),
+    }
     if mirrored_from is not None:
         # The left network evaluated on this limb: features are canonical, so this is its mirror image.
-        mirrored = LimbModel(spec, mirrored_from.feature_set, mirrored_from.activation,
-                             mirrored_from.weights, mirrored_from.biases, {})  # fmt: skip
+        mirrored = LimbModel(
+            spec, mirrored_from.feature_set, mirrored_from.activation, mirrored_from.weights, mirrored_from.biases, {}
+        )
         metrics["mirrored_left_network"] = {
             "balanced_test": classification_metrics(mirrored, test),
             "uniform_test": classification_metrics(mirrored, uniform),
@@ -156,7 +173,7 @@ def train_limb(
     card = {
         "training": {
             **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
-            "samples": int(len(train.poses)),
+            "samples": len(train.poses),
             "categories": len(spec.oracle_bones) + 1,
             "oracle_side_bones": list(spec.oracle_bones),
             "wall_time_s": round(elapsed, 1),
@@ -188,8 +205,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     config = TrainConfig.quick(args.seed) if args.quick else TrainConfig(seed=args.seed)
-    overrides = {"per_category": args.per_category, "epochs": args.epochs, "features": args.features,
-                 "hidden": tuple(args.hidden) if args.hidden else None}  # fmt: skip
+    overrides = {
+        "per_category": args.per_category,
+        "epochs": args.epochs,
+        "features": args.features,
+        "hidden": tuple(args.hidden) if args.hidden else None,
+    }
     config = TrainConfig(**(asdict(config) | {k: v for k, v in overrides.items() if v is not None}))
     try:
         oracle = PosePrior(args.poseprior)
@@ -206,9 +227,11 @@ def main(argv: list[str] | None = None) -> int:
             mirror = load_limb_model(left, args.output)
         model = trained[name] = train_limb(spec, oracle, config, args.output, mirror, not args.no_progress)
         test = model.card["metrics"]["balanced_test"]
-        print(f"{name}: balanced accuracy {test['accuracy']:.4f} (recall valid {test['recall_valid']:.4f}, "
-              f"invalid {test['recall_invalid']:.4f}), uniform accuracy "
-              f"{model.card['metrics']['uniform_test']['accuracy']:.4f} -> {args.output / (name + '.npz')}")  # fmt: skip
+        print(
+            f"{name}: balanced accuracy {test['accuracy']:.4f} (recall valid {test['recall_valid']:.4f}, "
+            f"invalid {test['recall_invalid']:.4f}), uniform accuracy "
+            f"{model.card['metrics']['uniform_test']['accuracy']:.4f} -> {args.output / (name + '.npz')}"
+        )
     return 0
 
 

@@ -11,20 +11,29 @@ def test_feature_jacobian_matches_finite_differences(name, feature_set, rng):
     spec = LIMBS[name]
     q = rng.uniform(spec.lower, spec.upper, (100, spec.n_dof))
     values, jac = compute_features(spec, q, feature_set, jacobian=True)
-    assert values.shape == (100, feature_count(spec, feature_set)) and jac.shape == values.shape + (spec.n_dof,)
+    assert values.shape == (100, feature_count(spec, feature_set)) and jac.shape == (*values.shape, spec.n_dof)
     step = 1e-6
     for dof in range(spec.n_dof):
         delta = np.zeros(spec.n_dof)
         delta[dof] = step
-        numeric = (compute_features(spec, q + delta, feature_set)[0] - compute_features(spec, q - delta, feature_set)[0])
+        numeric = compute_features(spec, q + delta, feature_set)[0] - compute_features(spec, q - delta, feature_set)[0]
         np.testing.assert_allclose(jac[..., dof], numeric / (2 * step), atol=1e-8)
 
 
 def test_paper_angle_encoding_of_the_arm(rng):
     spec = LIMBS["left_arm"]
     q = rng.uniform(spec.lower, spec.upper, (50, 4))
-    expected = np.stack([np.cos(q[:, 0]), np.sin(q[:, 0]), np.cos(q[:, 1]), np.sin(q[:, 1]),
-                         np.cos(q[:, 2] + 2 * np.pi / 3), np.cos(q[:, 3])], axis=1)  # fmt: skip
+    expected = np.stack(
+        [
+            np.cos(q[:, 0]),
+            np.sin(q[:, 0]),
+            np.cos(q[:, 1]),
+            np.sin(q[:, 1]),
+            np.cos(q[:, 2] + 2 * np.pi / 3),
+            np.cos(q[:, 3]),
+        ],
+        axis=1,
+    )
     np.testing.assert_allclose(compute_features(spec, q, "angles")[0], expected, atol=1e-12)
 
 

@@ -68,8 +68,12 @@ def test_neutral_arm_hangs_down():
 
 @pytest.mark.parametrize(
     ("poses", "message"),
-    [(np.zeros((3, 5)), "shape"), (np.zeros(4), "shape"), (np.array([[0, np.nan, 0, 0]]), "NaN"),
-     (np.array([[0, 0, np.inf, 0]]), "inf")],  # fmt: skip
+    [
+        (np.zeros((3, 5)), "shape"),
+        (np.zeros(4), "shape"),
+        (np.array([[0, np.nan, 0, 0]]), "NaN"),
+        (np.array([[0, 0, np.inf, 0]]), "inf"),
+    ],
 )
 def test_bad_poses_are_refused(poses, message):
     with pytest.raises(ValueError, match=message):

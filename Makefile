@@ -1,0 +1,39 @@
+# human_limits: make setup | run | test | bench | clean
+#   make test PYTEST_ARGS='-k kinematics -x'
+# The venv is .venv/ at the repository root unless HUMAN_LIMITS_VENV says otherwise.
+
+SHELL := /bin/bash
+ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
+VENV := $(abspath $(or $(HUMAN_LIMITS_VENV),$(ROOT)/.venv))
+export HUMAN_LIMITS_VENV := $(VENV)
+# Let the venv's python set its own LD_LIBRARY_PATH (the ROS wheels' hook).
+unexport _ROS_WHEELS_BOOTSTRAP_COMPLETE
+
+PYTEST_ARGS ?=
+RUN_ARGS ?=
+BENCH_ARGS ?=
+
+.PHONY: setup run test bench clean
+
+setup:
+	@bash "$(ROOT)/scripts/setup.sh"
+
+run: setup
+	cd "$(ROOT)" && "$(VENV)/bin/human_limits_node" --ros-args \
+		--params-file human_limits_ros/config/human_limits.yaml $(RUN_ARGS)
+
+# ruff first, pytest last (its summary is the closing line); fails if either fails.
+test: setup
+	@cd "$(ROOT)" && export ROS_AUTOMATIC_DISCOVERY_RANGE="$${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"; \
+	ruff_rc=0; pytest_rc=0; \
+	echo "ruff check human_limits_ros"; \
+	"$(VENV)/bin/ruff" check human_limits_ros || ruff_rc=$$?; \
+	"$(VENV)/bin/python" -m pytest human_limits_ros/test -q $(PYTEST_ARGS) || pytest_rc=$$?; \
+	if [ $$pytest_rc -ne 0 ]; then exit $$pytest_rc; fi; \
+	if [ $$ruff_rc -ne 0 ]; then echo "ruff check failed"; exit $$ruff_rc; fi
+
+bench: setup
+	cd "$(ROOT)" && "$(VENV)/bin/human-limits-bench" $(BENCH_ARGS)
+
+clean:
+	rm -rf "$(ROOT)/build" "$(ROOT)/.venv"

@@ -1,0 +1,140 @@
+"""Inverse kinematics of a limb's end point with the learned limits as a hard constraint.
+
+The paper minimises the reach error with a penalty on C < 0.02. Here each
+iteration solves the damped Gauss-Newton step for the reach error subject to
+the linearised constraint z(q) + dz/dq dq >= z_margin exactly (one inequality:
+a closed-form KKT solution), clips to the box, and keeps the step only if the
+new pose stays valid and reaches closer; otherwise it raises the damping and
+tries a shorter step. Started from a valid pose, every iterate is valid, so an
+unreachable target ends at the closest valid pose found, never at an impossible
+one. Several starts (the given pose plus valid poses drawn from the box) run
+side by side, vectorised, and the best is kept.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .kinematics import check_poses, forward_kinematics
+from .model import LimbModel
+from .projection import margin_logit, project_to_valid
+
+PAPER_MARGIN = 0.02  # the paper's tightened constraint C > 0.02
+TOLERANCE = 1e-4  # metres: converged
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    positions: np.ndarray  # (N, n_dof)
+    reach_error: np.ndarray  # (N,) metres
+    value: np.ndarray  # (N,) C
+    valid: np.ndarray  # (N,) inside the box and C > 0
+
+
+def end_point(model: LimbModel, q: np.ndarray, lengths: Sequence[float] | None, jacobian: bool = True):
+    """The end effector (wrist or heel) (N, 3) and its Jacobian (N, 3, n_dof), limb frame."""
+    spec = model.spec
+    index = spec.point_names.index(spec.end_effector)
+    points, jac = forward_kinematics(spec, q, lengths, jacobian=jacobian)
+    return points[:, index], (jac[:, index] if jacobian else None)
+
+
+def _starts(model: LimbModel, count: int, margin: float, rng: np.random.Generator) -> np.ndarray:
+    """Valid poses (count, n_dof) spread over the box, for restarts."""
+    spec = model.spec
+    q = rng.uniform(spec.lower, spec.upper, size=(max(64, 20 * count), spec.n_dof))
+    good = q[model.value(q) >= margin + 0.05]
+    return good[:count] if len(good) >= count else np.tile(spec.neutral, (count, 1))
+
+
+def _descend(model, targets, q, enforce, goal, lengths, iterations):
+    """Damped Gauss-Newton with the linearised constraint; vectorised over (targets, starts)."""
+    spec = model.spec
+    n = spec.n_dof
+    damping = np.full(len(q), 1e-3)
+    point, jac = end_point(model, q, lengths)
+    error = np.linalg.norm(targets - point, axis=1)
+    for _ in range(iterations):
+        active = error > TOLERANCE
+        if not active.any():
+            break
+        residual = targets - point
+        hessian = np.einsum("nki,nkj->nij", jac, jac) + damping[:, None, None] * np.eye(n)
+        step = np.linalg.solve(hessian, np.einsum("nki,nk->ni", jac, residual)[..., None])[..., 0]
+        if enforce:
+            z, grad = model.logit(q)
+            slack = z + np.sum(grad * step, axis=1) - goal
+            h_grad = np.linalg.solve(hessian, grad[..., None])[..., 0]
+            lam = np.maximum(0.0, -slack) / np.maximum(np.sum(grad * h_grad, axis=1), 1e-12)
+            step += lam[:, None] * h_grad
+        candidate = spec.clip_to_box(q + step)
+        new_point, new_jac = end_point(model, candidate, lengths)
+        new_error = np.linalg.norm(targets - new_point, axis=1)
+        accept = active & (new_error < error)
+        if enforce:
+            accept &= model.logit(candidate, gradient=False)[0] >= goal
+        q = np.where(accept[:, None], candidate, q)
+        point = np.where(accept[:, None], new_point, point)
+        jac = np.where(accept[:, None, None], new_jac, jac)
+        error = np.where(accept, new_error, error)
+        damping = np.where(accept, np.maximum(damping / 3.0, 1e-6), np.minimum(damping * 4.0, 1e6))
+    return q, error
+
+
+def solve_ik(
+    model: LimbModel,
+    targets: np.ndarray,
+    initial: np.ndarray | None = None,
+    enforce_limits: bool = True,
+    lengths: Sequence[float] | None = None,
+    margin: float = PAPER_MARGIN,
+    restarts: int = 8,
+    iterations: int = 200,
+    seed: int = 0,
+) -> IKSolution:
+    """Poses reaching targets (N, 3) (limb frame, metres) as closely as the limits allow.
+
+    ``initial`` (N, n_dof) or None (the neutral pose). With ``enforce_limits``
+    the answers are valid with C >= margin; without, only the box holds.
+    """
+    spec = model.spec
+    targets = np.asarray(targets, dtype=float)
+    if targets.ndim != 2 or targets.shape[1] != 3 or not np.all(np.isfinite(targets)):
+        raise ValueError(f"targets must be finite points of shape (N, 3), got shape {targets.shape}")
+    count = len(targets)
+    first = np.tile(spec.neutral, (count, 1)) if initial is None else check_poses(spec, initial)
+    if len(first) != count:
+        raise ValueError(f"{len(first)} initial poses for {count} targets")
+    goal = margin_logit(margin)
+    if enforce_limits:
+        projected = project_to_valid(model, first, margin + 0.01)
+        first = np.where(projected.success[:, None], projected.positions, first)
+    else:
+        first = spec.clip_to_box(first)
+    extra = _starts(model, restarts - 1, margin, np.random.default_rng(seed)) if restarts > 1 else first[:0]
+    starts = np.concatenate([first[:, None], np.broadcast_to(extra, (count, *extra.shape))], axis=1)
+    flat_q, flat_error = _descend(
+        model,
+        np.repeat(targets, starts.shape[1], axis=0),
+        starts.reshape(-1, spec.n_dof),
+        enforce_limits,
+        goal,
+        lengths,
+        iterations,
+    )
+    flat_error = flat_error.reshape(count, -1)
+    if enforce_limits:  # a start that could not be made valid must not win
+        flat_error = np.where(model.logit(flat_q, gradient=False)[0].reshape(count, -1) >= goal, flat_error, np.inf)
+    best = np.argmin(flat_error, axis=1)
+    positions = flat_q.reshape(count, -1, spec.n_dof)[np.arange(count), best]
+    value = model.value(positions)
+    point, _ = end_point(model, positions, lengths, jacobian=False)
+    return IKSolution(
+        positions=positions,
+        reach_error=np.linalg.norm(targets - point, axis=1),
+        value=value,
+        valid=spec.in_box(positions) & (value > 0.0),
+    )

@@ -1,0 +1,110 @@
+import hashlib
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from human_limits_ros.limbs import LIMBS
+from human_limits_ros.model import SHIPPED_NETWORKS, ModelError, load_limb_model
+
+
+@pytest.fixture(scope="module", params=list(LIMBS))
+def model(request):
+    return load_limb_model(request.param)
+
+
+def test_shipped_model_describes_its_limb(model):
+    spec = LIMBS[model.name]
+    assert model.dof_names == spec.dof_names
+    np.testing.assert_array_equal(model.lower, spec.lower)
+    np.testing.assert_array_equal(model.upper, spec.upper)
+    assert model.card["weights_sha256"] and model.card["poseprior_sha256"]
+
+
+def test_values_lie_in_range_and_gradient_is_exact(model, rng):
+    spec = model.spec
+    q = rng.uniform(spec.lower, spec.upper, (300, spec.n_dof))
+    value, grad = model.evaluate(q)
+    assert value.shape == (300,) and grad.shape == (300, spec.n_dof)
+    assert np.all(np.abs(value) <= 0.5) and np.all(np.isfinite(grad))
+    step = 1e-6
+    for dof in range(spec.n_dof):
+        delta = np.zeros(spec.n_dof)
+        delta[dof] = step
+        numeric = (model.value(q + delta) - model.value(q - delta)) / (2 * step)
+        np.testing.assert_allclose(grad[:, dof], numeric, atol=1e-7)
+
+
+def test_is_valid_needs_the_box_and_positive_c(model, rng):
+    spec = model.spec
+    q = rng.uniform(spec.lower, spec.upper, (2000, spec.n_dof))
+    np.testing.assert_array_equal(model.is_valid(q), model.value(q) > 0)
+    bounded = int(np.flatnonzero(~spec.periodic)[0])
+    outside = q.copy()
+    outside[:, bounded] = spec.upper[bounded] + 0.1
+    assert not model.is_valid(outside).any()
+
+
+def test_batches_equal_single_poses(model, rng):
+    spec = model.spec
+    q = rng.uniform(spec.lower, spec.upper, (20, spec.n_dof))
+    value, grad = model.evaluate(q)
+    for i in range(len(q)):
+        single_value, single_grad = model.evaluate(q[i : i + 1])
+        np.testing.assert_allclose(single_value, value[i : i + 1], atol=1e-14)
+        np.testing.assert_allclose(single_grad, grad[i : i + 1], atol=1e-14)
+
+
+@pytest.mark.parametrize(
+    ("poses", "message"),
+    [
+        (np.zeros((2, 3)), "shape"),
+        (np.zeros(4), "shape"),
+        (np.array([[0.0, np.nan, 0.0, 0.5]]), "NaN"),
+        (np.array([[np.inf, 0.0, 0.0, 0.5]]), "inf"),
+    ],
+)
+def test_bad_input_raises_value_error(poses, message):
+    arm = load_limb_model("left_arm")
+    with pytest.raises(ValueError, match=message):
+        arm.evaluate(poses)
+
+
+@pytest.fixture
+def network_copy(tmp_path):
+    for file in SHIPPED_NETWORKS.glob("left_arm.*"):
+        shutil.copy(file, tmp_path / file.name)
+    return tmp_path
+
+
+def test_tampered_weights_are_refused(network_copy):
+    weights = network_copy / "left_arm.npz"
+    data = dict(np.load(weights))
+    data["bias_0"] = data["bias_0"] + 1e-3
+    np.savez(weights, **data)
+    with pytest.raises(ModelError, match=r"sha256 .* does not match its model card"):
+        load_limb_model("left_arm", network_copy)
+
+
+def test_missing_network_is_a_clear_error(tmp_path):
+    with pytest.raises(ModelError, match="no network for left_leg"):
+        load_limb_model("left_leg", tmp_path)
+
+
+def test_card_for_another_limb_is_refused(network_copy):
+    card = json.loads((network_copy / "left_arm.json").read_text())
+    card["limb"] = "right_arm"
+    (network_copy / "left_arm.json").write_text(json.dumps(card))
+    with pytest.raises(ModelError, match="card is for limb 'right_arm'"):
+        load_limb_model("left_arm", network_copy)
+
+
+def test_weights_never_unpickled(network_copy):
+    weights = network_copy / "left_arm.npz"
+    np.savez(weights, weight_0=np.array([object()], dtype=object))
+    card = json.loads((network_copy / "left_arm.json").read_text())
+    card["weights_sha256"] = hashlib.sha256(weights.read_bytes()).hexdigest()
+    (network_copy / "left_arm.json").write_text(json.dumps(card))
+    with pytest.raises(ModelError, match="unreadable weights"):
+        load_limb_model("left_arm", network_copy)
