@@ -56,7 +56,7 @@ def _lengths(spec: LimbSpec, lengths: Sequence[float] | None) -> np.ndarray:
 
 
 @njit(cache=True)
-def _chain(q, axes, signs, joint_points, offsets, jacobian):  # pragma: no cover - compiled
+def chain_kinematics(q, axes, signs, joint_points, offsets, jacobian):  # pragma: no cover - compiled
     """Compiled FK over poses: loops over the chain per pose, no temporaries per step."""
     n, n_dof = q.shape
     n_points = offsets.shape[0] + 1
@@ -114,32 +114,33 @@ def forward_kinematics(
     Points are ordered as ``spec.point_names`` (root first). The Jacobian column
     of DOF j at point k is axis_j x (p_k - joint_j) for points beyond the joint.
     """
-    chain = _chain_arrays(spec)
+    chain = chain_arrays(spec)
     offsets = chain.directions * _lengths(spec, lengths)[:, None]
-    points, jac = _chain(np.ascontiguousarray(q, dtype=float), chain.axes, chain.signs, chain.points, offsets, jacobian)
+    q = np.ascontiguousarray(q, dtype=float)
+    points, jac = chain_kinematics(q, chain.axes, chain.signs, chain.points, offsets, jacobian)
     return points, (jac if jacobian else None)
 
 
 @dataclass(frozen=True)
-class _ChainArrays:
+class ChainArrays:
     axes: np.ndarray
     signs: np.ndarray
     points: np.ndarray
     directions: np.ndarray
 
 
-_CHAINS: dict[str, _ChainArrays] = {}
+_CHAINS: dict[str, ChainArrays] = {}
 
 
-def _chain_arrays(spec: LimbSpec) -> _ChainArrays:
+def chain_arrays(spec: LimbSpec) -> ChainArrays:
     """The limb table's chain as the flat arrays the compiled loop reads (built once per limb)."""
     if spec.name not in _CHAINS:
         _CHAINS[spec.name] = _build_chain_arrays(spec)
     return _CHAINS[spec.name]
 
 
-def _build_chain_arrays(spec: LimbSpec) -> _ChainArrays:
-    return _ChainArrays(
+def _build_chain_arrays(spec: LimbSpec) -> ChainArrays:
+    return ChainArrays(
         axes=np.array([joint.axis for joint in spec.joint_axes], dtype=np.int64),
         signs=np.array([joint.sign for joint in spec.joint_axes]),
         points=np.array([joint.point for joint in spec.joint_axes], dtype=np.int64),

@@ -17,12 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .features import FEATURE_SETS, compute_features
+from .features import FEATURE_SETS, FeatureMap
 from .kinematics import check_poses
 from .limbs import LimbSpec, get_limb
 
 SHIPPED_NETWORKS = Path(__file__).resolve().parent / "networks"
 CARD_FORMAT = "human_limits.model_card/1"
+CHUNK = 4096  # poses per pass: the layer activations stay in cache
 
 
 class ModelError(RuntimeError):
@@ -52,6 +53,7 @@ class LimbModel:
     weights: tuple[np.ndarray, ...]  # (in, out) per layer, last layer to one output
     biases: tuple[np.ndarray, ...]
     card: dict
+    projection: np.ndarray | None = None  # the fourier features' matrix, if the feature set has them
 
     @property
     def name(self) -> str:
@@ -69,25 +71,39 @@ class LimbModel:
     def upper(self) -> np.ndarray:
         return self.spec.upper
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "features", FeatureMap(self.spec, self.feature_set, self.projection))
+        # The network was trained in float32; evaluating it so halves the cost of its matrix products.
+        layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in zip(self.weights, self.biases, strict=True)]
+        object.__setattr__(self, "_layers", layers)
+
     def logit(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """The network's pre-sigmoid output z (N,) and dz/dq: C = sigmoid(z) - 0.5.
 
         Optimisers step on z: it does not saturate far from the boundary, where C's gradient vanishes.
         """
         q = check_poses(self.spec, q)
-        features, feature_jac = compute_features(self.spec, q, self.feature_set, jacobian=gradient)
+        if len(q) <= CHUNK:
+            return self._logit(q, gradient)
+        chunks = [self._logit(q[i : i + CHUNK], gradient) for i in range(0, len(q), CHUNK)]
+        logit = np.concatenate([c[0] for c in chunks])
+        return logit, (np.concatenate([c[1] for c in chunks]) if gradient else None)
+
+    def _logit(self, q: np.ndarray, gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        features, pullback = self.features(q, pullback=gradient)
         activate = ACTIVATIONS[self.activation]
-        hidden, slopes = features, []
-        for weight, bias in zip(self.weights[:-1], self.biases[:-1], strict=True):
+        hidden, slopes = features.astype(np.float32), []
+        for weight, bias in self._layers[:-1]:
             hidden, slope = activate(hidden @ weight + bias)
             slopes.append(slope)
-        logit = (hidden @ self.weights[-1] + self.biases[-1])[:, 0]
+        out_weight, out_bias = self._layers[-1]
+        logit = (hidden @ out_weight + out_bias)[:, 0].astype(np.float64)
         if not gradient:
             return logit, None
-        back = np.broadcast_to(self.weights[-1][:, 0], hidden.shape)
-        for weight, slope in zip(self.weights[-2::-1], slopes[::-1], strict=True):
+        back = out_weight[:, 0]
+        for (weight, _), slope in zip(self._layers[-2::-1], slopes[::-1], strict=True):
             back = (back * slope) @ weight.T
-        return logit, np.einsum("nk,nkd->nd", back, feature_jac)
+        return logit, pullback(back)
 
     def evaluate(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """C (N,) and dC/dq (N, n_dof) for poses q (N, n_dof) in radians; gradient=False skips it."""
@@ -121,6 +137,7 @@ def save_limb_model(
     weights: list[np.ndarray],
     biases: list[np.ndarray],
     card: dict,
+    projection: np.ndarray | None = None,
 ) -> Path:
     """Write ``<limb>.npz`` and its card ``<limb>.json``; returns the card path."""
     directory = Path(directory)
@@ -128,6 +145,8 @@ def save_limb_model(
     npz = directory / f"{spec.name}.npz"
     arrays = {f"weight_{i}": np.asarray(w, dtype=np.float64) for i, w in enumerate(weights)}
     arrays |= {f"bias_{i}": np.asarray(b, dtype=np.float64) for i, b in enumerate(biases)}
+    if projection is not None:
+        arrays["fourier_projection"] = np.asarray(projection, dtype=np.float64)
     np.savez(npz, **arrays)
     card = {
         "format": CARD_FORMAT,
@@ -180,9 +199,10 @@ def load_limb_model(name: str, directory: str | os.PathLike | None = None) -> Li
             count = len([key for key in arrays.files if key.startswith("weight_")])
             weights = tuple(arrays[f"weight_{i}"] for i in range(count))
             biases = tuple(arrays[f"bias_{i}"] for i in range(count))
+            projection = arrays["fourier_projection"] if "fourier_projection" in arrays.files else None
     except (OSError, ValueError, KeyError) as error:
         raise ModelError(f"{npz}: unreadable weights ({error})") from None
-    model = LimbModel(spec, feature_set, activation, weights, biases, card)
+    model = LimbModel(spec, feature_set, activation, weights, biases, card, projection)
     probe = np.where(spec.periodic, 0.0, spec.lower)[None]
     try:
         model.evaluate(probe)
