@@ -59,6 +59,30 @@ def balanced_poses(
     return LabelledPoses(poses, np.repeat(np.arange(n_categories), per_category))
 
 
+def boundary_poses(
+    oracle: PosePrior, spec: LimbSpec, base: LabelledPoses, count: int, jitter: float, rng: np.random.Generator
+) -> LabelledPoses:
+    """Pairs of poses straddling the oracle's boundary, for sharper training.
+
+    Poses of ``base`` are jittered uniformly by up to ``jitter`` radians per DOF;
+    where the verdict changes, both the pose and its jittered twin are kept
+    (about half valid). Jittered poses outside the box are dropped.
+    """
+    kept_poses, kept_categories, total = [], [], 0
+    while total < count:
+        index = rng.integers(len(base.poses), size=CHUNK)
+        twin = base.poses[index] + rng.uniform(-jitter, jitter, size=(CHUNK, spec.n_dof))
+        inside = spec.in_box(twin)
+        index, twin = index[inside], twin[inside]
+        labels = oracle_categories(oracle, spec, twin)
+        flipped = (labels == 0) != base.valid[index]
+        kept_poses += [base.poses[index[flipped]], twin[flipped]]
+        kept_categories += [base.categories[index[flipped]], labels[flipped]]
+        total += 2 * int(flipped.sum())
+    poses, categories_ = np.concatenate(kept_poses)[:count], np.concatenate(kept_categories)[:count]
+    return LabelledPoses(poses, categories_)
+
+
 def uniform_labelled(oracle: PosePrior, spec: LimbSpec, count: int, rng: np.random.Generator) -> LabelledPoses:
     """Uniform samples of the box with their categories (the unbalanced view)."""
     q = uniform_poses(spec, count, rng)

@@ -22,7 +22,7 @@ from .features import FEATURE_SETS, FeatureMap, fourier_projection
 from .limbs import LIMBS, LimbSpec, get_limb
 from .model import SHIPPED_NETWORKS, LimbModel, load_limb_model, save_limb_model
 from .oracle import PosePrior, PosePriorError, poseprior_hashes
-from .sampling import LabelledPoses, balanced_poses, uniform_labelled
+from .sampling import LabelledPoses, balanced_poses, boundary_poses, uniform_labelled
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,9 @@ class TrainConfig:
     features: str = "angles+directions+fourier"
     fourier_features: int = 96
     fourier_scale: float = 3.0
+    balance_classes: bool = True  # weigh valid samples by n_invalid / n_valid in the loss
+    boundary_samples: int = 0  # extra poses straddling the oracle's boundary (see sampling.boundary_poses)
+    boundary_jitter_deg: float = 2.0
     seed: int = 0
     test_per_category: int = 50_000
     uniform_test: int = 200_000
@@ -103,7 +106,11 @@ def _fit(
     feature_map = FeatureMap(spec, config.features, projection)
 
     def inputs(data: LabelledPoses):
-        return torch.tensor(feature_map(data.poses)[0], dtype=torch.float32)
+        """float32 features, computed in chunks so millions of poses fit in memory."""
+        chunks = [
+            feature_map(data.poses[i : i + 100_000])[0].astype(np.float32) for i in range(0, len(data.poses), 100_000)
+        ]
+        return torch.from_numpy(np.concatenate(chunks))
 
     x, x_test = inputs(train), inputs(test)
     y = torch.tensor(train.valid, dtype=torch.float32)
@@ -119,7 +126,9 @@ def _fit(
     schedule = torch.optim.lr_scheduler.OneCycleLR(
         optimiser, max_lr=config.learning_rate, total_steps=config.epochs * steps_per_epoch
     )
-    loss_fn = torch.nn.BCEWithLogitsLoss()
+    # Weigh the valid class up to the invalid classes' count, so both recalls come out alike.
+    balance = torch.tensor(float((~train.valid).sum()) / max(1, int(train.valid.sum())))
+    loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=balance if config.balance_classes else None)
     generator = torch.Generator().manual_seed(config.seed)
     curve = []
     bar = tqdm(total=config.epochs * steps_per_epoch, desc=f"train {spec.name}", unit="batch", disable=not progress)
@@ -169,6 +178,13 @@ def train_limb(
     rng = np.random.default_rng(config.seed)
     started = time.perf_counter()
     train = balanced_poses(oracle, spec, config.per_category, rng)
+    if config.boundary_samples:
+        extra = boundary_poses(
+            oracle, spec, train, config.boundary_samples, np.radians(config.boundary_jitter_deg), rng
+        )
+        train = LabelledPoses(
+            np.concatenate([train.poses, extra.poses]), np.concatenate([train.categories, extra.categories])
+        )
     test = balanced_poses(oracle, spec, config.test_per_category, rng)  # fresh draws: never seen
     uniform = uniform_labelled(oracle, spec, config.uniform_test, rng)
     projection = (
@@ -222,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--epochs", type=int)
     parser.add_argument("--features", choices=FEATURE_SETS)
     parser.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths")
+    parser.add_argument("--fourier-features", type=int, help="number of random Fourier features")
+    parser.add_argument("--boundary-samples", type=int, help="extra poses straddling the boundary")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     config = TrainConfig.quick(args.seed) if args.quick else TrainConfig(seed=args.seed)
@@ -230,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
         "epochs": args.epochs,
         "features": args.features,
         "hidden": tuple(args.hidden) if args.hidden else None,
+        "fourier_features": args.fourier_features,
+        "boundary_samples": args.boundary_samples,
     }
     config = TrainConfig(**(asdict(config) | {k: v for k, v in overrides.items() if v is not None}))
     try:

@@ -1,0 +1,38 @@
+"""Regression: the shipped networks still reach their accuracy on fresh oracle labels."""
+
+import numpy as np
+import pytest
+
+from human_limits_ros.limbs import LIMBS
+from human_limits_ros.model import load_limb_model
+from human_limits_ros.oracle import poseprior_hashes
+from human_limits_ros.sampling import balanced_poses, uniform_labelled
+from human_limits_ros.training import classification_metrics
+
+
+@pytest.mark.parametrize("name", list(LIMBS))
+def test_shipped_network_beats_the_paper(name, oracle):
+    model = load_limb_model(name)
+    fresh = balanced_poses(oracle, model.spec, 20_000, np.random.default_rng(2024))
+    metrics = classification_metrics(model, fresh)
+    assert metrics["accuracy"] >= 0.97
+    assert metrics["recall_valid"] >= 0.95 and metrics["recall_invalid"] >= 0.95
+    uniform = classification_metrics(model, uniform_labelled(oracle, model.spec, 50_000, np.random.default_rng(7)))
+    assert uniform["accuracy"] >= 0.95
+
+
+@pytest.mark.parametrize("name", list(LIMBS))
+def test_card_matches_the_tables_here(name, oracle):
+    assert load_limb_model(name).card["poseprior_sha256"] == poseprior_hashes(oracle.path)
+
+
+@pytest.mark.parametrize("name", list(LIMBS))
+def test_gradients_are_finite_everywhere(name):
+    model = load_limb_model(name)
+    spec = model.spec
+    q = np.random.default_rng(3).uniform(spec.lower, spec.upper, (50_000, spec.n_dof))
+    edges = np.array(np.meshgrid(*[[lo, hi] for lo, hi in zip(spec.lower, spec.upper, strict=True)])).reshape(
+        spec.n_dof, -1
+    )
+    _, grad = model.evaluate(np.concatenate([q, edges.T]))
+    assert np.all(np.isfinite(grad))

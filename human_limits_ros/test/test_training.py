@@ -1,0 +1,57 @@
+"""A small training end to end (CI): real oracle labels, real torch, a loadable network and card."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from human_limits_ros.model import load_limb_model, sha256_file
+from human_limits_ros.oracle import poseprior_hashes
+from human_limits_ros.training import main
+
+
+@pytest.fixture(scope="module")
+def trained(oracle, tmp_path_factory):
+    output = tmp_path_factory.mktemp("networks")
+    for limb in ("left_arm", "right_arm"):
+        assert main(["--limb", limb, "--quick", "--seed", "7", "--output", str(output), "--no-progress"]) == 0
+    return output
+
+
+def test_network_and_card_are_written(trained, oracle):
+    card = json.loads((trained / "right_arm.json").read_text())
+    assert card["limb"] == "right_arm"
+    assert card["weights_sha256"] == sha256_file(trained / "right_arm.npz")
+    assert card["poseprior_sha256"] == poseprior_hashes(oracle.path)
+    assert card["training"]["seed"] == 7 and card["training"]["samples"] == 3 * 2_000
+    assert card["training"]["oracle_side_bones"] == [6, 7]
+    assert set(card["metrics"]) == {"balanced_test", "uniform_test", "mirrored_left_network"}
+    assert card["architecture"]["layer_sizes"][-1] == 1 and card["rationale"]
+
+
+def test_quick_network_learns_something(trained):
+    model = load_limb_model("left_arm", trained)
+    metrics = model.card["metrics"]["balanced_test"]
+    assert metrics["accuracy"] > 0.7
+    counts = np.array(metrics["confusion_matrix"]["counts"])
+    assert counts.sum() == metrics["samples"] == 3 * 2_000
+
+
+def test_learning_curve_is_saved_beside(trained):
+    with (trained / "left_arm.curve.csv").open() as file:
+        rows = list(csv.DictReader(file))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+    assert all(0 < float(r["test_loss"]) < 1 for r in rows)
+
+
+def test_same_seed_same_weights(trained, tmp_path):
+    assert main(["--limb", "left_arm", "--quick", "--seed", "7", "--output", str(tmp_path), "--no-progress"]) == 0
+    first, second = load_limb_model("left_arm", trained), load_limb_model("left_arm", tmp_path)
+    for a, b in zip(first.weights, second.weights, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_missing_tables_are_one_clear_error(tmp_path, capsys):
+    assert main(["--limb", "left_arm", "--quick", "--poseprior", str(tmp_path), "--output", str(tmp_path)]) == 2
+    assert "jointAngleModel_v2.mat not found" in capsys.readouterr().err
