@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 TWO_PI = 2.0 * np.pi
+BOX_TOLERANCE = 1e-6  # radians
 
 
 @dataclass(frozen=True)
@@ -53,8 +54,12 @@ class LimbSpec:
         return len(self.dof_names)
 
     def in_box(self, q: np.ndarray) -> np.ndarray:
-        """(N,) bool: every bounded DOF inside its closed box interval."""
-        inside = (q >= self.lower) & (q <= self.upper)
+        """(N,) bool: every bounded DOF inside its closed box interval.
+
+        A pose within BOX_TOLERANCE of a face counts as inside: a simulator's
+        limit solver leaves positions that far out while resting on a face.
+        """
+        inside = (q >= self.lower - BOX_TOLERANCE) & (q <= self.upper + BOX_TOLERANCE)
         return np.all(inside | self.periodic, axis=-1)
 
     def clip_to_box(self, q: np.ndarray) -> np.ndarray:

@@ -56,11 +56,13 @@ RATIONALE = (
     "Inputs: the paper's angle encoding plus the unit segment directions, because the oracle judges "
     "joint positions only, so its labels are a function of those directions and the network need not "
     "learn forward kinematics; plus random Fourier features of the directions (Gaussian projection, "
-    "scale 3), which let a small network follow the oracle's sharp 3-degree-binned boundary more "
-    "closely (measured +0.6 points of accuracy at equal data against directions alone). tanh hidden layers keep C smooth (infinitely differentiable, bounded "
-    "gradients) for the simulator's constraint impulse; the width stays at 128 so that one pose with "
-    "gradient costs microseconds. Balanced data as in Algorithm 1, binary cross-entropy on the logit, "
-    "Adam with a one-cycle learning-rate schedule."
+    "scale 3), which let a small network follow the oracle's sharp, 3-degree-binned boundary more "
+    "closely (+0.6 points of accuracy at equal data against directions alone). tanh hidden layers keep "
+    "C smooth (infinitely differentiable, bounded gradients) for the simulator's constraint impulse; "
+    "the width stays at 128 so that one pose with gradient costs microseconds. Balanced data as in "
+    "Algorithm 1, but far more of it than the paper (the leg overfits 200k per category); binary "
+    "cross-entropy on the logit with the valid class weighed up to the invalid classes' count, so "
+    "both recalls come out alike; AdamW with a one-cycle learning-rate schedule."
 )
 
 
