@@ -55,7 +55,7 @@ def fourier_projection(spec: LimbSpec, count: int, scale: float, rng: np.random.
 
 
 @njit(cache=True)
-def _feature_kernel(qc, dofs, phases, use_angles, use_directions, projection, axes, signs, joint_points, offsets, pull):
+def feature_kernel(qc, dofs, phases, use_angles, use_directions, projection, axes, signs, joint_points, offsets, pull):
     """Compiled features of canonical poses, and what their pullback needs (empty when not asked)."""
     n, n_dof = qc.shape
     points, point_jac = chain_kinematics(qc, axes, signs, joint_points, offsets, pull)
@@ -96,7 +96,7 @@ def _feature_kernel(qc, dofs, phases, use_angles, use_directions, projection, ax
 
 
 @njit(cache=True)
-def _pullback_kernel(grad, dofs, use_directions, projection, angle_sin, fourier_cos, fourier_sin, direction_jac):
+def pullback_kernel(grad, dofs, use_directions, projection, angle_sin, fourier_cos, fourier_sin, direction_jac):
     """dC/dq_canonical from dC/dF, through the stored feature derivatives."""
     n, n_dir, n_dof = direction_jac.shape
     n_angles, n_fourier = angle_sin.shape[1], projection.shape[1]
@@ -147,23 +147,33 @@ class FeatureMap:
         self.projection = np.zeros((n_directions, 0)) if projection is None else np.asarray(projection, dtype=float)
         if self.projection.shape[0] != n_directions:
             raise ValueError(f"fourier projection must have {n_directions} rows, got {self.projection.shape}")
-        self.size = (
-            len(self.dofs) * self.use_angles + n_directions * self.use_directions + 2 * self.projection.shape[1]
+        self.size = len(self.dofs) * self.use_angles + n_directions * self.use_directions + 2 * self.projection.shape[1]
+
+    @property
+    def layout(self) -> tuple:
+        """The arrays and flags the compiled kernels read, after the canonical poses."""
+        chain = self.chain
+        return (
+            self.dofs,
+            self.phases,
+            self.use_angles,
+            self.use_directions,
+            self.projection,
+            chain.axes,
+            chain.signs,
+            chain.points,
+            chain.directions,
         )
 
     def __call__(self, q: np.ndarray, pullback: bool = False) -> tuple[np.ndarray, Pullback | None]:
         """Features (N, k) of poses q (N, n_dof) in the limb's own coordinates, and optionally the pullback."""
-        chain = self.chain
-        values, *stored = _feature_kernel(
-            np.ascontiguousarray(q * self.spec.mirror_signs), self.dofs, self.phases, self.use_angles,
-            self.use_directions, self.projection, chain.axes, chain.signs, chain.points, chain.directions, pullback,
-        )
+        values, *stored = feature_kernel(np.ascontiguousarray(q * self.spec.mirror_signs), *self.layout, pullback)
         if not pullback:
             return values, None
 
         def pull(grad: np.ndarray) -> np.ndarray:
             grad = np.ascontiguousarray(grad, dtype=float)
-            grad_q = _pullback_kernel(grad, self.dofs, self.use_directions, self.projection, *stored)
+            grad_q = pullback_kernel(grad, self.dofs, self.use_directions, self.projection, *stored)
             return grad_q * self.spec.mirror_signs  # the mirror is diagonal
 
         return values, pull

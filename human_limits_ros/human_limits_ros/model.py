@@ -16,8 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
-from .features import FEATURE_SETS, FeatureMap
+from .features import FEATURE_SETS, FeatureMap, feature_kernel, pullback_kernel
 from .kinematics import check_poses
 from .limbs import LimbSpec, get_limb
 
@@ -30,17 +31,57 @@ class ModelError(RuntimeError):
     """A network file is missing, corrupt or does not match its card."""
 
 
-def _tanh(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    y = np.tanh(x)
-    return y, 1.0 - y * y
+ACTIVATIONS = ("tanh",)  # smooth and bounded: what the simulator's constraint impulse needs
 
 
-def _silu(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    s = 0.5 * (1.0 + np.tanh(0.5 * x))  # the logistic function, overflow-free
-    return x * s, s * (1.0 + x * (1.0 - s))
-
-
-ACTIVATIONS = {"tanh": _tanh, "silu": _silu}
+@njit(cache=True, fastmath=True)
+def _one_pose_logit(
+    qc, dofs, phases, use_angles, use_directions, projection, axes, signs, points, directions, weights, biases
+):  # pragma: no cover - compiled
+    """z and dz/dq_canonical of one canonical pose, the layers as compiled loops: no per-layer call overhead."""
+    features, angle_sin, fourier_cos, fourier_sin, direction_jac = feature_kernel(
+        qc.reshape(1, -1), dofs, phases, use_angles, use_directions, projection, axes, signs, points, directions, True
+    )
+    n_hidden = len(weights) - 1
+    hidden = features[0].astype(np.float32)
+    slopes = []
+    for layer in range(n_hidden):
+        weight = weights[layer]
+        out = biases[layer].copy()
+        for i in range(weight.shape[0]):  # rows of W scaled by the inputs: contiguous inner loop
+            x = hidden[i]
+            for j in range(weight.shape[1]):
+                out[j] += weight[i, j] * x
+        out = np.tanh(out)
+        slopes.append(np.float32(1.0) - out * out)
+        hidden = out
+    last = weights[n_hidden]
+    z = biases[n_hidden][0]
+    back = np.empty(hidden.shape[0], dtype=np.float32)
+    for i in range(hidden.shape[0]):
+        z += last[i, 0] * hidden[i]
+        back[i] = last[i, 0]
+    for layer in range(n_hidden - 1, -1, -1):
+        weight = weights[layer]
+        back = back * slopes[layer]
+        upstream = np.zeros(weight.shape[0], dtype=np.float32)
+        for i in range(weight.shape[0]):
+            total = np.float32(0.0)
+            for j in range(weight.shape[1]):
+                total += weight[i, j] * back[j]
+            upstream[i] = total
+        back = upstream
+    grad = pullback_kernel(
+        back.astype(np.float64).reshape(1, -1),
+        dofs,
+        use_directions,
+        projection,
+        angle_sin,
+        fourier_cos,
+        fourier_sin,
+        direction_jac,
+    )
+    return float(z), grad[0]
 
 
 @dataclass(frozen=True)
@@ -76,6 +117,16 @@ class LimbModel:
         # The network was trained in float32; evaluating it so halves the cost of its matrix products.
         layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in zip(self.weights, self.biases, strict=True)]
         object.__setattr__(self, "_layers", layers)
+        object.__setattr__(self, "_compiled_layers", (tuple(w for w, _ in layers), tuple(b for _, b in layers)))
+
+    def logit_one(self, q: np.ndarray) -> tuple[float, np.ndarray]:
+        """z and dz/dq (n_dof,) of one pose (n_dof,), unchecked: the simulator's per-step call.
+
+        Same arithmetic as ``logit`` (float32 layers), as compiled loops instead of matrix products,
+        which for one pose are all call overhead.
+        """
+        z, grad = _one_pose_logit(q * self.spec.mirror_signs, *self.features.layout, *self._compiled_layers)
+        return z, grad * self.spec.mirror_signs
 
     def logit(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """The network's pre-sigmoid output z (N,) and dz/dq: C = sigmoid(z) - 0.5.
@@ -83,6 +134,9 @@ class LimbModel:
         Optimisers step on z: it does not saturate far from the boundary, where C's gradient vanishes.
         """
         q = check_poses(self.spec, q)
+        if len(q) == 1 and gradient:
+            z, grad = self.logit_one(q[0])
+            return np.array([z]), grad[None]
         if len(q) <= CHUNK:
             return self._logit(q, gradient)
         chunks = [self._logit(q[i : i + CHUNK], gradient) for i in range(0, len(q), CHUNK)]
@@ -91,11 +145,10 @@ class LimbModel:
 
     def _logit(self, q: np.ndarray, gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
         features, pullback = self.features(q, pullback=gradient)
-        activate = ACTIVATIONS[self.activation]
         hidden, slopes = features.astype(np.float32), []
         for weight, bias in self._layers[:-1]:
-            hidden, slope = activate(hidden @ weight + bias)
-            slopes.append(slope)
+            hidden = np.tanh(hidden @ weight + bias)
+            slopes.append(1.0 - hidden * hidden)
         out_weight, out_bias = self._layers[-1]
         logit = (hidden @ out_weight + out_bias)[:, 0].astype(np.float64)
         if not gradient:

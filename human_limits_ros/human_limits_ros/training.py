@@ -117,7 +117,7 @@ def _fit(
     x, x_test = inputs(train), inputs(test)
     y = torch.tensor(train.valid, dtype=torch.float32)
     y_test = torch.tensor(test.valid, dtype=torch.float32)
-    activation = {"tanh": torch.nn.Tanh, "silu": torch.nn.SiLU}[config.activation]
+    activation = {"tanh": torch.nn.Tanh}[config.activation]
     layers, width = [], x.shape[1]
     for size in config.hidden:
         layers += [torch.nn.Linear(width, size), activation()]
@@ -173,10 +173,14 @@ def train_limb(
     oracle: PosePrior,
     config: TrainConfig,
     output: Path,
-    mirrored_from: LimbModel | None = None,
+    left_networks: Path | None = None,
     progress: bool = True,
 ) -> LimbModel:
-    """Generate data, train, measure and write the network of one limb; returns it loaded back."""
+    """Generate data, train, measure and write the network of one limb; returns it loaded back.
+
+    For a right limb, the left network in ``left_networks`` (if there, when training ends) is
+    measured on the same test sets as its mirror image, for the model card.
+    """
     rng = np.random.default_rng(config.seed)
     started = time.perf_counter()
     train = balanced_poses(oracle, spec, config.per_category, rng)
@@ -201,9 +205,10 @@ def train_limb(
         "balanced_test": classification_metrics(model, test),
         "uniform_test": classification_metrics(model, uniform),
     }
-    if mirrored_from is not None:
+    left = f"left_{spec.kind}"
+    if spec.side == "right" and left_networks is not None and (left_networks / f"{left}.json").is_file():
         # The left network evaluated on this limb: features are canonical, so this is its mirror image.
-        mirrored = dataclasses.replace(mirrored_from, spec=spec)
+        mirrored = dataclasses.replace(load_limb_model(left, left_networks), spec=spec)
         metrics["mirrored_left_network"] = {
             "balanced_test": classification_metrics(mirrored, test),
             "uniform_test": classification_metrics(mirrored, uniform),
@@ -235,6 +240,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--output", type=Path, default=SHIPPED_NETWORKS, help="directory for networks and cards")
     parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--mirror-from", type=Path, help="where the left networks are, to measure them mirrored (default: --output)"
+    )
     parser.add_argument("--quick", action="store_true", help="a small run: a few thousand samples, two epochs")
     parser.add_argument("--per-category", type=int, help="balanced samples per category (K)")
     parser.add_argument("--epochs", type=int)
@@ -260,14 +268,9 @@ def main(argv: list[str] | None = None) -> int:
     except (PosePriorError, ValueError) as error:
         print(f"human-limits-train: {error}", file=sys.stderr)
         return 2
-    trained: dict[str, LimbModel] = {}
+    left_networks = args.mirror_from or args.output
     for name in sorted(names, key=lambda n: not n.startswith("left")):  # left first, for the mirror check
-        spec = get_limb(name)
-        left = f"left_{spec.kind}"
-        mirror = trained.get(left)
-        if mirror is None and spec.side == "right" and (args.output / f"{left}.json").is_file():
-            mirror = load_limb_model(left, args.output)
-        model = trained[name] = train_limb(spec, oracle, config, args.output, mirror, not args.no_progress)
+        model = train_limb(get_limb(name), oracle, config, args.output, left_networks, not args.no_progress)
         test = model.card["metrics"]["balanced_test"]
         print(
             f"{name}: balanced accuracy {test['accuracy']:.4f} (recall valid {test['recall_valid']:.4f}, "

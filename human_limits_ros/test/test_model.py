@@ -28,12 +28,13 @@ def test_values_lie_in_range_and_gradient_is_exact(model, rng):
     value, grad = model.evaluate(q)
     assert value.shape == (300,) and grad.shape == (300, spec.n_dof)
     assert np.all(np.abs(value) <= 0.5) and np.all(np.isfinite(grad))
-    step = 1e-6
+    # The layers run in float32 (as trained): a step of 1e-3 keeps round-off (~1e-7 / step) small.
+    step = 1e-3
     for dof in range(spec.n_dof):
         delta = np.zeros(spec.n_dof)
         delta[dof] = step
         numeric = (model.value(q + delta) - model.value(q - delta)) / (2 * step)
-        np.testing.assert_allclose(grad[:, dof], numeric, atol=1e-7)
+        np.testing.assert_allclose(grad[:, dof], numeric, rtol=1e-2, atol=2e-3)
 
 
 def test_is_valid_needs_the_box_and_positive_c(model, rng):
@@ -46,14 +47,15 @@ def test_is_valid_needs_the_box_and_positive_c(model, rng):
     assert not model.is_valid(outside).any()
 
 
-def test_batches_equal_single_poses(model, rng):
+def test_single_pose_path_equals_the_batch_path(model, rng):
+    """One pose runs as compiled loops, batches as matrix products: the same float32 network."""
     spec = model.spec
     q = rng.uniform(spec.lower, spec.upper, (20, spec.n_dof))
     value, grad = model.evaluate(q)
     for i in range(len(q)):
         single_value, single_grad = model.evaluate(q[i : i + 1])
-        np.testing.assert_allclose(single_value, value[i : i + 1], atol=1e-14)
-        np.testing.assert_allclose(single_grad, grad[i : i + 1], atol=1e-14)
+        np.testing.assert_allclose(single_value, value[i : i + 1], atol=1e-6)
+        np.testing.assert_allclose(single_grad, grad[i : i + 1], atol=1e-5 * (1 + np.abs(grad[i]).max()))
 
 
 @pytest.mark.parametrize(
