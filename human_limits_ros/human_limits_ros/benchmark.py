@@ -1,0 +1,332 @@
+"""``human-limits-bench``: how fast the node answers, beside the same work done in-process by the library.
+
+Starts ``human_limits_node`` in its default configuration (the package's
+parameter file: all limbs served, the left arm simulated in exploration mode)
+in a child process on a private ROS_DOMAIN_ID, then prints each figure beside
+its target:
+- CheckPose round trip p50/p99 from a Python client (<= 2 ms, <= 10 ms), and
+  CheckBatch of 10,000 poses with gradients (<= 100 ms);
+- in-process: one pose with gradient, median (<= 30 us); 100k poses with
+  gradients (>= 200k poses/s); the oracle's own labels/s;
+- the simulator's figures (``sim_experiments.simulator_benchmark``) and the
+  jitter of the node's joint_states as a subscriber sees it.
+Node and client share this machine's cores, so DDS figures include contention.
+
+``NodeProcess`` (the node in a child process, its log captured) serves the tests too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from sensor_msgs.msg import JointState
+
+from human_limits_interfaces.srv import CheckBatch, CheckPose
+
+from .cli import LimitsClient
+from .limbs import get_limb
+from .model import load_limb_model
+from .node import PARAMETERS_BY_NAME, float_array
+from .oracle import PosePrior, default_poseprior_dir, poseprior_available
+from .sim_experiments import simulator_benchmark
+
+READY_LINE = re.compile(r"human_limits\]: serving ")  # the node's first log line once its services exist
+BENCH_LIMB = PARAMETERS_BY_NAME["simulate.limbs"].default[0]  # the limb the default configuration simulates
+PUBLISH_RATE = PARAMETERS_BY_NAME["simulate.publish_rate"].default
+
+
+def default_params_file() -> Path:
+    """The parameter file installed to the package share (config/human_limits.yaml)."""
+    from ament_index_python.packages import get_package_share_directory
+
+    return Path(get_package_share_directory("human_limits_ros")) / "config" / "human_limits.yaml"
+
+
+def console_script(name: str) -> str:
+    """A console script of this package beside this interpreter (the tests and the benchmark run from the venv)."""
+    return str(Path(sys.executable).with_name(name))
+
+
+def child_environment(domain_id: int) -> dict[str, str]:
+    """This environment on a private ROS domain, loopback only; the wheels' bootstrap runs again in the child."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")  # fmt: skip
+    env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
+    return env
+
+
+def private_domain_id() -> int:
+    """A ROS_DOMAIN_ID for one test module or benchmark run (100-200: clear of the default 0 and of others)."""
+    return random.SystemRandom().randint(100, 200)
+
+
+def ros_argument(value: Any) -> str:
+    """A parameter value in the YAML that ``-p name:=value`` reads (floats always with a decimal point)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return np.format_float_positional(value, trim="0") if np.isfinite(value) else str(value)
+    if isinstance(value, str):
+        return value or "''"
+    if isinstance(value, Sequence):
+        return "[" + ", ".join(ros_argument(item) for item in value) + "]"
+    return str(value)
+
+
+class NodeProcess:
+    """``human_limits_node`` in a child process on ``domain_id``, its log lines collected as they come."""
+
+    def __init__(self, domain_id: int, parameters: Mapping[str, Any] | None = None,
+                 params_file: Path | None = None, namespace: str = "") -> None:  # fmt: skip
+        """``params_file`` None = the installed default configuration; parameters override it."""
+        self.domain_id = domain_id
+        params_file = params_file or default_params_file()
+        self.command = [console_script("human_limits_node"), "--ros-args", "--params-file", str(params_file)]
+        if namespace:
+            self.command += ["-r", f"__ns:={namespace}"]
+        for name, value in (parameters or {}).items():
+            self.command += ["-p", f"{name}:={ros_argument(value)}"]
+        self.lines: list[str] = []
+        self._changed = threading.Condition()
+        self._finished = False  # the child closed its output: it has exited
+        self.process: subprocess.Popen | None = None
+
+    def start(self, timeout: float = 60.0) -> NodeProcess:
+        """Start and wait until the node says it serves; RuntimeError with its output if it does not."""
+        self.process = subprocess.Popen(self.command, env=child_environment(self.domain_id), stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
+        threading.Thread(target=self._collect, name="human_limits_node_log", daemon=True).start()
+        if not self.wait_for_line(READY_LINE, timeout):
+            status = self.stop()
+            raise RuntimeError(f"human_limits_node did not start within {timeout:g} s (exit status {status}):\n"
+                               f"{self.output()}")  # fmt: skip
+        return self
+
+    def _collect(self) -> None:
+        for line in self.process.stdout:
+            with self._changed:
+                self.lines.append(line.rstrip("\n"))
+                self._changed.notify_all()
+        with self._changed:
+            self._finished = True
+            self._changed.notify_all()
+
+    def wait_for_line(self, pattern: re.Pattern | str, timeout: float, start: int = 0) -> str | None:
+        """The first log line from index ``start`` on matching ``pattern``, waiting up to ``timeout`` s."""
+        pattern = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while True:
+                match = next((line for line in self.lines[start:] if pattern.search(line)), None)
+                remaining = deadline - time.monotonic()
+                if match is not None or remaining <= 0 or self._finished:
+                    return match
+                start = len(self.lines)
+                self._changed.wait(remaining)
+
+    def output(self) -> str:
+        with self._changed:
+            return "\n".join(self.lines)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """Ctrl-C, then kill if it lingers; the exit status."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        return self.process.returncode
+
+    def __enter__(self) -> NodeProcess:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Measurements.
+
+
+def timings(work: Callable[[], Any], repetitions: int, warmup: int = 3) -> np.ndarray:
+    """Wall-clock seconds of each of ``repetitions`` calls, after ``warmup`` untimed ones."""
+    for _ in range(warmup):
+        work()
+    seconds = np.empty(repetitions)
+    for i in range(repetitions):
+        started = time.perf_counter()
+        work()
+        seconds[i] = time.perf_counter() - started
+    return seconds
+
+
+@dataclass(frozen=True)
+class Figure:
+    what: str
+    value: float
+    unit: str
+    target: float | None = None
+    at_least: bool = False  # the target is a floor (throughput), not a ceiling
+
+    @property
+    def met(self) -> bool:
+        return self.target is None or (self.value >= self.target if self.at_least else self.value <= self.target)
+
+    def line(self) -> str:
+        text = f"  {self.what:<54} {self.value:>10.4g} {self.unit:<8}"
+        if self.target is not None:
+            relation = ">=" if self.at_least else "<="
+            text += f" target {relation} {self.target:<8g} {'ok' if self.met else 'MISSED'}"
+        return text
+
+
+def progress(text: str) -> None:
+    print(f"... {text}", file=sys.stderr, flush=True)
+
+
+def random_poses(spec, count: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(spec.lower, spec.upper, (count, spec.n_dof))
+
+
+def bench_in_process(network_directory: str | None, quick: bool) -> dict[str, list[Figure]]:
+    """The library alone, measured before the node starts so that nothing else competes for the cores."""
+    progress("in-process: LimbModel.evaluate")
+    model = load_limb_model(BENCH_LIMB, network_directory)
+    one = random_poses(model.spec, 1)
+    single = timings(lambda: model.evaluate(one), 300 if quick else 3000, warmup=20)
+    batch = random_poses(model.spec, 10_000)
+    batch_seconds = timings(lambda: model.evaluate(batch), 3 if quick else 10)
+    large = random_poses(model.spec, 100_000)
+    large_seconds = timings(lambda: model.evaluate(large), 1 if quick else 5, warmup=1)
+    return {
+        "one": [Figure("in-process LimbModel.evaluate, median", np.median(single) * 1e6, "us", 30.0),
+                Figure("in-process LimbModel.evaluate, p99", np.percentile(single, 99) * 1e6, "us")],
+        "batch": [Figure("in-process LimbModel.evaluate, median", np.median(batch_seconds) * 1e3, "ms")],
+        "large": [Figure("in-process LimbModel.evaluate", 1e5 / np.median(large_seconds), "poses/s", 200_000.0,
+                         at_least=True)],
+    }  # fmt: skip
+
+
+def bench_oracle(quick: bool) -> list[Figure | str]:
+    if not poseprior_available():
+        return [f"skipped: the pose prior tables are not at {default_poseprior_dir()}"]
+    progress("in-process: the oracle")
+    oracle, spec = PosePrior(), get_limb(BENCH_LIMB)
+    poses = random_poses(spec, 20_000 if quick else 100_000)
+    seconds = timings(lambda: oracle.limb_validity(spec, poses), 1 if quick else 3, warmup=1)
+    return [Figure(f"PosePrior.limb_validity, {len(poses):,} poses", len(poses) / np.median(seconds), "labels/s")]
+
+
+def bench_simulator(network_directory: str | None, quick: bool) -> list[Figure | str]:
+    progress("in-process: sim_experiments.simulator_benchmark")
+    steps = 2_000 if quick else 20_000
+    figures = simulator_benchmark([BENCH_LIMB], steps, network_dir=network_directory)[BENCH_LIMB]
+    return [Figure(f"{BENCH_LIMB} {name} ({steps:,} steps)", value, "", 1.0, at_least=True)
+            if name == "real_time_factor_on" else Figure(f"{BENCH_LIMB} {name}", value, "")
+            for name, value in figures.items()]  # fmt: skip
+
+
+def bench_services(client: LimitsClient, quick: bool) -> dict[str, list[Figure]]:
+    """Round trips over DDS to the running node, the work of bench_in_process."""
+    progress("DDS: CheckPose, CheckBatch")
+    spec = get_limb(BENCH_LIMB)
+    state = JointState(name=list(spec.dof_names), position=random_poses(spec, 1)[0].tolist())
+    check = CheckPose.Request(state=state, with_gradient=True)
+    batch = CheckBatch.Request(limb=BENCH_LIMB, positions=float_array(random_poses(spec, 10_000)), with_gradient=True)
+    for service, request in (("check_pose", check), ("check_batch", batch)):
+        answer = client.call(service, request, timeout=30.0)
+        if not answer.success:
+            raise RuntimeError(f"{service} refused the benchmark request: {answer.message}")
+    single = timings(lambda: client.call("check_pose", check), 300 if quick else 2000, warmup=20)
+    batch_seconds = timings(lambda: client.call("check_batch", batch, timeout=30.0), 5 if quick else 20)
+    return {
+        "one": [Figure("DDS CheckPose round trip, p50", np.percentile(single, 50) * 1e3, "ms", 2.0),
+                Figure("DDS CheckPose round trip, p99", np.percentile(single, 99) * 1e3, "ms", 10.0)],
+        "batch": [Figure("DDS CheckBatch round trip, median", np.median(batch_seconds) * 1e3, "ms", 100.0)],
+    }  # fmt: skip
+
+
+def bench_joint_states(client: LimitsClient, seconds: float, publish_rate: float) -> list[Figure | str]:
+    """Intervals of joint_states at the subscriber (arrival) and in their stamps (the node's loop alone)."""
+    progress(f"DDS: joint_states for {seconds:g} s")
+    arrivals, stamps = [], []
+
+    def record(message: JointState) -> None:
+        arrivals.append(time.monotonic())
+        stamps.append(message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec)
+
+    subscription = client.node.create_subscription(JointState, "/joint_states", record, 10)
+    time.sleep(seconds)
+    client.node.destroy_subscription(subscription)
+    if len(arrivals) < 3:
+        return [f"only {len(arrivals)} messages in {seconds:g} s"]
+    period = 1.0 / publish_rate
+    figures = [Figure("rate at the subscriber", (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), "Hz")]
+    for what, times in (("arrival", arrivals), ("stamp", stamps)):
+        deviation = np.abs(np.diff(times) - period) * 1e3
+        figures += [Figure(f"{what} jitter |interval - {period * 1e3:g} ms|, p50", np.median(deviation), "ms"),
+                    Figure(f"{what} jitter |interval - {period * 1e3:g} ms|, p99", np.percentile(deviation, 99), "ms"),
+                    Figure(f"{what} jitter |interval - {period * 1e3:g} ms|, max", deviation.max(), "ms")]  # fmt: skip
+    return figures
+
+
+def print_section(title: str, rows: Sequence[Figure | str]) -> list[Figure]:
+    """Print a titled group of figures and notes; the figures that missed their targets."""
+    print(title)
+    for row in rows:
+        print(row.line() if isinstance(row, Figure) else f"  {row}")
+    return [row for row in rows if isinstance(row, Figure) and not row.met]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
+    parser.add_argument("--network-directory", default="", help="networks to use (default: the shipped ones)")
+    args = parser.parse_args(argv)
+    domain_id = private_domain_id()
+    in_process = bench_in_process(args.network_directory or None, args.quick)
+    oracle = bench_oracle(args.quick)
+    simulator = bench_simulator(args.network_directory or None, args.quick)
+    os.environ.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # before init
+    progress(f"starting human_limits_node on ROS_DOMAIN_ID={domain_id}")
+    parameters = {"network_directory": args.network_directory} if args.network_directory else {}
+    with NodeProcess(domain_id, parameters):
+        rclpy.init(domain_id=domain_id)
+        client = LimitsClient(client_name="human_limits_bench")
+        try:
+            client.wait(30.0)
+            services = bench_services(client, args.quick)
+            joint_states = bench_joint_states(client, 3.0 if args.quick else 10.0, publish_rate=PUBLISH_RATE)
+        finally:
+            client.close()
+            rclpy.try_shutdown()
+    print(f"human_limits benchmark{' (--quick)' if args.quick else ''}: the node in its default configuration "
+          f"(simulating at {PUBLISH_RATE:g} Hz); node and client share {os.cpu_count()} cores")  # fmt: skip
+    missed = print_section(f"one {BENCH_LIMB} pose with gradient", services["one"] + in_process["one"])
+    missed += print_section(f"10,000 {BENCH_LIMB} poses with gradients", services["batch"] + in_process["batch"])
+    missed += print_section(f"100,000 {BENCH_LIMB} poses with gradients", in_process["large"])
+    missed += print_section("the oracle's own labels", oracle)
+    missed += print_section("simulator", simulator)
+    missed += print_section("joint_states published by the node's simulator", joint_states)
+    print("all targets met" if not missed else f"targets missed: {len(missed)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,286 @@
+"""``human-limits``: call a running human_limits node from a shell, for users without the ros2 tool.
+
+    human-limits check left_shoulder_z=0.1 left_shoulder_x=0.2 left_shoulder_y=0 left_elbow=1.2
+    human-limits ik left_arm 0.1 -0.3 -0.2
+    human-limits project left_shoulder_z=0.1 left_shoulder_x=3 left_shoulder_y=0 left_elbow=1.2
+    human-limits watch
+
+Joint names are the node's (its joints.<limb> mapping). ``--json`` prints the
+answer as JSON instead. ``watch`` echoes the simulated joint_states with C per
+limb; it asks the node's ~/check_pose for C rather than loading the networks
+here, so the numbers are the node's own (its networks, its joint mapping) and
+the CLI starts without numba or the models.
+
+Exit status: 0 success, 1 the node answered success: false (a refused
+request, its reason on stderr; or an IK or projection that fell short, its
+pose printed), 2 bad command line, 3 no node answered in time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import array
+import contextlib
+import json
+import math
+import os
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+from geometry_msgs.msg import Point
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+
+from human_limits_interfaces.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
+
+DEFAULT_NODE = "/human_limits"
+SERVICES = {"check_pose": CheckPose, "check_batch": CheckBatch, "project_pose": ProjectPose, "solve_ik": SolveIK}
+EXIT_REFUSED, EXIT_UNAVAILABLE = 1, 3  # 2: a bad command line (argparse)
+
+
+class NodeUnavailable(RuntimeError):
+    """No human_limits node answered in time."""
+
+
+def qualified_name(node: str) -> str:
+    """'human_limits' or 'ns/human_limits' -> '/human_limits', '/ns/human_limits'."""
+    return "/" + node.strip("/")
+
+
+class LimitsClient:
+    """Clients of one human_limits node's services, for this CLI, the benchmark and the tests.
+
+    Owns a private rclpy node whose executor spins in a background thread: a blocking ``call``
+    then costs one round trip (a call that spun the executor itself measured ~3x slower here),
+    and subscriptions made on ``self.node`` are served meanwhile.
+    """
+
+    def __init__(self, node: str = DEFAULT_NODE, client_name: str | None = None) -> None:
+        self.target = qualified_name(node)
+        self.node: Node = rclpy.create_node(client_name or f"human_limits_cli_{os.getpid()}")
+        self._clients = {name: self.node.create_client(kind, f"{self.target}/{name}")
+                         for name, kind in SERVICES.items()}  # fmt: skip
+        self._executor = SingleThreadedExecutor()
+        self._executor.add_node(self.node)
+        self._spinner = threading.Thread(target=self._spin, name="human_limits_client", daemon=True)
+        self._spinner.start()
+
+    def _spin(self) -> None:
+        with contextlib.suppress(ExternalShutdownException):  # the context may shut down under the spin
+            self._executor.spin()
+
+    def wait(self, timeout: float, services: Sequence[str] = tuple(SERVICES)) -> None:
+        """Block until the services are discovered, or raise NodeUnavailable."""
+        deadline = time.monotonic() + timeout
+        for name in services:
+            if not self._clients[name].wait_for_service(timeout_sec=max(0.0, deadline - time.monotonic())):
+                raise NodeUnavailable(self._unavailable(f"{self.target}/{name} is not offered", timeout))
+
+    def call(self, service: str, request: Any, timeout: float = 5.0) -> Any:
+        """The node's response, or NodeUnavailable if the service is absent or silent for ``timeout`` s."""
+        client = self._clients[service]
+        if not client.service_is_ready():
+            self.wait(timeout, (service,))
+        response = client.call(request, timeout_sec=timeout)
+        if response is None:
+            raise NodeUnavailable(self._unavailable(f"{self.target}/{service} did not answer", timeout))
+        return response
+
+    def _unavailable(self, what: str, timeout: float) -> str:
+        domain = os.environ.get("ROS_DOMAIN_ID", "0")
+        return f"{what} within {timeout:g} s: is human_limits_node running (ROS_DOMAIN_ID={domain})?"
+
+    def close(self) -> None:
+        self._executor.shutdown()
+        self._spinner.join(timeout=2.0)
+        self.node.destroy_node()
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Output.
+
+
+def message_to_dict(message: Any) -> Any:
+    """A ROS message as plain JSON-able data (there is no rosidl_runtime_py among the wheels)."""
+    if hasattr(message, "get_fields_and_field_types"):
+        return {name: message_to_dict(getattr(message, name)) for name in message.get_fields_and_field_types()}
+    if isinstance(message, array.array | list | tuple):
+        return [message_to_dict(item) for item in message]
+    return message
+
+
+def format_check(check: Any, velocities: dict[str, float] | None = None) -> str:
+    """A LimbCheck for people: the verdict line, then one line per joint."""
+    verdict = "valid" if check.valid else ("outside the box" if not check.in_box else "INVALID")
+    lines = [f"{check.limb}: {verdict} (C = {check.value:+.4f})"]
+    gradient = list(check.gradient) or [None] * len(check.joint_names)
+    for name, position, slope in zip(check.joint_names, check.positions, gradient, strict=True):
+        line = f"  {name:<24} {position:+9.4f} rad"
+        if velocities is not None:
+            line += f"  {velocities.get(name, math.nan):+9.4f} rad/s"
+        if slope is not None:
+            line += f"  dC/dq {slope:+.4f}"
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def print_answer(response: Any, as_json: bool, body: str) -> int:
+    """Print a service answer as JSON, or as ``body`` (empty: the node refused, and its message goes to stderr).
+
+    The exit status says whether the node reported success; an IK that fell short still prints its pose."""
+    if as_json:
+        print(json.dumps(message_to_dict(response)))
+    elif body:
+        print(body)
+    else:
+        print(f"refused: {response.message}", file=sys.stderr)
+    return 0 if response.success else EXIT_REFUSED
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Commands.
+
+
+def joint_values(pairs: Sequence[str]) -> JointState:
+    """name=value arguments (radians) as a JointState."""
+    state = JointState()
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = None
+        if not sep or not name or value is None:
+            raise argparse.ArgumentTypeError(f"expected name=radians, got {pair!r}")
+        state.name.append(name)
+        state.position.append(value)
+    return state
+
+
+def run_check(client: LimitsClient, args: argparse.Namespace) -> int:
+    request = CheckPose.Request(state=joint_values(args.joints), with_gradient=args.gradient)
+    response = client.call("check_pose", request, args.timeout)
+    body = "\n".join(format_check(check) for check in response.limbs)
+    return print_answer(response, args.json, body and f"{body}\n{'all valid' if response.valid else 'NOT all valid'}")
+
+
+def run_project(client: LimitsClient, args: argparse.Namespace) -> int:
+    request = ProjectPose.Request(state=joint_values(args.joints), margin=args.margin)
+    response = client.call("project_pose", request, args.timeout)
+    body = "\n".join(format_check(check) for check in response.limbs)
+    return print_answer(response, args.json, body and f"{response.message}\n{body}")
+
+
+def run_ik(client: LimitsClient, args: argparse.Namespace) -> int:
+    request = SolveIK.Request(
+        limb=args.limb, target=Point(x=args.x, y=args.y, z=args.z), initial_positions=args.initial or [],
+        enforce_limits=not args.box_only,
+    )  # fmt: skip
+    response = client.call("solve_ik", request, args.timeout)
+    joints = "\n".join(f"  {name:<24} {q:+9.4f} rad" for name, q in zip(response.joint_names, response.positions,
+                                                                         strict=True))  # fmt: skip
+    return print_answer(response, args.json, joints and f"{args.limb}: {response.message}\n{joints}")
+
+
+def run_watch(client: LimitsClient, args: argparse.Namespace) -> int:
+    """Echo joint_states with each limb's C (from ~/check_pose), at most ``--rate`` times a second."""
+    topic = args.topic or f"{client.target.rsplit('/', 1)[0]}/joint_states"
+    newest: list[JointState] = []  # the newest message not printed yet, if any
+    arrived = threading.Condition()
+
+    def keep_newest(message: JointState) -> None:
+        with arrived:
+            newest[:] = [message]
+            arrived.notify()
+
+    client.node.create_subscription(JointState, topic, keep_newest, 10)
+    period = 1.0 / args.rate if args.rate > 0 else 0.0
+    printed, next_print = 0, 0.0
+    while args.count <= 0 or printed < args.count:
+        time.sleep(max(0.0, next_print - time.monotonic()))
+        with arrived:
+            if not arrived.wait_for(lambda: newest, args.timeout):
+                raise NodeUnavailable(f"no message on {topic} within {args.timeout:g} s: is the node simulating?")
+            state = newest.pop()
+        response = client.call("check_pose", CheckPose.Request(state=state), args.timeout)
+        stamp = state.header.stamp.sec + 1e-9 * state.header.stamp.nanosec
+        if args.json:
+            print(json.dumps({"stamp": stamp, "state": message_to_dict(state), "check": message_to_dict(response)}))
+        elif response.success:
+            velocities = dict(zip(state.name, state.velocity, strict=False))
+            print(f"--- {topic} stamp {stamp:.3f}")
+            print("\n".join(format_check(check, velocities) for check in response.limbs))
+        else:
+            print(f"--- {topic} stamp {stamp:.3f}: check refused: {response.message}")
+        sys.stdout.flush()
+        printed, next_print = printed + 1, time.monotonic() + period
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="human-limits", description=__doc__.replace("``", ""),
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--node", default=DEFAULT_NODE, help=f"the node's name with namespace (default {DEFAULT_NODE})")
+    common.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the node (default 5)")
+    common.add_argument("--json", action="store_true", help="print JSON instead of text")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    check = commands.add_parser("check", parents=[common], help="check a pose given as name=radians pairs")
+    check.add_argument("joints", nargs="+", metavar="name=radians")
+    check.add_argument("--gradient", action="store_true", help="also print dC/dq")
+    check.set_defaults(run=run_check)
+
+    project = commands.add_parser("project", parents=[common], help="move a pose to the nearest valid one")
+    project.add_argument("joints", nargs="+", metavar="name=radians")
+    project.add_argument("--margin", type=float, default=0.0, help="reach C >= margin (default 0)")
+    project.set_defaults(run=run_project)
+
+    ik = commands.add_parser("ik", parents=[common], help="inverse kinematics of a limb to a point (limb frame, m)")
+    ik.add_argument("limb", help="left_arm, right_arm, left_leg or right_leg")
+    for axis in "xyz":
+        ik.add_argument(axis, type=float, help=f"target {axis}, m, limb frame: the wrist of an arm, the heel of a leg")
+    ik.add_argument("--initial", type=float, nargs="+", metavar="RAD", help="start pose (default: neutral)")
+    ik.add_argument("--box-only", action="store_true", help="ignore the learned limits (box limits only)")
+    ik.set_defaults(run=run_ik)
+
+    watch = commands.add_parser("watch", parents=[common], help="echo the simulated joint_states with C per limb")
+    watch.add_argument("--topic", help="JointState topic (default: joint_states in the node's namespace)")
+    watch.add_argument("--rate", type=float, default=10.0, help="prints per second at most; 0 = every message")
+    watch.add_argument("--count", type=int, default=0, help="stop after this many prints (default: never)")
+    watch.set_defaults(run=run_watch)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command in ("check", "project"):
+        try:
+            joint_values(args.joints)
+        except argparse.ArgumentTypeError as error:
+            parser.error(str(error))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C: a KeyboardInterrupt, then a clean close
+    client = None
+    try:
+        client = LimitsClient(args.node)
+        return args.run(client, args)
+    except NodeUnavailable as error:
+        print(f"human-limits: {error}", file=sys.stderr)
+        return EXIT_UNAVAILABLE
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if client is not None:
+            client.close()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

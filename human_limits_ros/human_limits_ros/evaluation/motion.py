@@ -1,0 +1,334 @@
+"""The learned limits at work (the paper's Evaluation): random-torque simulation and inverse kinematics,
+each with the learned constraint and with the box limits only."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..ik import PAPER_MARGIN, end_point, solve_ik
+from ..kinematics import forward_kinematics
+from ..limbs import LimbSpec
+from ..model import LimbModel
+from ..sampling import oracle_categories
+from .context import EvalContext, Section, every_limb, sim_experiments
+from .figures import BOX_COLOUR, LEARNED_COLOUR, FigureWriter, limb_panels, number, percent, table
+
+C_BIN_EDGES = np.linspace(-0.5, 0.5, 51)  # C's whole range in bins of 0.02
+SAMPLE_EVERY = 5  # simulation steps between sampled configurations
+REACHED = 0.01  # m: a target counts as reached within this distance
+TARGET_BALL = 0.9  # random IK targets fill a ball of this share of the limb's reach
+# A target behind the body that poses inside the box reach but no valid one does (no oracle-valid pose among
+# 400,000 uniform samples came within 12 cm of either), in the left limb's frame (m; x towards the right arm,
+# y up, z backwards); right limbs use the mirror image x -> -x. The report measures that distance again.
+UNREACHABLE_TARGET = {
+    "arm": ("wrist behind the back", (0.30, 0.0, 0.25)),
+    "leg": ("heel behind, above the hip", (0.0, 0.3, 0.5)),
+}
+MODES = (("learned", True), ("box_only", False))  # (key, the learned constraint enforced)
+MODE_LABELS = {"learned": "learned constraint", "box_only": "box limits only"}
+
+
+def value_summary(values: np.ndarray) -> dict:
+    """The distribution of C: share below 0, extremes, percentiles and the histogram counts on C_BIN_EDGES."""
+    return {
+        "fraction_invalid": float(np.mean(values < 0.0)),
+        "min": float(values.min()),
+        "percentile_1": float(np.percentile(values, 1)),
+        "median": float(np.median(values)),
+        "histogram": np.histogram(np.clip(values, -0.5, 0.5), C_BIN_EDGES)[0],
+    }
+
+
+def _histogram_panel(axis, numbers: dict, title: str, counted: str) -> None:
+    for key, colour in (("box_only", BOX_COLOUR), ("learned", LEARNED_COLOUR)):
+        axis.stairs(numbers[key]["histogram"], C_BIN_EDGES, fill=True, alpha=0.6, color=colour, label=MODE_LABELS[key])
+    axis.axvline(0.0, color="k", lw=0.8)
+    axis.set_yscale("log")
+    axis.set_xlabel("C(q)")
+    axis.set_ylabel(counted)
+    axis.set_title(title, fontsize=9)
+    axis.legend(fontsize=7, loc="upper center")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Simulation
+
+
+def unlocking_numbers(experiments, model: LimbModel) -> dict:
+    """The shoulder-unlocking run in degrees, or why it could not start (no valid elbow angle behind the back)."""
+    from ..sim import SimulationDiverged
+
+    try:
+        unlocking = experiments.shoulder_unlocking(model)
+    except (ValueError, SimulationDiverged) as error:  # no valid start pose for the network, or a divergence
+        return {"not_run": " ".join(str(error).split())}
+    runs = {"learned": unlocking.learned, "box_only": unlocking.box_only}
+    return {"start_deg": np.degrees(unlocking.start)} | {
+        key: {
+            "shoulder_rotation_deg": np.degrees(run.shoulder_rotation),
+            "max_elbow_deg": np.degrees(run.max_elbow),
+            "min_value": run.min_value,
+            "final_value": run.final_value,
+        }
+        for key, run in runs.items()
+    }
+
+
+def measure_simulation(ctx: EvalContext, model: LimbModel) -> dict:
+    experiments = sim_experiments()
+    sizes = ctx.sizes
+    result = experiments.constraint_satisfaction(
+        model,
+        seed=ctx.seed,
+        samples=sizes.simulated_configurations,
+        sample_every=SAMPLE_EVERY,
+        episode_steps=sizes.simulation_episode_steps,
+    )
+    numbers = {
+        "samples": result.samples,
+        "restarts": result.restarts,
+        "learned": value_summary(result.learned),
+        "box_only": value_summary(result.box_only),
+    }
+    if model.spec.kind == "arm":
+        numbers["shoulder_unlocking"] = unlocking_numbers(experiments, model)
+    return numbers
+
+
+def render_simulation(ctx: EvalContext, results: dict[str, dict], figures: FigureWriter) -> str:
+    figure, axes = limb_panels(len(results))
+    rows, unlocking_rows = [], []
+    for axis, (limb, numbers) in zip(axes[0], results.items(), strict=True):
+        _histogram_panel(axis, numbers, f"{limb}: {numbers['samples']:,} configurations per mode", "configurations")
+        learned, box = numbers["learned"], numbers["box_only"]
+        rows.append(
+            [
+                limb,
+                f"{numbers['samples']:,}",
+                percent(learned["fraction_invalid"], 2),
+                percent(box["fraction_invalid"], 2),
+                number(learned["min"]),
+                number(box["min"]),
+                numbers["restarts"],
+            ]
+        )
+        unlocking = numbers.get("shoulder_unlocking", {})
+        if "not_run" in unlocking:
+            unlocking_rows.append([limb, "not run", unlocking["not_run"], "", "", ""])
+        elif unlocking:
+            unlocking_rows += [
+                [
+                    limb,
+                    MODE_LABELS[key],
+                    f"{unlocking[key]['shoulder_rotation_deg']:.1f}°",
+                    f"{unlocking[key]['max_elbow_deg']:.1f}°",
+                    number(unlocking[key]["min_value"]),
+                    number(unlocking[key]["final_value"]),
+                ]
+                for key, _ in MODES
+            ]
+    sizes = ctx.sizes
+    caption = ctx.seed_note(
+        f"C over configurations sampled every {SAMPLE_EVERY} steps along random-torque runs "
+        f"({sizes.simulated_configurations:,} per limb and mode, runs of {sizes.simulation_episode_steps:,} steps)"
+    )
+    text = (
+        "The DART limb simulator under random joint torques (the same torques and start poses in both modes), "
+        "with the learned constraint enforced as an LCP row, or with the box limits only, as in the paper's "
+        "histogram of joint-limit violation. C is the network's own value at the sampled configurations.\n\n"
+        + table(
+            [
+                "limb",
+                "configurations",
+                "C < 0, learned",
+                "C < 0, box only",
+                "min C, learned",
+                "min C, box only",
+                "diverged runs restarted",
+            ],
+            rows,
+        )
+        + "\n"
+        + figures.save(figure, "simulation", caption)
+    )
+    if unlocking_rows:
+        text += (
+            "\nShoulder unlocking, as in the paper: a constant elbow torque with the arm behind the back, the shoulder "
+            "passive and gravity off. With the learned limit the upper arm should give way (rotate) so the elbow "
+            "flexes on; with the box only it stays put and the elbow flexes into invalid poses.\n\n"
+            + table(["limb", "mode", "shoulder rotation", "max elbow flexion", "min C", "final C"], unlocking_rows)
+        )
+    return text
+
+
+SIMULATION = Section(
+    "simulation",
+    "Simulation: random torques, learned limits vs box limits",
+    True,
+    every_limb,
+    measure_simulation,
+    render_simulation,
+)
+
+# ---------------------------------------------------------------------------------------------------------
+# Inverse kinematics
+
+
+def reach(spec: LimbSpec) -> float:
+    """Root to end effector, stretched (m)."""
+    return float(sum(spec.segment_lengths[: spec.point_names.index(spec.end_effector)]))
+
+
+def random_targets(spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
+    """(count, 3) points uniform in a ball around the root: TARGET_BALL of the limb's reach."""
+    directions = rng.standard_normal((count, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    return TARGET_BALL * reach(spec) * rng.uniform(0.0, 1.0, (count, 1)) ** (1.0 / 3.0) * directions
+
+
+def _oracle_valid(ctx: EvalContext, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
+    return spec.in_box(q) & (oracle_categories(ctx.oracle, spec, q) == 0)
+
+
+def closest_valid_reach(ctx: EvalContext, spec: LimbSpec, target: np.ndarray) -> float:
+    """How close the oracle's valid poses among the uniform samples bring the end effector to a target (m)."""
+    uniform = ctx.uniform(spec)
+    points, _ = end_point(ctx.models[spec.name], uniform.poses[uniform.valid], None, jacobian=False)
+    return float(np.linalg.norm(points - target, axis=1).min())
+
+
+def measure_ik(ctx: EvalContext, model: LimbModel) -> dict:
+    spec, restarts = model.spec, ctx.sizes.ik_restarts
+    targets = random_targets(spec, ctx.sizes.ik_targets, ctx.rng("ik", spec.name))
+    label, target = UNREACHABLE_TARGET[spec.kind]
+    target = np.array(target) * np.array([spec.mirror_signs[0], 1.0, 1.0])  # x -> -x on the right
+    numbers: dict = {
+        "targets": len(targets),
+        "restarts": restarts,
+        "reach_m": reach(spec),
+        "unreachable": {"label": label, "target_m": target, "closest_valid_m": closest_valid_reach(ctx, spec, target)},
+    }
+    for key, enforce in MODES:
+        solved = solve_ik(model, targets, enforce_limits=enforce, restarts=restarts, seed=ctx.seed)
+        numbers[key] = value_summary(solved.value) | {
+            "fraction_valid": float(np.mean(solved.valid)),
+            "fraction_oracle_valid": float(np.mean(_oracle_valid(ctx, spec, solved.positions))),
+            "median_reach_error_m": float(np.median(solved.reach_error)),
+            "fraction_reached": float(np.mean(solved.reach_error < REACHED)),
+        }
+        hard = solve_ik(model, target[None], enforce_limits=enforce, restarts=restarts, seed=ctx.seed)
+        numbers["unreachable"][key] = {
+            "pose_deg": np.degrees(hard.positions[0]),
+            "reach_error_m": hard.reach_error[0],
+            "value": hard.value[0],
+            "valid": hard.valid[0],
+            "oracle_valid": _oracle_valid(ctx, spec, hard.positions)[0],
+        }
+    return numbers
+
+
+def _limb_side_view(axis, spec: LimbSpec, case: dict) -> None:
+    """The torso line and the limb's two solutions seen from the side (z backwards, y up), root at the origin."""
+    spine = np.array([[0.0, 0.0, 0.0], [0.0, -0.4, 0.0]]) - spec.root  # neck to pelvis, in the limb frame
+    axis.plot(spine[:, 2], spine[:, 1], color="0.6", lw=4, solid_capstyle="round", label="torso")
+    for key, colour in (("learned", LEARNED_COLOUR), ("box_only", BOX_COLOUR)):
+        solution = case[key]
+        points, _ = forward_kinematics(spec, np.radians(np.array([solution["pose_deg"]])))
+        label = f"{MODE_LABELS[key]}: off by {100 * solution['reach_error_m']:.1f} cm, C = {solution['value']:.3f}"
+        axis.plot(points[0, :, 2], points[0, :, 1], "o-", color=colour, lw=2, ms=3, label=label)
+    target = case["target_m"]
+    axis.plot(target[2], target[1], "r*", ms=12, label="target")
+    axis.set_aspect("equal", adjustable="datalim")
+    axis.set_xlabel("z (m, + behind)")
+    axis.set_ylabel("y (m, up)")
+    axis.set_title(f"{spec.name}: {case['label']}", fontsize=9)
+    axis.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.22))
+
+
+def render_ik(ctx: EvalContext, results: dict[str, dict], figures: FigureWriter) -> str:
+    figure, axes = limb_panels(len(results))
+    hard_figure, hard_axes = limb_panels(len(results), height=4.2)
+    rows, hard_rows = [], []
+    for axis, hard_axis, (limb, numbers) in zip(axes[0], hard_axes[0], results.items(), strict=True):
+        _histogram_panel(axis, numbers, f"{limb}: {numbers['targets']:,} IK solutions per mode", "IK solutions")
+        learned, box = numbers["learned"], numbers["box_only"]
+        rows.append(
+            [
+                limb,
+                numbers["targets"],
+                f"{percent(learned['fraction_valid'])} / {percent(learned['fraction_oracle_valid'])}",
+                f"{percent(box['fraction_valid'])} / {percent(box['fraction_oracle_valid'])}",
+                f"{100 * learned['median_reach_error_m']:.2f} / {100 * box['median_reach_error_m']:.2f}",
+                f"{percent(learned['fraction_reached'])} / {percent(box['fraction_reached'])}",
+            ]
+        )
+        case = numbers["unreachable"]
+        _limb_side_view(hard_axis, ctx.models[limb].spec, case)
+        target = ", ".join(f"{x:.2f}" for x in case["target_m"])
+        hard_rows += [
+            [
+                limb,
+                f"{case['label']} ({target})",
+                MODE_LABELS[key],
+                f"{100 * case[key]['reach_error_m']:.1f}",
+                number(case[key]["value"]),
+                yes_no(case[key]["valid"]),
+                yes_no(case[key]["oracle_valid"]),
+                f"{100 * case['closest_valid_m']:.1f}",
+            ]
+            for key, _ in MODES
+        ]
+    sizes = ctx.sizes
+    caption = ctx.seed_note(
+        f"C over IK solutions for {sizes.ik_targets} random targets per limb (uniform in a ball of "
+        f"{percent(TARGET_BALL, 0)} of the limb's reach), {sizes.ik_restarts} starts each"
+    )
+    hard_caption = ctx.seed_note(
+        f"A target no valid pose reaches, side view: IK with the learned constraint (blue) and with the box limits "
+        f"only (orange); one target per limb, {sizes.ik_restarts} starts each"
+    )
+    return (
+        "Reaching the wrist (arm) or heel (leg) to random targets with `solve_ik`, with the learned limits as a "
+        f"hard constraint (C ≥ {PAPER_MARGIN:g}, as in the paper) or with the box limits only. Valid: by the network "
+        f"/ by the oracle itself. Reach error in cm; reached: within {100 * REACHED:.0f} cm.\n\n"
+        + table(
+            [
+                "limb",
+                "targets",
+                "valid, learned (net / oracle)",
+                "valid, box only (net / oracle)",
+                "median reach error, learned / box only (cm)",
+                "reached, learned / box only",
+            ],
+            rows,
+        )
+        + "\n"
+        + figures.save(figure, "ik", caption)
+        + "\nA target behind the body (as in the paper): with the constraint the limb should stay valid and fall "
+        "short; without it, it reaches by an invalid pose. Targets in the limb frame (x, y, z in m; x towards the "
+        "right arm, y up, z backwards; root at the shoulder/hip). The last column is the closest approach among the "
+        f"oracle-valid poses of the {sizes.uniform_samples:,} uniform samples of the classification section: an "
+        "upper bound on how far short the best valid pose falls.\n\n"
+        + table(
+            [
+                "limb",
+                "target",
+                "mode",
+                "reach error (cm)",
+                "C",
+                "valid (net)",
+                "valid (oracle)",
+                "closest oracle-valid pose (cm)",
+            ],
+            hard_rows,
+        )
+        + "\n"
+        + figures.save(hard_figure, "ik_unreachable", hard_caption)
+    )
+
+
+def yes_no(flag: bool) -> str:
+    return "yes" if flag else "no"
+
+
+IK = Section("ik", "Inverse kinematics", True, every_limb, measure_ik, render_ik)

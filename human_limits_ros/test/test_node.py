@@ -1,0 +1,632 @@
+"""The human_limits node in its own process, called over DDS and checked against the library called directly.
+
+One node in the default configuration (the package's parameter file: all limbs
+served, the left arm simulated) and one remapped in a namespace, both started
+once for the module on a private ROS_DOMAIN_ID. The networks both sides load are
+a private copy ($HUMAN_LIMITS_TEST_NETWORKS, or the shipped ones), so that a
+retraining that replaces the shipped files mid-run cannot make node and test disagree.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import shutil
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Point
+from rcl_interfaces.msg import Parameter as ParameterMessage
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import Marker, MarkerArray
+
+from human_limits_interfaces.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
+from human_limits_ros.benchmark import (
+    NodeProcess,
+    child_environment,
+    console_script,
+    default_params_file,
+    private_domain_id,
+    ros_argument,
+)
+from human_limits_ros.cli import LimitsClient
+from human_limits_ros.ik import end_point, solve_ik
+from human_limits_ros.limbs import LIMBS
+from human_limits_ros.model import SHIPPED_NETWORKS, load_limb_model
+from human_limits_ros.node import PARAMETERS, float_array
+from human_limits_ros.projection import project_to_valid
+
+pytestmark = pytest.mark.timeout(90)
+
+NETWORKS_ENV = "HUMAN_LIMITS_TEST_NETWORKS"
+ARM = LIMBS["left_arm"]
+REMAPPED_ARM = ["l_shoulder_yaw", "l_shoulder_pitch", "l_shoulder_roll", "l_elbow"]
+REMAPPED = {
+    "limbs": ["left_arm", "right_leg"],
+    "joints.left_arm": REMAPPED_ARM,
+    "max_batch_size": 50,
+    "simulate.exploration.enabled": False,
+}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Helpers, shared with test_cli.
+
+
+def copy_networks(destination: Path) -> Path:
+    """The networks node and test both load (see the module docstring)."""
+    source = Path(os.environ.get(NETWORKS_ENV) or SHIPPED_NETWORKS)
+    destination.mkdir(parents=True)
+    for path in [*source.glob("*.npz"), *source.glob("*.json")]:
+        shutil.copy2(path, destination)
+    return destination
+
+
+@contextlib.contextmanager
+def private_ros_domain() -> Iterator[int]:
+    """This process on a private ROS domain, loopback only, until the block ends."""
+    domain = private_domain_id()
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("ROS_DOMAIN_ID", str(domain))
+        patch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        yield domain
+
+
+@contextlib.contextmanager
+def running_node(domain: int, networks: Path, **options) -> Iterator[NodeProcess]:
+    """The node on ``domain`` with ``networks``; asserts on the way out that Ctrl-C stops it cleanly."""
+    parameters = {"network_directory": str(networks), **options.pop("parameters", {})}
+    process = NodeProcess(domain, parameters, **options).start()
+    try:
+        yield process
+    finally:
+        assert process.stop() == 0, process.output()
+
+
+def pose_state(poses: dict[str, np.ndarray], extra: dict[str, float] | None = None) -> JointState:
+    """A JointState of the given limbs under their default names, plus extra joints."""
+    names = [name for limb in poses for name in LIMBS[limb].dof_names] + list(extra or {})
+    values = np.concatenate([*poses.values(), list((extra or {}).values())])
+    return JointState(name=names, position=values.tolist())
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Fixtures.
+
+
+@pytest.fixture(scope="module")
+def domain() -> Iterator[int]:
+    with private_ros_domain() as domain:
+        yield domain
+
+
+@pytest.fixture(scope="module")
+def networks(tmp_path_factory) -> Path:
+    return copy_networks(tmp_path_factory.mktemp("node") / "networks")
+
+
+@pytest.fixture(scope="module")
+def models(networks):
+    return {limb: load_limb_model(limb, networks) for limb in LIMBS}
+
+
+@pytest.fixture(scope="module")
+def node(domain, networks) -> Iterator[NodeProcess]:
+    with running_node(domain, networks) as process:
+        yield process
+
+
+@pytest.fixture(scope="module")
+def remapped_node(domain, networks) -> Iterator[NodeProcess]:
+    with running_node(domain, networks, parameters=REMAPPED, namespace="/remapped") as process:
+        yield process
+
+
+@pytest.fixture(scope="module")
+def ros(domain) -> Iterator[None]:
+    rclpy.init(domain_id=domain)
+    yield
+    rclpy.try_shutdown()
+
+
+@pytest.fixture(scope="module")
+def client(ros, node) -> Iterator[LimitsClient]:
+    client = LimitsClient(client_name="test_node_client")
+    client.wait(30.0)
+    yield client
+    client.close()
+
+
+@pytest.fixture(scope="module")
+def remapped_client(ros, remapped_node) -> Iterator[LimitsClient]:
+    client = LimitsClient("/remapped/human_limits", client_name="test_node_remapped_client")
+    client.wait(30.0)
+    yield client
+    client.close()
+
+
+class Topic:
+    """The messages of one topic as they arrive (the client's executor spins in the background)."""
+
+    def __init__(self, client: LimitsClient, kind, name: str) -> None:
+        self.messages: list[tuple[float, object]] = []
+        self._arrived = threading.Condition()
+        self._subscription = client.node.create_subscription(kind, name, self._record, 10)
+
+    def _record(self, message) -> None:
+        with self._arrived:
+            self.messages.append((time.monotonic(), message))
+            self._arrived.notify_all()
+
+    def next(self, timeout: float = 5.0):
+        """The first message that arrives from now on."""
+        with self._arrived:
+            seen = len(self.messages)
+            assert self._arrived.wait_for(lambda: len(self.messages) > seen, timeout), "no message in time"
+            return self.messages[seen][1]
+
+    def during(self, seconds: float) -> list[tuple[float, object]]:
+        with self._arrived:
+            seen = len(self.messages)
+        time.sleep(seconds)
+        with self._arrived:
+            return self.messages[seen:]
+
+
+@pytest.fixture(scope="module")
+def joint_states(client) -> Topic:
+    return Topic(client, JointState, "/joint_states")
+
+
+def call(client: LimitsClient, kind, service: str, request, timeout: float = 10.0):
+    """A service of the node outside the four LimitsClient knows (std_srvs, parameters)."""
+    handle = client.node.create_client(kind, f"{client.target}/{service}")
+    try:
+        assert handle.wait_for_service(timeout_sec=timeout), f"{service} not offered"
+        response = handle.call(request, timeout_sec=timeout)
+        assert response is not None, f"{service} did not answer"
+        return response
+    finally:
+        client.node.destroy_client(handle)
+
+
+def set_parameters(client: LimitsClient, values: dict):
+    """SetParameters results, one per value."""
+    parameters = [Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]
+    return call(client, SetParameters, "set_parameters", SetParameters.Request(parameters=parameters)).results
+
+
+def get_parameter(client: LimitsClient, name: str):
+    (value,) = call(client, GetParameters, "get_parameters", GetParameters.Request(names=[name])).values
+    return Parameter.from_parameter_msg(ParameterMessage(name=name, value=value)).value
+
+
+def assert_still_answering(client: LimitsClient) -> None:
+    state = pose_state({"left_arm": np.array(ARM.neutral)})
+    assert client.call("check_pose", CheckPose.Request(state=state)).success
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Configuration.
+
+
+def flatten(tree: dict, prefix: str = "") -> dict:
+    flat = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        flat |= flatten(value, f"{name}.") if isinstance(value, dict) else {name: value}
+    return flat
+
+
+def test_parameter_file_holds_every_default():
+    """The shipped YAML is the documentation of the defaults: it must say what the code declares."""
+    tree = yaml.safe_load(default_params_file().read_text())
+    values = flatten(tree["/**/human_limits"]["ros__parameters"])
+    assert values == {spec.name: spec.default for spec in PARAMETERS}
+
+
+def test_parameters_are_described(client):
+    names = [spec.name for spec in PARAMETERS]
+    described = call(client, DescribeParameters, "describe_parameters", DescribeParameters.Request(names=names))
+    for descriptor in described.descriptors:
+        assert descriptor.description, descriptor.name
+    assert {d.name for d in described.descriptors if d.read_only} >= {"limbs", "network_directory", "simulate.dt"}
+
+
+@pytest.mark.parametrize(
+    ("values", "reason"),
+    [
+        ({"ik.margin": 0.7}, "parameter ik.margin: must be in [0, 0.5), got 0.7"),
+        ({"max_batch_size": 0}, "parameter max_batch_size: must be an integer >= 1"),
+        ({"simulate.publish_rate": 0.0}, "parameter simulate.publish_rate: must be in [1, 1000] Hz"),
+        ({"joints.left_arm": list(LIMBS["right_arm"].dof_names)}, "used twice: right_shoulder_z"),
+        ({"ik.bone_lengths.left_leg": [0.4, -0.4, 0.2]}, "ik.bone_lengths.left_leg: must be 3 positive numbers"),
+        ({"simulate.initial_positions.left_arm": [0.0, 0.0, 2.0, 0.5]}, "outside the training box in left_shoul"),
+        ({"simulate.exploration.amplitude.left_arm": [1.0, -1.0, 1.0, 1.0]}, "must be 4 numbers >= 0"),
+        ({"ik.margin": "high"}, "Wrong parameter type"),
+        ({"limbs": ["left_arm"]}, "read-only"),
+    ],
+)
+def test_bad_runtime_parameters_are_refused_with_a_reason(client, values, reason):
+    (result,) = set_parameters(client, values)
+    assert not result.successful
+    assert reason in result.reason
+    assert_still_answering(client)
+
+
+def test_runtime_parameter_change_takes_effect(client):
+    assert set_parameters(client, {"max_batch_size": 10})[0].successful
+    try:
+        request = CheckBatch.Request(limb="left_arm", positions=float_array(np.tile(ARM.neutral, 11)))
+        answer = client.call("check_batch", request)
+        assert not answer.success and "batch of 11 poses exceeds max_batch_size = 10" in answer.message
+    finally:
+        assert set_parameters(client, {"max_batch_size": 100_000})[0].successful
+
+
+@pytest.mark.parametrize(
+    ("parameters", "message"),
+    [
+        ({"network_directory": "/nonexistent"}, "no network for left_arm: /nonexistent/left_arm.json not found"),
+        ({"simulate.dt": 0.5}, "parameter simulate.dt: must be in (0, 0.01], got 0.5"),
+        ({"simulate.dt": 1}, "expecting type 'DOUBLE'"),
+        ({"simulate.limbs": ["left_leg"], "limbs": ["left_arm"]}, "simulate.limbs: left_leg not among the served"),
+        ("corrupt", "does not match its model card"),
+    ],
+)
+def test_bad_start_exits_with_one_clear_line(networks, tmp_path, parameters, message):
+    if parameters == "corrupt":
+        corrupt = copy_networks(tmp_path / "networks")
+        weights = corrupt / "left_arm.npz"
+        data = bytearray(weights.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        weights.write_bytes(bytes(data))
+        parameters = {"network_directory": str(corrupt)}
+    command = [console_script("human_limits_node"), "--ros-args", "--params-file", str(default_params_file()),
+               "-p", f"network_directory:={networks}"]  # fmt: skip
+    for name, value in parameters.items():
+        command += ["-p", f"{name}:={ros_argument(value)}"]
+    done = subprocess.run(command, env=child_environment(private_domain_id()), capture_output=True, text=True,
+                          timeout=60)  # fmt: skip
+    assert done.returncode == 1
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("human_limits: cannot start: "), done.stderr
+    assert message in lines[0]
+    assert "Traceback" not in done.stdout + done.stderr
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Services against the library.
+
+
+def random_poses(spec, count: int, rng: np.random.Generator) -> np.ndarray:
+    return rng.uniform(spec.lower, spec.upper, (count, spec.n_dof))
+
+
+def test_check_pose_matches_the_library(client, models, rng):
+    poses = {limb: random_poses(LIMBS[limb], 1, rng)[0] for limb in ("right_leg", "left_arm", "left_leg", "right_arm")}
+    state = pose_state(poses, extra={"head_pan": 0.3, "gripper": math.nan})
+    order = rng.permutation(len(state.name))
+    state = JointState(name=[state.name[i] for i in order], position=[state.position[i] for i in order])
+    answer = client.call("check_pose", CheckPose.Request(state=state, with_gradient=True))
+    assert answer.success, answer.message
+    assert [check.limb for check in answer.limbs] == list(LIMBS)
+    for check in answer.limbs:
+        model, q = models[check.limb], poses[check.limb]
+        value, gradient = model.evaluate(q[None])
+        assert list(check.joint_names) == list(LIMBS[check.limb].dof_names)
+        np.testing.assert_array_equal(check.positions, q)
+        assert check.value == pytest.approx(value[0], abs=1e-12)
+        np.testing.assert_allclose(check.gradient, gradient[0], atol=1e-12)
+        assert check.in_box and check.valid == (value[0] > 0)
+    assert answer.valid == all(check.valid for check in answer.limbs)
+
+
+def test_check_pose_outside_the_box_is_an_answer_not_an_error(client, models):
+    q = np.array([0.1, 0.2, 2.0, 0.5])  # left_shoulder_y beyond its pi/3
+    answer = client.call("check_pose", CheckPose.Request(state=pose_state({"left_arm": q})))
+    assert answer.success and not answer.valid
+    (check,) = answer.limbs
+    assert not check.in_box and not check.valid and len(check.gradient) == 0
+    assert check.value == pytest.approx(models["left_arm"].value(q[None])[0], abs=1e-12)
+    assert "outside the box" in answer.message
+
+
+@pytest.mark.parametrize("with_gradient", [True, False])
+def test_check_batch_matches_the_library(client, models, rng, with_gradient):
+    spec = LIMBS["left_leg"]
+    poses = random_poses(spec, 300, rng)
+    poses[::7, 2] = spec.upper[2] + 0.1  # some outside the box
+    answer = client.call("check_batch", CheckBatch.Request(limb="left_leg", positions=float_array(poses),
+                                                           with_gradient=with_gradient))  # fmt: skip
+    assert answer.success, answer.message
+    value, gradient = models["left_leg"].evaluate(poses)
+    assert list(answer.joint_names) == list(spec.dof_names)
+    np.testing.assert_allclose(answer.values, value, atol=1e-12)
+    np.testing.assert_array_equal(answer.in_box, spec.in_box(poses))
+    np.testing.assert_array_equal(answer.valid, spec.in_box(poses) & (value > 0))
+    if with_gradient:
+        np.testing.assert_allclose(np.reshape(answer.gradients, poses.shape), gradient, atol=1e-12)
+    else:
+        assert len(answer.gradients) == 0
+
+
+def test_project_pose_matches_the_library_and_keeps_the_rest(client, models, rng):
+    arm, leg = models["left_arm"], models["right_leg"]
+    candidates = random_poses(arm.spec, 500, rng)
+    invalid = candidates[arm.value(candidates) < -0.1][0]
+    candidates = random_poses(leg.spec, 500, rng)
+    valid = candidates[leg.value(candidates) > 0.1][0]
+    state = pose_state({"left_arm": invalid, "right_leg": valid}, extra={"head_pan": 0.3})
+    state.velocity = [0.5] * len(state.name)
+    answer = client.call("project_pose", ProjectPose.Request(state=state, margin=0.05))
+    expected = project_to_valid(arm, invalid[None], 0.05)
+    assert answer.success == bool(expected.success[0]), answer.message
+    projected = dict(zip(answer.projected.name, answer.projected.position, strict=True))
+    np.testing.assert_allclose([projected[name] for name in ARM.dof_names], expected.positions[0], atol=1e-12)
+    np.testing.assert_array_equal([projected[name] for name in leg.spec.dof_names], valid)  # valid: unchanged
+    assert projected["head_pan"] == 0.3 and list(answer.projected.velocity) == list(state.velocity)
+    assert answer.distance == pytest.approx(expected.distance[0], abs=1e-12)
+    assert all(check.value >= 0.05 for check in answer.limbs)
+
+
+def test_solve_ik_matches_the_library(client, models, rng):
+    model = models["left_arm"]
+    candidates = random_poses(model.spec, 500, rng)
+    reachable = candidates[model.value(candidates) > 0.1][:1]
+    target = end_point(model, reachable, None, jacobian=False)[0][0]
+    request = SolveIK.Request(limb="left_arm", target=Point(x=target[0], y=target[1], z=target[2]), enforce_limits=True)
+    answer = client.call("solve_ik", request, timeout=30.0)
+    expected = solve_ik(model, target[None])
+    np.testing.assert_allclose(answer.positions, expected.positions[0], atol=1e-9)
+    assert answer.reach_error == pytest.approx(expected.reach_error[0], abs=1e-9)
+    assert answer.valid and answer.value >= 0.02 - 1e-9
+    assert answer.success == (answer.reach_error <= 0.01), answer.message
+
+
+def test_solve_ik_from_an_initial_pose_and_box_only(client, models):
+    model, start = models["left_leg"], np.array([0.1, 0.2, 0.0, 0.5, 0.0, 0.0])
+    request = SolveIK.Request(limb="left_leg", target=Point(x=0.0, y=-0.7, z=-0.3), initial_positions=start.tolist(),
+                              enforce_limits=False)  # fmt: skip
+    answer = client.call("solve_ik", request, timeout=30.0)
+    expected = solve_ik(model, np.array([[0.0, -0.7, -0.3]]), start[None], enforce_limits=False)
+    np.testing.assert_allclose(answer.positions, expected.positions[0], atol=1e-9)
+    assert answer.valid == bool(expected.valid[0])
+
+
+def test_unreachable_target_is_approached_by_a_valid_pose(client):
+    request = SolveIK.Request(limb="left_arm", target=Point(x=0.0, y=-0.2, z=5.0), enforce_limits=True)
+    answer = client.call("solve_ik", request, timeout=30.0)
+    assert not answer.success and answer.valid and answer.reach_error > 4.0
+    assert "target not reached" in answer.message
+
+
+NAN = math.nan
+BAD_REQUESTS = {
+    "empty state": ("check_pose", CheckPose.Request(), "empty joint state"),
+    "lengths": ("check_pose", CheckPose.Request(state=JointState(name=list(ARM.dof_names), position=[0.1] * 3)),
+                "4 joint names but 3 positions"),
+    "duplicates": ("check_pose", CheckPose.Request(state=JointState(name=[*ARM.dof_names, "left_elbow"],
+                                                                    position=[0.1] * 5)),
+                   "duplicate joint names: left_elbow"),
+    "nan": ("check_pose", CheckPose.Request(state=JointState(name=list(ARM.dof_names), position=[0.1, NAN, 0, 1])),
+            "left_arm: positions not finite: left_shoulder_x = nan"),
+    "inf": ("check_pose", CheckPose.Request(state=JointState(name=list(ARM.dof_names),
+                                                             position=[0.1, 0.1, 0, math.inf])),
+            "left_arm: positions not finite: left_elbow = inf"),
+    "partial limb": ("check_pose", CheckPose.Request(state=JointState(name=list(ARM.dof_names[:3]),
+                                                                      position=[0.1] * 3)),
+                     "left_arm: joints only partly present, missing left_elbow"),
+    "no limb": ("check_pose", CheckPose.Request(state=JointState(name=["head_pan"], position=[0.1])),
+                "no joints of a served limb"),
+    "unknown limb": ("check_batch", CheckBatch.Request(limb="left_wing", positions=[0.1] * 4), "unknown limb"),
+    "batch length": ("check_batch", CheckBatch.Request(limb="left_arm", positions=[0.1] * 7),
+                     "positions must hold N x 4 values (N >= 1, row-major), got 7"),
+    "empty batch": ("check_batch", CheckBatch.Request(limb="left_arm"), "got 0"),
+    "batch nan": ("check_batch", CheckBatch.Request(limb="left_arm", positions=[0.1] * 4 + [0.1, 0.1, 0.1, NAN]),
+                  "hold NaN or inf (first: pose 1, left_elbow = NaN)"),
+    "margin": ("project_pose", ProjectPose.Request(state=pose_state({"left_arm": ARM.neutral}), margin=0.6),
+               "margin must lie in (-0.5, 0.5), got 0.6"),
+    "margin nan": ("project_pose", ProjectPose.Request(state=pose_state({"left_arm": ARM.neutral}), margin=NAN),
+                   "margin must lie in (-0.5, 0.5), got nan"),
+    "project partial": ("project_pose", ProjectPose.Request(state=JointState(name=["left_elbow"], position=[0.1])),
+                        "left_arm: joints only partly present"),
+    "ik limb": ("solve_ik", SolveIK.Request(limb=""), "unknown limb ''"),
+    "ik initial": ("solve_ik", SolveIK.Request(limb="left_arm", initial_positions=[0.1] * 3),
+                   "initial_positions must hold 4 values (left_shoulder_z, left_shoulder_x"),
+    "ik target": ("solve_ik", SolveIK.Request(limb="left_arm", target=Point(x=NAN)), "target must be finite"),
+    "ik initial nan": ("solve_ik", SolveIK.Request(limb="left_arm", initial_positions=[0.1, 0.1, NAN, 0.1]),
+                       "hold NaN or inf"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(BAD_REQUESTS))
+def test_bad_input_is_refused_by_name_and_the_node_keeps_serving(client, case):
+    service, request, message = BAD_REQUESTS[case]
+    answer = client.call(service, request)
+    assert not answer.success
+    assert message in answer.message
+    assert_still_answering(client)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Joint-name remapping.
+
+
+def test_remapped_names_are_used_in_and_out(remapped_client, models, rng):
+    q = random_poses(ARM, 1, rng)[0]
+    state = JointState(name=REMAPPED_ARM, position=q.tolist())
+    answer = remapped_client.call("check_pose", CheckPose.Request(state=state, with_gradient=True))
+    assert answer.success, answer.message
+    (check,) = answer.limbs
+    assert list(check.joint_names) == REMAPPED_ARM
+    assert check.value == pytest.approx(models["left_arm"].value(q[None])[0], abs=1e-12)
+    default_names = remapped_client.call("check_pose", CheckPose.Request(state=pose_state({"left_arm": q})))
+    assert not default_names.success and "no joints of a served limb (left_arm, right_leg)" in default_names.message
+    batch = remapped_client.call("check_batch", CheckBatch.Request(limb="left_arm", positions=q.tolist()))
+    assert list(batch.joint_names) == REMAPPED_ARM
+
+
+def test_unserved_limb_is_refused(remapped_client):
+    answer = remapped_client.call("check_batch", CheckBatch.Request(limb="left_leg", positions=[0.0] * 6))
+    assert not answer.success
+    assert "limb 'left_leg' is not served by this node; served: left_arm, right_leg" in answer.message
+
+
+def test_remapped_simulation_publishes_the_remapped_names(remapped_client):
+    message = Topic(remapped_client, JointState, "/remapped/joint_states").next()
+    assert list(message.name) == REMAPPED_ARM
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The simulator.
+
+
+def test_joint_states_arrive_at_the_publish_rate(joint_states):
+    arrived = joint_states.during(2.0)
+    assert 140 <= len(arrived) <= 230, len(arrived)  # 100 Hz nominal; the machine is shared
+    for _, message in arrived:
+        assert list(message.name) == list(ARM.dof_names)
+        assert len(message.position) == len(message.velocity) == len(message.effort) == 4
+        assert np.all(np.isfinite(message.position))
+    stamps = [message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec for _, message in arrived]
+    assert np.all(np.diff(stamps) > 0)
+
+
+def test_services_answer_while_the_simulation_steps(client, joint_states, rng):
+    """A long batch holds up neither joint_states nor a CheckPose: callback groups, threads."""
+    poses = random_poses(LIMBS["left_leg"], 50_000, rng)
+    batch = CheckBatch.Request(limb="left_leg", positions=float_array(poses), with_gradient=True)
+    answers = []
+    worker = threading.Thread(target=lambda: answers.append(client.call("check_batch", batch, timeout=60.0)))
+    joint_states.next()  # subscribed and receiving
+    published_before = len(joint_states.messages)
+    started = time.monotonic()
+    worker.start()
+    time.sleep(0.1)  # the batch is being evaluated in the node
+    check = client.call("check_pose", CheckPose.Request(state=pose_state({"left_arm": np.array(ARM.neutral)})))
+    checked = time.monotonic()
+    worker.join(60.0)
+    finished = time.monotonic()
+    assert check.success and answers and answers[0].success
+    assert checked < finished - 0.05, "check_pose waited for the batch"
+    published = len(joint_states.messages) - published_before
+    assert published >= 0.6 * 100 * (finished - started), (published, finished - started)
+
+
+def test_markers_draw_the_limb_in_the_body_frame(client):
+    markers = Topic(client, MarkerArray, "/human_limits/markers").next().markers
+    strip = next(marker for marker in markers if marker.type == Marker.LINE_STRIP)
+    label = next(marker for marker in markers if marker.type == Marker.TEXT_VIEW_FACING)
+    assert strip.ns == "left_arm" and strip.header.frame_id == "human_limits_body"
+    points = np.array([[p.x, p.y, p.z] for p in strip.points])
+    np.testing.assert_allclose(points[0], ARM.root, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(points, axis=0), axis=1), ARM.segment_lengths, atol=1e-6)
+    value = float(label.text.rsplit("=", 1)[1])
+    if abs(value) > 0.001:  # the label rounds C
+        assert (strip.color.g > strip.color.r) == (value > 0)  # valid is green, invalid red
+    assert label.color == strip.color
+
+
+def test_diagnostics_report_c_and_violations(client):
+    topic = Topic(client, DiagnosticArray, "/diagnostics")
+    status = next(s for s in topic.next(timeout=3.0).status if s.name == "human_limits: left_arm")
+    values = {item.key: item.value for item in status.values}
+    assert -0.5 <= float(values["C"]) <= 0.5
+    assert int(values["violations"]) >= 0 and values["enforce_learned_limits"] == "True"
+
+
+@pytest.fixture
+def quiet_arm(client, joint_states) -> Iterator[Topic]:
+    """Exploration off and the arm reset: only effort commands and gravity move it."""
+    assert set_parameters(client, {"simulate.exploration.enabled": False})[0].successful
+    assert call(client, Trigger, "reset", Trigger.Request()).success
+    yield joint_states
+    assert set_parameters(client, {"simulate.exploration.enabled": True})[0].successful
+
+
+def elbow(topic: Topic) -> float:
+    return topic.next().position[3]
+
+
+def command(publisher, names, efforts) -> None:
+    publisher.publish(JointState(name=list(names), effort=[float(x) for x in efforts]))
+
+
+@pytest.fixture
+def effort_publisher(client):
+    publisher = client.node.create_publisher(JointState, "/human_limits/effort_command", 10)
+    deadline = time.monotonic() + 5.0
+    while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert publisher.get_subscription_count() > 0, "the node does not subscribe to ~/effort_command"
+    yield publisher
+    client.node.destroy_publisher(publisher)
+
+
+def test_effort_command_moves_the_limb_and_bad_commands_do_not(client, node, quiet_arm, effort_publisher):
+    time.sleep(0.3)
+    resting = elbow(quiet_arm)
+    command(effort_publisher, ARM.dof_names, [0.0, 0.0, 0.0, 6.0])  # flex the elbow, well above gravity
+    time.sleep(0.6)
+    flexed = elbow(quiet_arm)
+    assert flexed > resting + 0.3
+    log_start = len(node.lines)
+    bad = [
+        (ARM.dof_names, [0.0, 0.0, 0.0]),  # three efforts for four names
+        (ARM.dof_names, [0.0, 0.0, math.nan, 0.0]),
+        (ARM.dof_names[:2], [0.0, 0.0]),  # a partial limb
+        (["head_pan"], [1.0]),  # no simulated joint
+        ((*ARM.dof_names, "left_elbow"), [0.0] * 5),  # a duplicate
+        (ARM.dof_names, [0.0, 0.0, 0.0, -1e6]),  # beyond max_effort
+    ]
+    for names, efforts in bad:
+        command(effort_publisher, names, efforts)
+        time.sleep(1.1)  # the warning is throttled to one a second
+    warnings = [line for line in node.lines[log_start:] if "effort_command rejected" in line]
+    for expected in ("4 joint names but 3 efforts", "efforts not finite: left_shoulder_y = nan",
+                     "joints only partly present", "no joints of a served limb", "duplicate joint names",
+                     "beyond simulate.max_effort = 200 N m"):  # fmt: skip
+        assert any(expected in line for line in warnings), (expected, warnings)
+    assert elbow(quiet_arm) > resting + 0.3  # the +6 N m command still holds the elbow flexed
+    command(effort_publisher, ARM.dof_names, [0.0, 0.0, 0.0, -6.0])
+    time.sleep(0.6)
+    assert elbow(quiet_arm) < flexed - 0.3
+
+
+def test_reset_returns_to_the_initial_pose(client, quiet_arm, effort_publisher):
+    command(effort_publisher, ARM.dof_names, [0.0, 0.0, 0.0, 6.0])
+    time.sleep(0.5)
+    answer = call(client, Trigger, "reset", Trigger.Request())
+    assert answer.success and "left_arm" in answer.message
+    moved = np.asarray(quiet_arm.next().position) - ARM.neutral
+    np.testing.assert_allclose(np.angle(np.exp(1j * moved)), 0.0, atol=0.05)  # periodic DOFs wrap into [0, 2 pi)
+
+
+def test_set_enforcement_switches_the_learned_limits(client):
+    topic = Topic(client, DiagnosticArray, "/diagnostics")
+    try:
+        answer = call(client, SetBool, "set_enforcement", SetBool.Request(data=False))
+        assert answer.success and "box limits only" in answer.message
+        assert get_parameter(client, "simulate.enforce_learned_limits") is False
+        for _ in range(3):  # diagnostics come at 1 Hz; one may have left before the switch
+            status = next(s for s in topic.next(timeout=3.0).status if s.name == "human_limits: left_arm")
+            if {item.key: item.value for item in status.values}["enforce_learned_limits"] == "False":
+                break
+        else:
+            pytest.fail("diagnostics still report the learned limits enforced")
+    finally:
+        assert call(client, SetBool, "set_enforcement", SetBool.Request(data=True)).success
+    assert get_parameter(client, "simulate.enforce_learned_limits") is True
