@@ -16,7 +16,7 @@ setup(
         (os.path.join('share', package_name, 'config'), glob('config/*.yaml')),
         (os.path.join('share', package_name, 'launch'), glob('launch/*.py')),
     ],
-    install_requires=['numpy', 'scipy', 'numba', 'torch', 'tqdm', 'matplotlib'],
+    install_requires=['numpy', 'scipy', 'numba', 'threadpoolctl', 'torch', 'tqdm', 'matplotlib'],
     zip_safe=True,
     maintainer='human_limits maintainers',
     maintainer_email='maintainers@human-limits.dev',

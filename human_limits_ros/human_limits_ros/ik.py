@@ -8,7 +8,8 @@ new pose stays valid and reaches closer; otherwise it raises the damping and
 tries a shorter step. Started from a valid pose, every iterate is valid, so an
 unreachable target ends at the closest valid pose found, never at an impossible
 one. Several starts (the given pose plus valid poses drawn from the box) run
-side by side, vectorised, and the best is kept.
+side by side, vectorised, and the best is kept; the other starts are the
+valid poses (drawn once per network) whose end points lie nearest the target.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import numpy as np
 
 from .kinematics import check_poses, forward_kinematics
 from .model import LimbModel
-from .projection import margin_logit, project_to_valid
+from .projection import margin_logit, project_to_valid, valid_anchors
 
 PAPER_MARGIN = 0.02  # the paper's tightened constraint C > 0.02
 TOLERANCE = 1e-4  # metres: converged
@@ -42,12 +43,13 @@ def end_point(model: LimbModel, q: np.ndarray, lengths: Sequence[float] | None, 
     return points[:, index], (jac[:, index] if jacobian else None)
 
 
-def _starts(model: LimbModel, count: int, margin: float, rng: np.random.Generator) -> np.ndarray:
-    """Valid poses (count, n_dof) spread over the box, for restarts."""
-    spec = model.spec
-    q = rng.uniform(spec.lower, spec.upper, size=(max(64, 20 * count), spec.n_dof))
-    good = q[model.value(q) >= margin + 0.05]
-    return good[:count] if len(good) >= count else np.tile(spec.neutral, (count, 1))
+def _nearest_starts(model: LimbModel, targets: np.ndarray, count: int, margin: float, lengths) -> np.ndarray:
+    """Per target, the valid anchor poses (N, count, n_dof) whose end points lie nearest to it."""
+    anchors = valid_anchors(model, margin)
+    reach, _ = end_point(model, anchors, lengths, jacobian=False)
+    distance = np.linalg.norm(targets[:, None] - reach[None], axis=2)
+    nearest = np.argpartition(distance, min(count, len(anchors) - 1), axis=1)[:, :count]
+    return anchors[nearest]
 
 
 def _descend(model, targets, q, enforce, goal, lengths, iterations):
@@ -93,7 +95,6 @@ def solve_ik(
     margin: float = PAPER_MARGIN,
     restarts: int = 8,
     iterations: int = 200,
-    seed: int = 0,
 ) -> IKSolution:
     """Poses reaching targets (N, 3) (limb frame, metres) as closely as the limits allow.
 
@@ -114,8 +115,8 @@ def solve_ik(
         first = np.where(projected.success[:, None], projected.positions, first)
     else:
         first = spec.clip_to_box(first)
-    extra = _starts(model, restarts - 1, margin, np.random.default_rng(seed)) if restarts > 1 else first[:0]
-    starts = np.concatenate([first[:, None], np.broadcast_to(extra, (count, *extra.shape))], axis=1)
+    extra = _nearest_starts(model, targets, restarts - 1, margin, lengths) if restarts > 1 else first[:, None][:, :0]
+    starts = np.concatenate([first[:, None], extra], axis=1)
     flat_q, flat_error = _descend(
         model,
         np.repeat(targets, starts.shape[1], axis=0),

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 from numba import njit
+from threadpoolctl import ThreadpoolController
 
 from .features import FEATURE_SETS, FeatureMap, feature_kernel, pullback_kernel
 from .kinematics import check_poses
@@ -25,6 +26,7 @@ from .limbs import LimbSpec, get_limb
 SHIPPED_NETWORKS = Path(__file__).resolve().parent / "networks"
 CARD_FORMAT = "human_limits.model_card/1"
 CHUNK = 4096  # poses per pass: the layer activations stay in cache
+_BLAS = ThreadpoolController()
 
 
 class ModelError(RuntimeError):
@@ -84,7 +86,7 @@ def _one_pose_logit(
     return float(z), grad[0]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # compared and hashed by identity: caches key on a loaded network
 class LimbModel:
     """C(q) for one limb: C >= 0 valid, in [-0.5, 0.5], and a pose is valid only inside the box too."""
 
@@ -138,7 +140,9 @@ class LimbModel:
             z, grad = self.logit_one(q[0])
             return np.array([z]), grad[None]
         if len(q) <= CHUNK:
-            return self._logit(q, gradient)
+            # Small products: BLAS threads only add start-up and spin-waits (measured 1.5-25x slower).
+            with _BLAS.limit(limits=1, user_api="blas"):
+                return self._logit(q, gradient)
         chunks = [self._logit(q[i : i + CHUNK], gradient) for i in range(0, len(q), CHUNK)]
         logit = np.concatenate([c[0] for c in chunks])
         return logit, (np.concatenate([c[1] for c in chunks]) if gradient else None)

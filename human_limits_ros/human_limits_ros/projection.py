@@ -11,6 +11,7 @@ margin come back unchanged. Vectorised over poses.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,8 +41,9 @@ class Projection:
     iterations: int
 
 
+@functools.cache
 def valid_anchors(model: LimbModel, margin: float, count: int = 4096, seed: int = 0) -> np.ndarray:
-    """Poses (<= count, n_dof) comfortably inside the valid set, spread over the box."""
+    """Poses (<= count, n_dof) comfortably inside the valid set, spread over the box (drawn once per model)."""
     spec = model.spec
     q = np.random.default_rng(seed).uniform(spec.lower, spec.upper, size=(20 * count, spec.n_dof))
     return q[model.value(q) >= margin + 0.05][:count]

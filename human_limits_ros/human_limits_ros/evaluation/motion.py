@@ -209,14 +209,14 @@ def measure_ik(ctx: EvalContext, model: LimbModel) -> dict:
         "unreachable": {"label": label, "target_m": target, "closest_valid_m": closest_valid_reach(ctx, spec, target)},
     }
     for key, enforce in MODES:
-        solved = solve_ik(model, targets, enforce_limits=enforce, restarts=restarts, seed=ctx.seed)
+        solved = solve_ik(model, targets, enforce_limits=enforce, restarts=restarts)
         numbers[key] = value_summary(solved.value) | {
             "fraction_valid": float(np.mean(solved.valid)),
             "fraction_oracle_valid": float(np.mean(_oracle_valid(ctx, spec, solved.positions))),
             "median_reach_error_m": float(np.median(solved.reach_error)),
             "fraction_reached": float(np.mean(solved.reach_error < REACHED)),
         }
-        hard = solve_ik(model, target[None], enforce_limits=enforce, restarts=restarts, seed=ctx.seed)
+        hard = solve_ik(model, target[None], enforce_limits=enforce, restarts=restarts)
         numbers["unreachable"][key] = {
             "pose_deg": np.degrees(hard.positions[0]),
             "reach_error_m": hard.reach_error[0],
