@@ -38,15 +38,29 @@ ACTIVATIONS = ("tanh",)  # smooth and bounded: what the simulator's constraint i
 
 @njit(cache=True, fastmath=True)
 def _one_pose_logit(
-    qc, dofs, phases, use_angles, use_directions, projection, axes, signs, points, directions, weights, biases
+    q, mirror, dofs, phases, use_angles, use_directions, projection, axes, signs, points, directions, weights, biases
 ):  # pragma: no cover - compiled
-    """z and dz/dq_canonical of one canonical pose, the layers as compiled loops: no per-layer call overhead."""
+    """z and dz/dq of one pose, the layers as compiled loops: no per-layer call overhead."""
     features, angle_sin, fourier_cos, fourier_sin, direction_jac = feature_kernel(
-        qc.reshape(1, -1), dofs, phases, use_angles, use_directions, projection, axes, signs, points, directions, True
+        (q * mirror).reshape(1, -1),
+        dofs,
+        phases,
+        use_angles,
+        use_directions,
+        projection,
+        axes,
+        signs,
+        points,
+        directions,
+        True,
     )
     n_hidden = len(weights) - 1
+    width = 0
+    for layer in range(n_hidden):
+        width = max(width, weights[layer].shape[1])
+    slopes = np.empty((n_hidden, width), dtype=np.float32)
+    one, two = np.float32(1.0), np.float32(2.0)
     hidden = features[0].astype(np.float32)
-    slopes = []
     for layer in range(n_hidden):
         weight = weights[layer]
         out = biases[layer].copy()
@@ -54,8 +68,10 @@ def _one_pose_logit(
             x = hidden[i]
             for j in range(weight.shape[1]):
                 out[j] += weight[i, j] * x
-        out = np.tanh(out)
-        slopes.append(np.float32(1.0) - out * out)
+        for j in range(out.shape[0]):
+            y = one - two / (np.exp(two * out[j]) + one)  # tanh in float32, faster than libm's here
+            out[j] = y
+            slopes[layer, j] = one - y * y
         hidden = out
     last = weights[n_hidden]
     z = biases[n_hidden][0]
@@ -65,8 +81,9 @@ def _one_pose_logit(
         back[i] = last[i, 0]
     for layer in range(n_hidden - 1, -1, -1):
         weight = weights[layer]
-        back = back * slopes[layer]
-        upstream = np.zeros(weight.shape[0], dtype=np.float32)
+        for j in range(weight.shape[1]):
+            back[j] *= slopes[layer, j]
+        upstream = np.empty(weight.shape[0], dtype=np.float32)
         for i in range(weight.shape[0]):
             total = np.float32(0.0)
             for j in range(weight.shape[1]):
@@ -82,8 +99,10 @@ def _one_pose_logit(
         fourier_cos,
         fourier_sin,
         direction_jac,
-    )
-    return float(z), grad[0]
+    )[0]
+    for j in range(grad.shape[0]):
+        grad[j] *= mirror[j]
+    return float(z), grad
 
 
 @dataclass(frozen=True, eq=False)  # compared and hashed by identity: caches key on a loaded network
@@ -127,8 +146,7 @@ class LimbModel:
         Same arithmetic as ``logit`` (float32 layers), as compiled loops instead of matrix products,
         which for one pose are all call overhead.
         """
-        z, grad = _one_pose_logit(q * self.spec.mirror_signs, *self.features.layout, *self._compiled_layers)
-        return z, grad * self.spec.mirror_signs
+        return _one_pose_logit(q, self.spec.mirror_signs, *self.features.layout, *self._compiled_layers)
 
     def logit(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """The network's pre-sigmoid output z (N,) and dz/dq: C = sigmoid(z) - 0.5.

@@ -1,0 +1,367 @@
+"""The DART limb simulator: geometry against the library FK, torque signs, box and learned limits, inputs.
+
+Real DART and real networks throughout: the shipped ones where they exist, else development networks
+(a directory named by HUMAN_LIMITS_DEV_NETWORKS, default /tmp/sim_nets).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from human_limits_ros.kinematics import forward_kinematics
+from human_limits_ros.limbs import LIMBS, get_limb
+from human_limits_ros.model import SHIPPED_NETWORKS, LimbModel, load_limb_model
+from human_limits_ros.sim import (
+    LimbSimulator,
+    RandomTorque,
+    SimulationDiverged,
+)
+from human_limits_ros.sim_experiments import EXPLORATION_TORQUE, random_valid_poses
+
+DEV_NETWORKS = Path(os.environ.get("HUMAN_LIMITS_DEV_NETWORKS", "/tmp/sim_nets"))
+TOLERANCE = -0.02  # the lowest C the learned constraint may leave (the paper: none invalid)
+NO_GRAVITY = (0.0, 0.0, 0.0)
+LCP_LIMIT_SLACK = 1e-8  # rad: the simulator's own box rows are exact up to their 1e-9 compliance
+DART_LIMIT_SLACK = 1e-3  # rad: DART's own joint-limit LCP lets a limit give by up to ~1e-4 at high speed
+
+
+@pytest.fixture(scope="session")
+def models():
+    """limb -> LimbModel: the shipped network of that limb if present, else the development one."""
+    cache: dict[str, LimbModel] = {}
+
+    def get(limb: str) -> LimbModel:
+        if limb not in cache:
+            directory = next((d for d in (SHIPPED_NETWORKS, DEV_NETWORKS) if (d / f"{limb}.json").is_file()), None)
+            if directory is None:
+                pytest.skip(f"no network for {limb} in {SHIPPED_NETWORKS} or {DEV_NETWORKS}")
+            cache[limb] = load_limb_model(limb, directory)
+        return cache[limb]
+
+    return get
+
+
+def angle_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (np.asarray(a) - b + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def mid_pose(limb: str) -> np.ndarray:
+    """Bounded DOFs mid-box, periodic ones at a generic angle away from the Euler singularity."""
+    spec = get_limb(limb)
+    return np.where(spec.periodic, 0.3, 0.5 * (spec.lower + spec.upper))
+
+
+# -- geometry ----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("limb", list(LIMBS))
+def test_dart_joint_positions_equal_the_library_forward_kinematics(models, limb, rng):
+    sim = LimbSimulator(limb, model=models(limb))
+    spec = sim.spec
+    poses = rng.uniform(spec.lower, spec.upper, (100, spec.n_dof))
+    expected = forward_kinematics(spec, poses)[0] + spec.root
+    for q, points in zip(poses, expected, strict=True):
+        sim.reset(q)
+        np.testing.assert_allclose(sim.joint_positions(), points, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(sim.positions, q, rtol=0, atol=1e-12)
+
+
+def test_custom_segment_lengths_reach_the_same_points_as_forward_kinematics(models, rng):
+    lengths = (0.5, 0.45, 0.25)
+    sim = LimbSimulator("right_leg", model=models("right_leg"), lengths=lengths)
+    q = rng.uniform(sim.spec.lower, sim.spec.upper, (20, sim.spec.n_dof))
+    expected = forward_kinematics(sim.spec, q, lengths=lengths)[0] + sim.spec.root
+    for pose, points in zip(q, expected, strict=True):
+        sim.reset(pose)
+        np.testing.assert_allclose(sim.joint_positions(), points, rtol=0, atol=1e-9)
+
+
+def test_periodic_dofs_are_reported_wrapped_into_the_full_circle(models):
+    sim = LimbSimulator("left_arm", model=models("left_arm"))
+    q = np.array([2.0 * np.pi + 0.4, -0.3, 0.0, 1.0])  # periodic DOFs take any angle
+    sim.reset(q)
+    np.testing.assert_allclose(sim.positions, [0.4, 2.0 * np.pi - 0.3, 0.0, 1.0], atol=1e-12)
+
+
+# -- torques in the project's order and sign -----------------------------------------------------------------
+@pytest.mark.parametrize("limb", list(LIMBS))
+def test_a_torque_on_one_dof_moves_that_dof_forward(models, limb):
+    sim = LimbSimulator(limb, model=models(limb), enforce_learned_limits=False, gravity=NO_GRAVITY)
+    start = mid_pose(limb)
+    for dof in range(sim.spec.n_dof):
+        sim.reset(start)
+        torque = np.zeros(sim.spec.n_dof)
+        torque[dof] = 1.0
+        for _ in range(20):
+            sim.step(torque)
+        moved = angle_difference(sim.positions, start)
+        assert moved[dof] > 0 and sim.velocities[dof] > 0, sim.spec.dof_names[dof]
+        np.testing.assert_array_equal(sim.state.torque, torque)
+
+
+@pytest.mark.parametrize(
+    ("limb", "dof", "point", "axis", "direction"),
+    [
+        ("left_arm", 3, "wrist", 2, -1.0),  # elbow flexion: the hand comes forward (-z)
+        ("right_arm", 3, "wrist", 2, -1.0),
+        ("left_arm", 1, "elbow", 2, +1.0),  # shoulder extension: the elbow goes back (+z)
+        ("left_leg", 3, "heel", 2, +1.0),  # knee flexion: the heel goes back
+        ("right_leg", 1, "knee", 2, +1.0),  # hip extension: the knee goes back
+        ("left_arm", 0, "elbow", 0, +1.0),  # left shoulder adduction: the elbow moves to +x, the midline
+        ("right_arm", 0, "elbow", 0, +1.0),  # right limbs keep the axes: +q1 moves it to +x, away
+    ],
+)
+def test_torques_move_the_limb_anatomically(models, limb, dof, point, axis, direction):
+    sim = LimbSimulator(limb, model=models(limb), enforce_learned_limits=False, gravity=NO_GRAVITY)
+    start = np.zeros(sim.spec.n_dof)
+    start[3] = 0.3  # elbow/knee slightly flexed, the limb hanging
+    sim.reset(start)
+    index = sim.spec.point_names.index(point)
+    before = sim.joint_positions()[index, axis]
+    torque = np.zeros(sim.spec.n_dof)
+    torque[dof] = 2.0
+    for _ in range(50):
+        sim.step(torque)
+    assert direction * (sim.joint_positions()[index, axis] - before) > 1e-3
+
+
+# -- box and learned limits ----------------------------------------------------------------------------------
+def run_random_torques(sim: LimbSimulator, steps: int, scale: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, C) at every step under scale x the exploration torques."""
+    source = RandomTorque(sim.spec, scale * np.asarray(EXPLORATION_TORQUE[sim.spec.kind]), 0.2, seed)
+    positions, values = np.empty((steps, sim.spec.n_dof)), np.empty(steps)
+    for k in range(steps):
+        sim.step(source.sample(sim.dt))
+        positions[k], values[k] = sim.state.positions, sim.value
+    return positions, values
+
+
+def box_excess(spec, positions: np.ndarray) -> float:
+    """How far any bounded DOF got outside the box (0 if never)."""
+    excess = np.maximum(spec.lower - positions, positions - spec.upper)
+    return float(np.max(np.where(spec.periodic, 0.0, excess)))
+
+
+@pytest.mark.parametrize("limb", ["left_arm", "right_leg"])
+def test_learned_limits_hold_under_strong_random_torques_and_box_only_does_not(models, limb):
+    model = models(limb)
+    start = random_valid_poses(model, 1, np.random.default_rng(3))[0]
+    results = {}
+    for enforce in (True, False):
+        sim = LimbSimulator(limb, model=model, enforce_learned_limits=enforce)
+        sim.reset(start)
+        results[enforce] = run_random_torques(sim, 6000, scale=2.0, seed=11)
+        assert box_excess(sim.spec, results[enforce][0]) <= (LCP_LIMIT_SLACK if enforce else DART_LIMIT_SLACK)
+    assert results[True][1].min() >= TOLERANCE
+    assert np.mean(results[False][1] < 0.0) > 0.2
+    assert results[False][1].min() < -0.1
+
+
+def push_into_invalid(model: LimbModel, start: np.ndarray, magnitude: float) -> np.ndarray:
+    """A constant torque down the constraint gradient at the start pose: straight into the invalid side."""
+    _, gradient = model.evaluate(start[None])
+    return -magnitude * gradient[0] / np.linalg.norm(gradient[0])
+
+
+@pytest.mark.parametrize("limb", ["right_arm", "left_leg"])
+def test_a_strong_constant_push_does_not_cross_the_learned_limit(models, limb):
+    model = models(limb)
+    start = random_valid_poses(model, 1, np.random.default_rng(5))[0]
+    torque = push_into_invalid(model, start, 100.0)
+    lowest = {}
+    for enforce in (True, False):
+        sim = LimbSimulator(limb, model=model, enforce_learned_limits=enforce)
+        sim.reset(start)
+        lowest[enforce] = min(_step_value(sim, torque) for _ in range(1500))
+    assert lowest[True] >= TOLERANCE
+    assert lowest[False] < 0.0
+
+
+def _step_value(sim: LimbSimulator, torque: np.ndarray) -> float:
+    sim.step(torque)
+    return sim.value
+
+
+def find_corner(model: LimbModel, rng: np.random.Generator) -> tuple[np.ndarray, int, float]:
+    """A pose on a box face (one bounded DOF at a bound) that is valid but close to the learned boundary."""
+    spec = model.spec
+    bounded = np.flatnonzero(~spec.periodic)
+    for _ in range(200):
+        q = rng.uniform(spec.lower, spec.upper, (2000, spec.n_dof))
+        dof = rng.choice(bounded)
+        side = rng.choice([-1.0, 1.0])
+        q[:, dof] = spec.upper[dof] if side > 0 else spec.lower[dof]
+        values = model.value(q)
+        near = np.flatnonzero((values > 0.01) & (values < 0.05))
+        if len(near):
+            return q[near[0]], int(dof), float(side)
+    pytest.skip(f"{spec.name}: no valid pose on a box face near the learned boundary")
+
+
+@pytest.mark.parametrize("limb", ["left_arm", "left_leg"])
+def test_box_and_learned_limit_hold_together_at_a_corner(models, limb):
+    """Pushed into a box face and into the learned boundary at once: neither gives, neither fights."""
+    model = models(limb)
+    start, dof, side = find_corner(model, np.random.default_rng(7))
+    torque = push_into_invalid(model, start, 40.0)
+    torque[dof] += side * 150.0
+    sim = LimbSimulator(limb, model=model)
+    sim.reset(start)
+    positions, values = np.empty((2000, sim.spec.n_dof)), np.empty(2000)
+    for k in range(2000):
+        sim.step(torque)
+        positions[k], values[k] = sim.state.positions, sim.value
+    bound = sim.spec.upper[dof] if side > 0 else sim.spec.lower[dof]
+    assert box_excess(sim.spec, positions) <= LCP_LIMIT_SLACK
+    assert values.min() >= TOLERANCE
+    assert sim.activations > 0
+    assert np.min(np.abs(positions[:, dof] - bound)) < 1e-6  # the box face was in contact too
+
+
+def test_box_limits_hold_with_dart_alone_when_the_learned_limit_is_off(models):
+    sim = LimbSimulator("left_arm", model=models("left_arm"), enforce_learned_limits=False)
+    sim.reset(mid_pose("left_arm"))
+    for sign in (1.0, -1.0):
+        torque = np.array([0.0, 0.0, 20.0 * sign, 300.0 * sign])
+        positions = np.array([_step_positions(sim, torque) for _ in range(800)])
+        assert box_excess(sim.spec, positions) <= DART_LIMIT_SLACK
+        bound = (sim.spec.upper if sign > 0 else sim.spec.lower)[3]
+        assert positions[-1, 3] == pytest.approx(bound, abs=1e-3)
+
+
+def _step_positions(sim: LimbSimulator, torque: np.ndarray) -> np.ndarray:
+    sim.step(torque)
+    return sim.state.positions
+
+
+def test_an_invalid_start_is_pushed_back_gently(models, rng):
+    """Error reduction: from C = -0.1 the limb is valid again within half a second, without a kick."""
+    model = models("left_leg")
+    poses = rng.uniform(model.lower, model.upper, (4000, model.spec.n_dof))
+    start = poses[np.argmin(np.abs(model.value(poses) + 0.1))]
+    sim = LimbSimulator("left_leg", model=model)
+    sim.reset(start)
+    assert sim.value < 0
+    speeds, values = [], []
+    for _ in range(3000):
+        sim.step(np.zeros(sim.spec.n_dof))
+        speeds.append(np.abs(sim.velocities).max())
+        values.append(sim.value)
+    assert sim.violations > 0
+    assert np.argmax(np.array(values) >= 0.0) < 500 and values[-1] >= 0.0
+    assert max(speeds[:100]) < 5.0  # rad/s: the capped push-back (and gravity), no kick
+
+
+def test_enforcement_can_be_switched_at_run_time(models, rng):
+    model = models("right_arm")
+    poses = rng.uniform(model.lower, model.upper, (4000, model.spec.n_dof))
+    start = poses[np.argmin(np.abs(model.value(poses) + 0.2))]  # C about -0.2
+    sim = LimbSimulator("right_arm", model=model, enforce_learned_limits=False, gravity=NO_GRAVITY)
+    sim.reset(start)
+    for _ in range(200):
+        sim.step(np.zeros(sim.spec.n_dof))
+    assert sim.value < 0.0 and sim.activations == 0
+    sim.enforce_learned_limits = True
+    assert sim.enforce_learned_limits
+    for _ in range(4000):
+        sim.step(np.zeros(sim.spec.n_dof))
+    assert sim.value >= 0.0 and sim.activations > 0
+    sim.enforce_learned_limits = False  # DART holds the box again
+    positions = np.array([_step_positions(sim, np.array([0.0, 0.0, 0.0, 300.0])) for _ in range(500)])
+    assert box_excess(sim.spec, positions) <= DART_LIMIT_SLACK
+
+
+# -- inputs and guards --------------------------------------------------------------------------------------
+def test_bad_construction_is_refused(models):
+    arm = models("left_arm")
+    with pytest.raises(ValueError, match="unknown limb"):
+        LimbSimulator("left_tail", model=arm)
+    with pytest.raises(ValueError, match="dt"):
+        LimbSimulator("left_arm", dt=0.0, model=arm)
+    with pytest.raises(ValueError, match="model is for left_arm"):
+        LimbSimulator("right_arm", model=arm)
+    with pytest.raises(ValueError, match="damping"):
+        LimbSimulator("left_arm", model=arm, damping=-1.0)
+    with pytest.raises(ValueError, match="gravity"):
+        LimbSimulator("left_arm", model=arm, gravity=(0.0, -9.81))
+    with pytest.raises(ValueError, match="segment lengths"):
+        LimbSimulator("left_arm", model=arm, lengths=(0.3, -0.2))
+
+
+def test_bad_poses_and_torques_are_refused_with_clear_messages(models):
+    sim = LimbSimulator("left_arm", model=models("left_arm"))
+    with pytest.raises(ValueError, match=r"shape \(4,\)"):
+        sim.reset([0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="not finite in left_elbow"):
+        sim.reset([0.0, 0.0, 0.0, np.nan])
+    with pytest.raises(ValueError, match="outside the training box: left_elbow"):
+        sim.reset([0.0, 0.0, 0.0, 3.5])
+    with pytest.raises(ValueError, match="left_shoulder_y"):
+        sim.reset([0.0, 0.0, 1.2, 0.5])
+    before = sim.state
+    with pytest.raises(ValueError, match=r"torque must have shape \(4,\)"):
+        sim.step(np.zeros(6))
+    with pytest.raises(ValueError, match="torque not finite in left_shoulder_x"):
+        sim.step([0.0, np.inf, 0.0, 0.0])
+    with pytest.raises(ValueError, match="not finite"):
+        sim.step([np.nan, 0.0, 0.0, 0.0])
+    assert sim.state is before  # nothing stepped
+
+
+def test_a_runaway_state_raises_and_needs_a_reset(models):
+    sim = LimbSimulator("left_arm", model=models("left_arm"), enforce_learned_limits=False, gravity=NO_GRAVITY)
+    sim.reset(mid_pose("left_arm"))
+    with pytest.raises(SimulationDiverged, match="call reset"):
+        for _ in range(10):
+            sim.step([1e9, 0.0, 0.0, 0.0])
+    assert np.all(np.isfinite(sim.positions)) and np.all(np.isfinite(sim.velocities))
+    with pytest.raises(SimulationDiverged):
+        sim.step(np.zeros(4))
+    sim.reset()
+    sim.step(np.zeros(4))
+    assert sim.steps == 1
+
+
+def test_reset_defaults_to_a_valid_pose_at_rest(models):
+    for limb in LIMBS:
+        sim = LimbSimulator(limb, model=models(limb))
+        sim.step(np.ones(sim.spec.n_dof))
+        sim.reset()
+        assert sim.value > 0.0 and sim.time == 0.0 and sim.steps == 0
+        assert np.all(sim.velocities == 0.0)
+        assert sim.spec.in_box(sim.positions)
+
+
+# -- RandomTorque ---------------------------------------------------------------------------------------------
+def test_random_torque_has_the_requested_amplitude_and_correlation():
+    spec = get_limb("left_leg")
+    amplitude = np.array([20.0, 10.0, 5.0, 8.0, 2.0, 1.0])
+    correlation_time, dt = 0.05, 0.001
+    source = RandomTorque(spec, amplitude, correlation_time, seed=1)
+    torques = np.array([source.sample(dt) for _ in range(200_000)])
+    np.testing.assert_allclose(torques.std(axis=0), amplitude, rtol=0.06)
+    np.testing.assert_allclose(torques.mean(axis=0) / amplitude, 0.0, atol=0.06)
+    lag = int(correlation_time / dt)
+    normalised = (torques - torques.mean(axis=0)) / torques.std(axis=0)
+    correlation = np.mean(normalised[:-lag] * normalised[lag:], axis=0)
+    np.testing.assert_allclose(correlation, np.exp(-1.0), atol=0.05)
+    # stationary at any step: a coarser dt keeps the amplitude
+    coarse = RandomTorque(spec, amplitude, correlation_time, seed=2)
+    np.testing.assert_allclose(np.std([coarse.sample(0.01) for _ in range(40_000)], axis=0), amplitude, rtol=0.06)
+
+
+def test_random_torque_is_reproducible_and_validated():
+    spec = get_limb("left_arm")
+    first = [RandomTorque(spec, 5.0, 0.2, seed=4).sample(0.001) for _ in range(3)]
+    again = [RandomTorque(spec, 5.0, 0.2, seed=4).sample(0.001) for _ in range(3)]
+    np.testing.assert_array_equal(first, again)
+    with pytest.raises(ValueError, match="amplitude"):
+        RandomTorque(spec, -1.0, 0.2)
+    with pytest.raises(ValueError):
+        RandomTorque(spec, [1.0, 2.0], 0.2)
+    with pytest.raises(ValueError, match="correlation_time"):
+        RandomTorque(spec, 1.0, 0.0)
+    with pytest.raises(ValueError, match="dt"):
+        RandomTorque(spec, 1.0, 0.2).sample(-0.001)

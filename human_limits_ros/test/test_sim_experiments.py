@@ -1,0 +1,118 @@
+"""The paper's simulation experiments (Jiang & Liu 2018, Sec. V-B) on real DART and real networks.
+
+Networks: the shipped ones where they exist, else development networks (HUMAN_LIMITS_DEV_NETWORKS,
+default /tmp/sim_nets). The paper-sized runs (40,000 sampled configurations, 10^5 steps) are marked slow.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from human_limits_ros.model import SHIPPED_NETWORKS, LimbModel, load_limb_model
+from human_limits_ros.sim_experiments import (
+    constraint_satisfaction,
+    pose_dependent_range,
+    shoulder_unlocking,
+    simulator_benchmark,
+    stability,
+)
+
+DEV_NETWORKS = Path(os.environ.get("HUMAN_LIMITS_DEV_NETWORKS", "/tmp/sim_nets"))
+TOLERANCE = -0.02  # the lowest C the learned constraint may leave
+
+
+def network_dir(limb: str) -> Path:
+    """The shipped networks' directory if it holds this limb, else the development one."""
+    for directory in (SHIPPED_NETWORKS, DEV_NETWORKS):
+        if (directory / f"{limb}.json").is_file():
+            return directory
+    pytest.skip(f"no network for {limb} in {SHIPPED_NETWORKS} or {DEV_NETWORKS}")
+
+
+@pytest.fixture(scope="module")
+def models():
+    cache: dict[str, LimbModel] = {}
+
+    def get(limb: str) -> LimbModel:
+        if limb not in cache:
+            cache[limb] = load_limb_model(limb, network_dir(limb))
+        return cache[limb]
+
+    return get
+
+
+def test_satisfaction_learned_limits_hold_where_box_limits_fail(models):
+    result = constraint_satisfaction(models("right_arm"), seed=1, samples=4000, episode_steps=5000)
+    assert len(result.learned) == len(result.box_only) == 4000
+    assert result.min_learned >= TOLERANCE
+    assert result.fraction_invalid_learned <= 0.01
+    assert result.fraction_invalid_box_only > 0.2
+    assert result.restarts == 0
+
+
+@pytest.mark.slow
+def test_satisfaction_over_forty_thousand_configurations(models):
+    """Fig. 6 at the paper's size and limb: no sampled configuration below C = -0.02 with the learned limit."""
+    result = constraint_satisfaction(models("left_leg"), seed=0, samples=40_000)
+    assert result.samples == 40_000
+    assert result.min_learned >= TOLERANCE
+    assert result.fraction_invalid_learned <= 0.01
+    assert result.fraction_invalid_box_only > 0.3
+    assert result.restarts == 0
+
+
+@pytest.mark.parametrize("limb", ["left_arm", "left_leg"])
+def test_simulated_flexion_stops_where_the_model_says(models, limb):
+    """Figs. 7-8: the range reached in simulation is the model's valid interval at the held pose."""
+    results = pose_dependent_range(models(limb))
+    assert len(results) == 2
+    for result in results:
+        if np.isnan(result.start):
+            pytest.skip(f"{limb}: the network has no valid interval at '{result.label}'")
+        assert result.min_value >= TOLERANCE
+        assert result.held_drift < np.radians(1.0)
+        assert result.simulated_max == pytest.approx(result.model_max, abs=np.radians(2.0)), result.label
+
+
+@pytest.mark.parametrize(("limb", "wider", "margin"), [("left_arm", 0, 30.0), ("left_leg", 1, 10.0)])
+def test_flexion_range_depends_on_the_parent_pose_as_in_the_paper(models, limb, wider, margin):
+    """Elbow beside vs behind the torso (paper ~180 vs ~35 deg; the oracle 179 vs 37), knee with the hip
+    abducting vs flexing (paper ~125 vs ~165; the oracle 105 vs 151): a trained network's property."""
+    if network_dir(limb) != SHIPPED_NETWORKS:
+        pytest.skip("the paper's ordering is asked of the shipped networks, not of development ones")
+    results = pose_dependent_range(models(limb))
+    assert results[wider].simulated_max > results[1 - wider].simulated_max + np.radians(margin)
+
+
+def test_shoulder_gives_way_under_the_learned_limit(models):
+    """Fig. 9: the passive shoulder moves to let the elbow flex on; box only, the elbow over-flexes."""
+    result = shoulder_unlocking(models("left_arm"))
+    assert result.learned.min_value >= TOLERANCE
+    assert result.box_only.final_value < 0.0
+    assert result.learned.shoulder_rotation > result.box_only.shoulder_rotation + np.radians(10.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("limb", ["right_leg", "right_arm"])
+def test_long_strong_random_torque_runs_stay_finite_and_bounded(models, limb):
+    result = stability(models(limb), seed=2, steps=100_000)
+    assert not result.diverged
+    assert np.all(np.isfinite(result.window_max_energy))
+    half = len(result.window_max_energy) // 2
+    assert result.window_max_energy[half:].max() < 3.0 * result.window_max_energy[:half].max()  # no growth
+    # twice the exploration torques: rare impacts of the light foot may leak, but hardly ever
+    assert np.mean(result.values < TOLERANCE) < 1e-3
+
+
+def test_benchmark_reports_speeds_and_the_network_share(models):
+    directory = network_dir("left_arm")
+    figures = simulator_benchmark(["left_arm"], steps=2000, network_dir=directory)["left_arm"]
+    for mode in ("on", "off"):
+        assert figures[f"steps_per_s_{mode}"] > 0 and figures[f"real_time_factor_{mode}"] > 0
+    assert figures["evaluations_per_step_on"] >= 1.0  # one network evaluation per step, more at impacts
+    assert figures["evaluation_share_on"] > 0.0  # timed apart from the steps: noisy, not bounded by 1 here
+    assert figures["cpu_steps_per_s_on"] > 5000  # lenient: 5x real time even on a loaded machine
