@@ -680,10 +680,14 @@ class LimbSimulator:
         stays stable and the constraint solve stays exact. Stiffness 0 releases."""
         target = self.positions if at is None else self._checked(at, "hold pose")
         with self._lock:
+            # DART keeps periodic angles unwrapped: rest at its own coordinate plus the shortest way there.
+            offset = target - self._positions
+            offset = np.where(self._periodic, (offset + np.pi) % (2.0 * np.pi) - np.pi, offset)
+            rest = self._q + self._signs * offset
             for dof in dofs:
                 handle = self._skeleton.getDof(int(dof))
                 handle.setSpringStiffness(float(stiffness))
-                handle.setRestPosition(float(self._signs[dof] * target[dof]))
+                handle.setRestPosition(float(rest[dof]))
 
 
 class RandomTorque:
