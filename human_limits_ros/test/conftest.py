@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
+from human_limits_ros.model import LimbModel, load_limb_model
 from human_limits_ros.oracle import POSEPRIOR_ENV, PosePrior, default_poseprior_dir, poseprior_available
 
 
@@ -19,3 +23,9 @@ def oracle() -> PosePrior:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def models() -> Callable[[str], LimbModel]:
+    """limb name -> its shipped network, each loaded once per session."""
+    return functools.cache(load_limb_model)

@@ -1,14 +1,10 @@
 """The evaluation report end to end in quick mode (CI): its files, its sections, and the same numbers again
 for the same seed. Runs the command as a user does, in a child process.
-
-Networks: the shipped ones; where they are absent (a checkout without trained networks), a development folder
-named by HUMAN_LIMITS_DEV_NETWORKS; else the tests skip.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
 import sys
@@ -22,17 +18,6 @@ from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import SHIPPED_NETWORKS
 
 RERUN_SECTIONS = ("classification", "simulation", "ik", "boundary_errors", "mirroring")  # deterministic and cheap
-
-
-def network_dir() -> Path:
-    """A folder holding a network for every limb."""
-    candidates = [SHIPPED_NETWORKS]
-    if os.environ.get("HUMAN_LIMITS_DEV_NETWORKS"):
-        candidates.append(Path(os.environ["HUMAN_LIMITS_DEV_NETWORKS"]))
-    for folder in candidates:
-        if all((folder / f"{limb}.json").is_file() for limb in LIMBS):
-            return folder
-    pytest.skip(f"no network for every limb in {' or '.join(map(str, candidates))} (set HUMAN_LIMITS_DEV_NETWORKS)")
 
 
 def run_eval(output: Path, oracle, *extra: str) -> dict:
@@ -49,7 +34,7 @@ def run_eval(output: Path, oracle, *extra: str) -> dict:
         "--poseprior",
         str(oracle.path),
         "--networks",
-        str(network_dir()),
+        str(SHIPPED_NETWORKS),
         *extra,
     ]
     finished = subprocess.run(command, capture_output=True, text=True, timeout=600)

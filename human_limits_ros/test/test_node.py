@@ -3,7 +3,7 @@
 One node in the default configuration (the package's parameter file: all limbs
 served, the left arm simulated) and one remapped in a namespace, both started
 once for the module on a private ROS_DOMAIN_ID. The networks both sides load are
-a private copy ($HUMAN_LIMITS_TEST_NETWORKS, or the shipped ones), so that a
+a private copy of the shipped ones, so that a
 retraining that replaces the shipped files mid-run cannot make node and test disagree.
 """
 
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import shutil
 import subprocess
 import threading
@@ -50,7 +49,6 @@ from human_limits_ros.projection import project_to_valid
 
 pytestmark = pytest.mark.timeout(90)
 
-NETWORKS_ENV = "HUMAN_LIMITS_TEST_NETWORKS"
 ARM = LIMBS["left_arm"]
 REMAPPED_ARM = ["l_shoulder_yaw", "l_shoulder_pitch", "l_shoulder_roll", "l_elbow"]
 REMAPPED = {
@@ -67,7 +65,7 @@ REMAPPED = {
 
 def copy_networks(destination: Path) -> Path:
     """The networks node and test both load (see the module docstring)."""
-    source = Path(os.environ.get(NETWORKS_ENV) or SHIPPED_NETWORKS)
+    source = SHIPPED_NETWORKS
     destination.mkdir(parents=True)
     for path in [*source.glob("*.npz"), *source.glob("*.json")]:
         shutil.copy2(path, destination)

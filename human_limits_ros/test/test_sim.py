@@ -1,20 +1,16 @@
 """The DART limb simulator: geometry against the library FK, torque signs, box and learned limits, inputs.
 
-Real DART and real networks throughout: the shipped ones where they exist, else development networks
-(a directory named by HUMAN_LIMITS_DEV_NETWORKS, default /tmp/sim_nets).
+Real DART and the shipped networks throughout.
 """
 
 from __future__ import annotations
-
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from human_limits_ros.kinematics import forward_kinematics
 from human_limits_ros.limbs import LIMBS, get_limb
-from human_limits_ros.model import SHIPPED_NETWORKS, LimbModel, load_limb_model
+from human_limits_ros.model import LimbModel
 from human_limits_ros.sim import (
     LimbSimulator,
     RandomTorque,
@@ -22,27 +18,10 @@ from human_limits_ros.sim import (
 )
 from human_limits_ros.sim_experiments import EXPLORATION_TORQUE, random_valid_poses
 
-DEV_NETWORKS = Path(os.environ.get("HUMAN_LIMITS_DEV_NETWORKS", "/tmp/sim_nets"))
 TOLERANCE = -0.02  # the lowest C the learned constraint may leave (the paper: none invalid)
 NO_GRAVITY = (0.0, 0.0, 0.0)
 LCP_LIMIT_SLACK = 1e-8  # rad: the simulator's own box rows are exact up to their 1e-9 compliance
 DART_LIMIT_SLACK = 1e-3  # rad: DART's own joint-limit LCP lets a limit give by up to ~1e-4 at high speed
-
-
-@pytest.fixture(scope="session")
-def models():
-    """limb -> LimbModel: the shipped network of that limb if present, else the development one."""
-    cache: dict[str, LimbModel] = {}
-
-    def get(limb: str) -> LimbModel:
-        if limb not in cache:
-            directory = next((d for d in (SHIPPED_NETWORKS, DEV_NETWORKS) if (d / f"{limb}.json").is_file()), None)
-            if directory is None:
-                pytest.skip(f"no network for {limb} in {SHIPPED_NETWORKS} or {DEV_NETWORKS}")
-            cache[limb] = load_limb_model(limb, directory)
-        return cache[limb]
-
-    return get
 
 
 def angle_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:

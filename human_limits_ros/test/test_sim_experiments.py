@@ -1,18 +1,14 @@
 """The paper's simulation experiments (Jiang & Liu 2018, Sec. V-B) on real DART and real networks.
 
-Networks: the shipped ones where they exist, else development networks (HUMAN_LIMITS_DEV_NETWORKS,
-default /tmp/sim_nets). The paper-sized runs (40,000 sampled configurations, 10^5 steps) are marked slow.
+Networks: the shipped ones. The paper-sized runs (40,000 sampled configurations, 10^5 steps) are marked slow.
 """
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-from human_limits_ros.model import SHIPPED_NETWORKS, LimbModel, load_limb_model
+from human_limits_ros.model import SHIPPED_NETWORKS
 from human_limits_ros.sim_experiments import (
     constraint_satisfaction,
     pose_dependent_range,
@@ -21,28 +17,7 @@ from human_limits_ros.sim_experiments import (
     stability,
 )
 
-DEV_NETWORKS = Path(os.environ.get("HUMAN_LIMITS_DEV_NETWORKS", "/tmp/sim_nets"))
 TOLERANCE = -0.02  # the lowest C the learned constraint may leave
-
-
-def network_dir(limb: str) -> Path:
-    """The shipped networks' directory if it holds this limb, else the development one."""
-    for directory in (SHIPPED_NETWORKS, DEV_NETWORKS):
-        if (directory / f"{limb}.json").is_file():
-            return directory
-    pytest.skip(f"no network for {limb} in {SHIPPED_NETWORKS} or {DEV_NETWORKS}")
-
-
-@pytest.fixture(scope="module")
-def models():
-    cache: dict[str, LimbModel] = {}
-
-    def get(limb: str) -> LimbModel:
-        if limb not in cache:
-            cache[limb] = load_limb_model(limb, network_dir(limb))
-        return cache[limb]
-
-    return get
 
 
 def test_satisfaction_learned_limits_hold_where_box_limits_fail(models):
@@ -82,8 +57,6 @@ def test_simulated_flexion_stops_where_the_model_says(models, limb):
 def test_flexion_range_depends_on_the_parent_pose_as_in_the_paper(models, limb, wider, margin):
     """Elbow beside vs behind the torso (paper ~180 vs ~35 deg; the oracle 179 vs 37), knee with the hip
     abducting vs flexing (paper ~125 vs ~165; the oracle 105 vs 151): a trained network's property."""
-    if network_dir(limb) != SHIPPED_NETWORKS:
-        pytest.skip("the paper's ordering is asked of the shipped networks, not of development ones")
     results = pose_dependent_range(models(limb))
     assert results[wider].simulated_max > results[1 - wider].simulated_max + np.radians(margin)
 
@@ -108,9 +81,8 @@ def test_long_strong_random_torque_runs_stay_finite_and_bounded(models, limb):
     assert np.mean(result.values < TOLERANCE) < 1e-3
 
 
-def test_benchmark_reports_speeds_and_the_network_share(models):
-    directory = network_dir("left_arm")
-    figures = simulator_benchmark(["left_arm"], steps=2000, network_dir=directory)["left_arm"]
+def test_benchmark_reports_speeds_and_the_network_share():
+    figures = simulator_benchmark(["left_arm"], steps=2000, network_dir=SHIPPED_NETWORKS)["left_arm"]
     for mode in ("on", "off"):
         assert figures[f"steps_per_s_{mode}"] > 0 and figures[f"real_time_factor_{mode}"] > 0
     assert figures["evaluations_per_step_on"] >= 1.0  # one network evaluation per step, more at impacts
