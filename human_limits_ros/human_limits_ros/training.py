@@ -29,15 +29,15 @@ from .sampling import LabelledPoses, balanced_poses, boundary_poses, uniform_lab
 class TrainConfig:
     """What decides a training run; recorded in the model card."""
 
-    per_category: int = 250_000
-    epochs: int = 40
-    batch_size: int = 1024
-    learning_rate: float = 3e-3
+    per_category: int = 800_000
+    epochs: int = 24
+    batch_size: int = 2048
+    learning_rate: float = 4e-3
     weight_decay: float = 0.0
     hidden: tuple[int, ...] = (128, 128, 128)
     activation: str = "tanh"
     features: str = "angles+directions+fourier"
-    fourier_features: int = 96
+    fourier_features: int = 48
     fourier_scale: float = 3.0
     balance_classes: bool = True  # weigh valid samples by n_invalid / n_valid in the loss
     boundary_samples: int = 0  # extra poses straddling the oracle's boundary (see sampling.boundary_poses)
