@@ -123,40 +123,110 @@ def _limb_list(value: Any) -> bool:
 def _parameter_table() -> tuple[ParameterSpec, ...]:
     limbs = list(LIMBS)
     table = [
-        ParameterSpec("limbs", limbs, "Limbs whose services are served; their networks load once at start.",
-                      f"a non-empty list of distinct limbs from {limbs}", _limb_list, read_only=True),
-        ParameterSpec("network_directory", "", "Directory of the <limb>.npz/.json networks; empty = the shipped ones.",
-                      read_only=True),
-        ParameterSpec("max_batch_size", 100_000, "Most poses one check_batch request may hold; more are refused.",
-                      "an integer >= 1", lambda v: v >= 1),
-        ParameterSpec("ik.margin", PAPER_MARGIN, "solve_ik with enforce_limits keeps C >= margin (the paper: 0.02).",
-                      "in [0, 0.5)", lambda v: 0.0 <= v < 0.5),
-        ParameterSpec("ik.tolerance", 0.01, "solve_ik succeeds when its end point is this close to the target (m).",
-                      "> 0 and finite", lambda v: 0.0 < v < math.inf),
-        ParameterSpec("ik.restarts", 8, "solve_ik starts from the given pose plus restarts-1 valid poses of the box.",
-                      "an integer in [1, 64]", lambda v: 1 <= v <= 64),
+        ParameterSpec(
+            "limbs",
+            limbs,
+            "Limbs whose services are served; their networks load once at start.",
+            f"a non-empty list of distinct limbs from {limbs}",
+            _limb_list,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "network_directory",
+            "",
+            "Directory of the <limb>.npz/.json networks; empty = the shipped ones.",
+            read_only=True,
+        ),
+        ParameterSpec(
+            "max_batch_size",
+            100_000,
+            "Most poses one check_batch request may hold; more are refused.",
+            "an integer >= 1",
+            lambda v: v >= 1,
+        ),
+        ParameterSpec(
+            "ik.margin",
+            PAPER_MARGIN,
+            "solve_ik with enforce_limits keeps C >= margin (the paper: 0.02).",
+            "in [0, 0.5)",
+            lambda v: 0.0 <= v < 0.5,
+        ),
+        ParameterSpec(
+            "ik.tolerance",
+            0.01,
+            "solve_ik succeeds when its end point is this close to the target (m).",
+            "> 0 and finite",
+            lambda v: 0.0 < v < math.inf,
+        ),
+        ParameterSpec(
+            "ik.restarts",
+            8,
+            "solve_ik starts from the given pose plus restarts-1 valid poses of the box.",
+            "an integer in [1, 64]",
+            lambda v: 1 <= v <= 64,
+        ),
         ParameterSpec("simulate.enabled", True, "Run the real-time simulation of simulate.limbs.", read_only=True),
-        ParameterSpec("simulate.limbs", ["left_arm"], "Limbs to simulate (each must be served).",
-                      f"a non-empty list of distinct limbs from {limbs}", _limb_list, read_only=True),
-        ParameterSpec("simulate.dt", 0.001,
-                      "Physics time step (s); each tick steps as many as wall-clock time has advanced.",
-                      "in (0, 0.01]", lambda v: 0.0 < v <= 0.01, read_only=True),
-        ParameterSpec("simulate.publish_rate", 100.0,
-                      f"joint_states rate (Hz); markers follow at up to {MARKER_RATE:g} Hz, diagnostics at 1 Hz.",
-                      "in [1, 1000] Hz", lambda v: 1.0 <= v <= 1000.0),
-        ParameterSpec("simulate.gravity", [0.0, -9.81, 0.0], "Gravity in the body frame (m/s^2); +y is up.",
-                      "3 finite numbers", _finite_numbers(3), read_only=True),
-        ParameterSpec("simulate.enforce_learned_limits", True,
-                      "Hold the simulated limbs at C >= 0 (false: box limits only); ~/set_enforcement sets it too."),
-        ParameterSpec("simulate.max_effort", 200.0, "effort_command values beyond +-max_effort (N m) are rejected.",
-                      "> 0 and finite", lambda v: 0.0 < v < math.inf),
-        ParameterSpec("simulate.frame_id", "human_limits_body",
-                      "Frame of the markers: the body frame (+y up, the agent faces -z).", "non-empty", bool),
+        ParameterSpec(
+            "simulate.limbs",
+            ["left_arm"],
+            "Limbs to simulate (each must be served).",
+            f"a non-empty list of distinct limbs from {limbs}",
+            _limb_list,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "simulate.dt",
+            0.001,
+            "Physics time step (s); each tick steps as many as wall-clock time has advanced.",
+            "in (0, 0.01]",
+            lambda v: 0.0 < v <= 0.01,
+            read_only=True,
+        ),
+        ParameterSpec(
+            "simulate.publish_rate",
+            100.0,
+            f"joint_states rate (Hz); markers follow at up to {MARKER_RATE:g} Hz, diagnostics at 1 Hz.",
+            "in [1, 1000] Hz",
+            lambda v: 1.0 <= v <= 1000.0,
+        ),
+        ParameterSpec(
+            "simulate.gravity",
+            [0.0, -9.81, 0.0],
+            "Gravity in the body frame (m/s^2); +y is up.",
+            "3 finite numbers",
+            _finite_numbers(3),
+            read_only=True,
+        ),
+        ParameterSpec(
+            "simulate.enforce_learned_limits",
+            True,
+            "Hold the simulated limbs at C >= 0 (false: box limits only); ~/set_enforcement sets it too.",
+        ),
+        ParameterSpec(
+            "simulate.max_effort",
+            200.0,
+            "effort_command values beyond +-max_effort (N m) are rejected.",
+            "> 0 and finite",
+            lambda v: 0.0 < v < math.inf,
+        ),
+        ParameterSpec(
+            "simulate.frame_id",
+            "human_limits_body",
+            "Frame of the markers: the body frame (+y up, the agent faces -z).",
+            "non-empty",
+            bool,
+        ),
         ParameterSpec("simulate.exploration.enabled", True, "Add random torques so the limbs explore their range."),
-        ParameterSpec("simulate.exploration.correlation_time", CORRELATION_TIME,
-                      "Correlation time of the random torques (s).", "> 0 and finite", lambda v: 0.0 < v < math.inf),
-        ParameterSpec("simulate.exploration.seed", 0, "Seed of the random torques (limb i uses seed + i).",
-                      read_only=True),
+        ParameterSpec(
+            "simulate.exploration.correlation_time",
+            CORRELATION_TIME,
+            "Correlation time of the random torques (s).",
+            "> 0 and finite",
+            lambda v: 0.0 < v < math.inf,
+        ),
+        ParameterSpec(
+            "simulate.exploration.seed", 0, "Seed of the random torques (limb i uses seed + i).", read_only=True
+        ),
     ]
     for spec in LIMBS.values():
         dofs = ", ".join(spec.dof_names)
@@ -536,10 +606,12 @@ class Simulation:
             for index, (limb, simulated) in enumerate(self.limbs.items()):
                 simulated.simulator.enforce_learned_limits = settings.enforce_learned_limits
                 changed = previous.correlation_time != settings.correlation_time or not np.array_equal(
-                    previous.amplitudes[limb], settings.amplitudes[limb])
+                    previous.amplitudes[limb], settings.amplitudes[limb]
+                )
                 if simulated.exploration is None or changed:
-                    simulated.exploration = RandomTorque(get_limb(limb), settings.amplitudes[limb],
-                                                         settings.correlation_time, seed=settings.seed + index)
+                    simulated.exploration = RandomTorque(
+                        get_limb(limb), settings.amplitudes[limb], settings.correlation_time, seed=settings.seed + index
+                    )
 
     def _reset_all(self) -> None:
         with self._lock:
@@ -689,14 +761,17 @@ class Simulation:
         self._reset_all()
         response.success = True
         response.message = "reset " + ", ".join(
-            f"{limb} to {np.round(self.settings.initial_positions[limb], 3).tolist()}" for limb in self.limbs)
+            f"{limb} to {np.round(self.settings.initial_positions[limb], 3).tolist()}" for limb in self.limbs
+        )
         return response
 
     def _on_set_enforcement(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         """Goes through the parameter, so simulate.enforce_learned_limits always tells the truth."""
         result = self._node.set_parameters([Parameter("simulate.enforce_learned_limits", value=bool(request.data))])[0]
-        response.success, response.message = result.successful, result.reason or (
-            "learned limits enforced" if request.data else "box limits only")
+        response.success, response.message = (
+            result.successful,
+            result.reason or ("learned limits enforced" if request.data else "box limits only"),
+        )
         return response
 
 

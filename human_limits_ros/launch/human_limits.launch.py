@@ -14,17 +14,18 @@ from launch_ros.actions import Node
 
 
 def generate_launch_description():
-    default_params = os.path.join(
-        get_package_share_directory('human_limits_ros'), 'config', 'human_limits.yaml')
-    return LaunchDescription([
-        DeclareLaunchArgument(
-            'params_file', default_value=default_params,
-            description='Parameter file of the human_limits node'),
-        Node(
-            package='human_limits_ros',
-            executable='human_limits_node',
-            name='human_limits',
-            output='screen',
-            parameters=[LaunchConfiguration('params_file')],
-        ),
-    ])
+    default_params = os.path.join(get_package_share_directory("human_limits_ros"), "config", "human_limits.yaml")
+    return LaunchDescription(
+        [
+            DeclareLaunchArgument(
+                "params_file", default_value=default_params, description="Parameter file of the human_limits node"
+            ),
+            Node(
+                package="human_limits_ros",
+                executable="human_limits_node",
+                name="human_limits",
+                output="screen",
+                parameters=[LaunchConfiguration("params_file")],
+            ),
+        ]
+    )

@@ -34,8 +34,14 @@ def test_paper_angle_encoding_of_the_arm(rng):
     spec = LIMBS["left_arm"]
     q = rng.uniform(spec.lower, spec.upper, (50, 4))
     expected = np.stack(
-        [np.cos(q[:, 0]), np.sin(q[:, 0]), np.cos(q[:, 1]), np.sin(q[:, 1]), np.cos(q[:, 2] + 2 * np.pi / 3),
-         np.cos(q[:, 3])],
+        [
+            np.cos(q[:, 0]),
+            np.sin(q[:, 0]),
+            np.cos(q[:, 1]),
+            np.sin(q[:, 1]),
+            np.cos(q[:, 2] + 2 * np.pi / 3),
+            np.cos(q[:, 3]),
+        ],
         axis=1,
     )
     np.testing.assert_allclose(FeatureMap(spec, "angles")(q)[0], expected, atol=1e-12)
