@@ -49,7 +49,9 @@ class TrainConfig:
     @classmethod
     def quick(cls, seed: int = 0) -> TrainConfig:
         """A small end-to-end run (CI): a few thousand samples, two epochs."""
-        return cls(per_category=2_000, epochs=2, test_per_category=2_000, uniform_test=10_000, seed=seed)
+        return cls(
+            per_category=2_000, epochs=2, batch_size=256, test_per_category=2_000, uniform_test=10_000, seed=seed
+        )
 
 
 RATIONALE = (

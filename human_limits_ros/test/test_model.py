@@ -28,13 +28,14 @@ def test_values_lie_in_range_and_gradient_is_exact(model, rng):
     value, grad = model.evaluate(q)
     assert value.shape == (300,) and grad.shape == (300, spec.n_dof)
     assert np.all(np.abs(value) <= 0.5) and np.all(np.isfinite(grad))
-    # The layers run in float32 (as trained): a step of 1e-3 keeps round-off (~1e-7 / step) small.
-    step = 1e-3
+    # The layers run in float32 (as trained): a step of 2e-4 balances round-off (~3e-8 / step) against
+    # truncation where the boundary is sharp.
+    step = 2e-4
     for dof in range(spec.n_dof):
         delta = np.zeros(spec.n_dof)
         delta[dof] = step
         numeric = (model.value(q + delta) - model.value(q - delta)) / (2 * step)
-        np.testing.assert_allclose(grad[:, dof], numeric, rtol=1e-2, atol=2e-3)
+        np.testing.assert_allclose(grad[:, dof], numeric, rtol=1e-2, atol=1e-3)
 
 
 def test_is_valid_needs_the_box_and_positive_c(model, rng):
