@@ -26,7 +26,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +43,7 @@ from .model import load_limb_model
 from .node import PARAMETERS_BY_NAME, float_array
 from .oracle import PosePrior, default_poseprior_dir, poseprior_available
 from .sim_experiments import simulator_benchmark
+from .timing import timings
 
 READY_LINE = re.compile(r"human_limits\]: serving ")  # the node's first log line once its services exist
 BENCH_LIMB = PARAMETERS_BY_NAME["simulate.limbs"].default[0]  # the limb the default configuration simulates
@@ -162,18 +163,6 @@ class NodeProcess:
 
 # ---------------------------------------------------------------------------------------------------------
 # Measurements.
-
-
-def timings(work: Callable[[], Any], repetitions: int, warmup: int = 3) -> np.ndarray:
-    """Wall-clock seconds of each of ``repetitions`` calls, after ``warmup`` untimed ones."""
-    for _ in range(warmup):
-        work()
-    seconds = np.empty(repetitions)
-    for i in range(repetitions):
-        started = time.perf_counter()
-        work()
-        seconds[i] = time.perf_counter() - started
-    return seconds
 
 
 @dataclass(frozen=True)

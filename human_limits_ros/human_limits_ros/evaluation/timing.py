@@ -4,12 +4,12 @@ step rate. Wall-clock figures: they vary between runs and machines, so they live
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Callable
 
 import numpy as np
 
 from ..model import LimbModel
+from ..timing import timings
 from .context import EvalContext, Section, SectionSkipped, every_limb, sim_experiments
 from .figures import LEARNED_COLOUR, ORACLE_COLOUR, FigureWriter, limb_panels, number, table
 
@@ -17,14 +17,8 @@ BATCH_REPETITIONS = 3
 
 
 def median_seconds(work: Callable[[], object], repetitions: int) -> float:
-    """Median wall time of one call, after one untimed call (compilation, caches)."""
-    work()
-    seconds = np.empty(repetitions)
-    for i in range(repetitions):
-        started = time.perf_counter()
-        work()
-        seconds[i] = time.perf_counter() - started
-    return float(np.median(seconds))
+    """Median wall time of one call, after one untimed call."""
+    return float(np.median(timings(work, repetitions, warmup=1)))
 
 
 def measure_timing(ctx: EvalContext, model: LimbModel) -> dict:
