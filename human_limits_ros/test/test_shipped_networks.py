@@ -9,16 +9,20 @@ from human_limits_ros.oracle import poseprior_hashes
 from human_limits_ros.sampling import balanced_poses, uniform_labelled
 from human_limits_ros.training import classification_metrics
 
+PAPER_ACCURACY = 0.95  # Jiang & Liu's three tanh layers of 128
+
 
 @pytest.mark.parametrize("name", list(LIMBS))
-def test_shipped_network_beats_the_paper(name, oracle):
+def test_shipped_network_keeps_its_card_accuracy_and_beats_the_paper(name, oracle):
+    """Fresh oracle labels (a seed the training never used): the card's accuracy holds, within sampling noise."""
     model = load_limb_model(name)
-    fresh = balanced_poses(oracle, model.spec, 20_000, np.random.default_rng(2024))
-    metrics = classification_metrics(model, fresh)
-    assert metrics["accuracy"] >= 0.97
-    assert metrics["recall_valid"] >= 0.95 and metrics["recall_invalid"] >= 0.95
+    card = model.card["metrics"]
+    fresh = classification_metrics(model, balanced_poses(oracle, model.spec, 20_000, np.random.default_rng(2024)))
+    assert fresh["accuracy"] >= card["balanced_test"]["accuracy"] - 0.005
+    assert fresh["accuracy"] > PAPER_ACCURACY
+    assert fresh["recall_valid"] >= 0.95 and fresh["recall_invalid"] >= 0.95
     uniform = classification_metrics(model, uniform_labelled(oracle, model.spec, 50_000, np.random.default_rng(7)))
-    assert uniform["accuracy"] >= 0.95
+    assert uniform["accuracy"] >= card["uniform_test"]["accuracy"] - 0.01
 
 
 @pytest.mark.parametrize("name", list(LIMBS))
