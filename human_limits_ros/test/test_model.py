@@ -9,6 +9,15 @@ from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import SHIPPED_NETWORKS, ModelError, load_limb_model
 
 
+def float64_value(model, q: np.ndarray) -> np.ndarray:
+    """C of the stored (float64) weights: a plain reference forward pass."""
+    hidden = model.features(q)[0]
+    for weight, bias in zip(model.weights[:-1], model.biases[:-1], strict=True):
+        hidden = np.tanh(hidden @ weight + bias)
+    logit = (hidden @ model.weights[-1] + model.biases[-1])[:, 0]
+    return 1.0 / (1.0 + np.exp(-logit)) - 0.5
+
+
 @pytest.fixture(scope="module", params=list(LIMBS))
 def model(request):
     return load_limb_model(request.param)
@@ -28,14 +37,14 @@ def test_values_lie_in_range_and_gradient_is_exact(model, rng):
     value, grad = model.evaluate(q)
     assert value.shape == (300,) and grad.shape == (300, spec.n_dof)
     assert np.all(np.abs(value) <= 0.5) and np.all(np.isfinite(grad))
-    # The layers run in float32 (as trained): a step of 2e-4 balances round-off (~3e-8 / step) against
-    # truncation where the boundary is sharp.
-    step = 2e-4
+    # The layers run in float32 (as trained), whose round-off, amplified by gradients of up to ~50, swamps
+    # finite differences; so difference the same network in float64 (its stored weights) instead.
+    step = 1e-6
     for dof in range(spec.n_dof):
         delta = np.zeros(spec.n_dof)
         delta[dof] = step
-        numeric = (model.value(q + delta) - model.value(q - delta)) / (2 * step)
-        np.testing.assert_allclose(grad[:, dof], numeric, rtol=1e-2, atol=1e-3)
+        numeric = (float64_value(model, q + delta) - float64_value(model, q - delta)) / (2 * step)
+        np.testing.assert_allclose(grad[:, dof], numeric, rtol=1e-3, atol=1e-4)
 
 
 def test_is_valid_needs_the_box_and_positive_c(model, rng):

@@ -338,7 +338,7 @@ def test_check_pose_outside_the_box_is_an_answer_not_an_error(client, models):
     assert answer.success and not answer.valid
     (check,) = answer.limbs
     assert not check.in_box and not check.valid and len(check.gradient) == 0
-    assert check.value == pytest.approx(models["left_arm"].value(q[None])[0], abs=1e-12)
+    assert check.value == pytest.approx(models["left_arm"].value(q[None])[0], abs=1e-6)  # float32 layers
     assert "outside the box" in answer.message
 
 
@@ -470,7 +470,7 @@ def test_remapped_names_are_used_in_and_out(remapped_client, models, rng):
     assert answer.success, answer.message
     (check,) = answer.limbs
     assert list(check.joint_names) == REMAPPED_ARM
-    assert check.value == pytest.approx(models["left_arm"].value(q[None])[0], abs=1e-12)
+    assert check.value == pytest.approx(models["left_arm"].value(q[None])[0], abs=1e-6)  # float32 layers
     default_names = remapped_client.call("check_pose", CheckPose.Request(state=pose_state({"left_arm": q})))
     assert not default_names.success and "no joints of a served limb (left_arm, right_leg)" in default_names.message
     batch = remapped_client.call("check_batch", CheckBatch.Request(limb="left_arm", positions=q.tolist()))
