@@ -38,7 +38,7 @@ from sensor_msgs.msg import JointState
 from human_limits_interfaces.srv import CheckBatch, CheckPose
 
 from .cli import LimitsClient
-from .limbs import get_limb
+from .limbs import LIMBS, get_limb
 from .model import load_limb_model
 from .node import PARAMETERS_BY_NAME, float_array
 from .oracle import PosePrior, default_poseprior_dir, poseprior_available
@@ -222,13 +222,29 @@ def bench_oracle(quick: bool) -> list[Figure | str]:
     return [Figure(f"PosePrior.limb_validity, {len(poses):,} poses", len(poses) / np.median(seconds), "labels/s")]
 
 
+REAL_TIME_TARGET = 20.0  # the simulator issue: at least 20x real time per limb with enforcement on
+SIMULATOR_FIGURES = (
+    "steps_per_s_on",
+    "real_time_factor_on",
+    "steps_per_s_off",
+    "real_time_factor_off",
+    "us_per_step_on",
+    "evaluation_share_on",
+)
+
+
 def bench_simulator(network_directory: str | None, quick: bool) -> list[Figure | str]:
+    """Steps per second, real-time factor on/off and the network's share of a step, for every limb."""
     progress("in-process: sim_experiments.simulator_benchmark")
     steps = 2_000 if quick else 20_000
-    figures = simulator_benchmark([BENCH_LIMB], steps, network_dir=network_directory)[BENCH_LIMB]
-    return [Figure(f"{BENCH_LIMB} {name} ({steps:,} steps)", value, "", 1.0, at_least=True)
-            if name == "real_time_factor_on" else Figure(f"{BENCH_LIMB} {name}", value, "")
-            for name, value in figures.items()]  # fmt: skip
+    results = simulator_benchmark(list(LIMBS), steps, network_dir=network_directory)
+    return [
+        Figure(f"{limb} {name} ({steps:,} steps)", figures[name], "", REAL_TIME_TARGET, at_least=True)
+        if name == "real_time_factor_on"
+        else Figure(f"{limb} {name}", figures[name], "")
+        for limb, figures in results.items()
+        for name in SIMULATOR_FIGURES
+    ]
 
 
 def bench_services(client: LimitsClient, quick: bool) -> dict[str, list[Figure]]:

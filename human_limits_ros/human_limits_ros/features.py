@@ -54,7 +54,7 @@ def fourier_projection(spec: LimbSpec, count: int, scale: float, rng: np.random.
     return rng.normal(scale=scale, size=(3 * len(spec.segment_directions), count))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def feature_kernel(qc, dofs, phases, use_angles, use_directions, projection, axes, signs, joint_points, offsets, pull):
     """Compiled features of canonical poses, and what their pullback needs (empty when not asked)."""
     n, n_dof = qc.shape
@@ -95,7 +95,7 @@ def feature_kernel(qc, dofs, phases, use_angles, use_directions, projection, axe
     return values, angle_sin, fourier_cos, fourier_sin, direction_jac
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pullback_kernel(grad, dofs, use_directions, projection, angle_sin, fourier_cos, fourier_sin, direction_jac):
     """dC/dq_canonical from dC/dF, through the stored feature derivatives."""
     n, n_dir, n_dof = direction_jac.shape

@@ -55,7 +55,7 @@ def _lengths(spec: LimbSpec, lengths: Sequence[float] | None) -> np.ndarray:
     return lengths
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def chain_kinematics(q, axes, signs, joint_points, offsets, jacobian):  # pragma: no cover - compiled
     """Compiled FK over poses: loops over the chain per pose, no temporaries per step."""
     n, n_dof = q.shape

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,7 @@ SHIPPED_NETWORKS = Path(__file__).resolve().parent / "networks"
 CARD_FORMAT = "human_limits.model_card/1"
 CHUNK = 4096  # poses per pass: the layer activations stay in cache
 _BLAS = ThreadpoolController()
+_POOL = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="human_limits_model")
 
 
 class ModelError(RuntimeError):
@@ -161,7 +163,10 @@ class LimbModel:
             # Small products: BLAS threads only add start-up and spin-waits (measured 1.5-25x slower).
             with _BLAS.limit(limits=1, user_api="blas"):
                 return self._logit(q, gradient)
-        chunks = [self._logit(q[i : i + CHUNK], gradient) for i in range(0, len(q), CHUNK)]
+        # Large batches: chunks side by side on all cores, each single-threaded (the compiled kernels and
+        # BLAS release the GIL), so the feature kernels run in parallel too, not only the matrix products.
+        with _BLAS.limit(limits=1, user_api="blas"):
+            chunks = list(_POOL.map(lambda i: self._logit(q[i : i + CHUNK], gradient), range(0, len(q), CHUNK)))
         logit = np.concatenate([c[0] for c in chunks])
         return logit, (np.concatenate([c[1] for c in chunks]) if gradient else None)
 
