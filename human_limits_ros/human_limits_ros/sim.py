@@ -39,23 +39,31 @@ Rows:
   At an impact, where the impulse moves the end pose by more than
   RELINEARISATION_TOLERANCE from where the row was linearised, the row is
   linearised again there and the LCP solved again (Newton steps, damped by
-  half after the first; at most MAX_RELINEARISATIONS, after which z is
-  evaluated where the step ends). An impact still short of the goal then is
-  done again in SUBSTEPS substeps, each moving the pose that much less: with
-  the networks' steep, curved boundaries (|dz/dq| up to ~60/rad, the foot's
-  gradient changing sign within a degree) a light foot driven into a corner
-  of the box and the learned boundary otherwise leaks C down to -0.2.
+  half after the first; at most MAX_RELINEARISATIONS). An impact's final
+  solution is not trusted to the linearisation: z is evaluated where the step
+  ends (that evaluation is also the next Newton step's linearisation, should
+  it fall short). The sharper networks' boundaries reach |dz/dq| ~ 200/rad
+  with the gradient turning by a third within 0.01 rad, so even a
+  sub-tolerance last move left a second-order remainder of ~0.1 in logit
+  (measured: an arm at 17 rad/s against the learned boundary and a shoulder
+  box face ended at C = -0.027 while the row claimed the target). An impact
+  still short of the goal then is done again in SUBSTEPS substeps, each
+  moving the pose that much less: a light foot driven into a corner of the
+  box and the learned boundary otherwise leaks C down to -0.2.
 - a lower and an upper row per bounded DOF of the training box,
   b = (limit - q)/dt, exact since DART integrates q+ = q + dt v+.
 The LCP is solved exactly by active-set pivoting (at most 1 + 2 x 4 rows;
 projected Gauss-Seidel only if pivoting fails), so the learned limit and the
 box cannot push each other's solutions out.
 When no row is violated by v_free, lam = 0 solves it and the mass matrix is
-not even fetched. The box is also set as DART position limits: with the
-learned constraint off, DART's own LCP holds it; with it on, DART's limit
-enforcement is switched off, since the joint LCP above holds those rows
-exactly and DART's solver would only find zero impulses, at a cost (up to
-~10 us a step at a limit).
+not even fetched. With the learned constraint off the same LCP runs over the
+box rows alone (no network evaluation; ~6 us a step for DART's extra forward
+dynamics). The box is set as DART position limits for reference only, their
+enforcement off: DART's joint-limit constraint acts only once a DOF is past
+its limit, so it overshoots by v dt, and near the shoulder/hip Euler
+singularity (q2 -> 3 pi/2) the Euler rates reach ~100 rad/s (measured: 0.045
+rad past the shoulder's bound with 300 N m on the elbow at its limit), while
+the speculative box rows above stop the step at the bound exactly.
 """
 
 from __future__ import annotations
@@ -235,6 +243,18 @@ def _build_rows(  # pragma: no cover - compiled
     targets[0] = at + (goal - z_at) / dt
     violated |= free < targets[0]
     row = 1
+    for j in bounded_dofs:
+        targets[row] = (lower[j] - q[j]) / dt
+        targets[row + 1] = (q[j] - upper[j]) / dt
+        violated |= v_free[j] < targets[row] or -v_free[j] < targets[row + 1]
+        row += 2
+    return violated
+
+
+@njit(cache=True)
+def _box_violated(q, bounded_dofs, lower, upper, v_free, dt, targets):  # pragma: no cover - compiled
+    """The box rows' targets alone (the learned constraint off); returns whether v_free violates one."""
+    violated, row = False, 0
     for j in bounded_dofs:
         targets[row] = (lower[j] - q[j]) / dt
         targets[row + 1] = (q[j] - upper[j]) / dt
@@ -443,6 +463,8 @@ class LimbSimulator:
         for k, dof in enumerate(self._bounded_dofs):
             self._rows[1 + 2 * k, dof], self._rows[2 + 2 * k, dof] = 1.0, -1.0
         self._targets, self._impulses = np.zeros(len(self._rows)), np.zeros(len(self._rows))
+        self._box_rows = np.ascontiguousarray(self._rows[1:])  # the box rows alone, for the learned limit off
+        self._box_targets, self._box_impulses = np.zeros(len(self._box_rows)), np.zeros(len(self._box_rows))
         self._v_free, self._v_plus, self._end_pose = np.zeros(n), np.zeros(n), np.zeros(n)
         self._no_torque = np.zeros(n)
         self._no_torque.setflags(write=False)
@@ -458,14 +480,13 @@ class LimbSimulator:
 
     @enforce_learned_limits.setter
     def enforce_learned_limits(self, enforce: bool) -> None:
-        # One solver per row set: with the learned row on, its LCP holds the box rows too; with it off,
-        # DART's own LCP holds the box.
+        # The box rows are always this simulator's LCP (with the learned row or alone), never DART's.
         with self._lock:
             if bool(enforce) and not self._enforce:
                 self._z = None  # not tracked while off: evaluated afresh at the next step
             self._enforce = bool(enforce)
-            for joint in self._limited_joints:
-                joint.setLimitEnforcement(not self._enforce)
+            for joint in self._limited_joints:  # the box rows are always this simulator's (module doc)
+                joint.setLimitEnforcement(False)
 
     # -- state ----------------------------------------------------------------------------------------
     def neutral_pose(self) -> np.ndarray:
@@ -531,11 +552,7 @@ class LimbSimulator:
             if self._diverged:
                 raise SimulationDiverged(f"{self.spec.name}: the simulation diverged; call reset()")
             tau = self._signs * torque
-            if self._enforce:
-                force = self._enforced_step(tau, self.dt, may_split=True)
-            else:
-                self._skeleton.setForces(tau)
-                force = self._advance()
+            force = self._enforced_step(tau, self.dt, may_split=True) if self._enforce else self._box_step(tau, self.dt)
             self.steps += 1
             self._value_logit = None
             constraint_torque = self._no_torque if force is None else self._signs * force
@@ -553,6 +570,23 @@ class LimbSimulator:
                 f"t = {self._state.time:.3f} s, q = {self._positions}; the last sane state is kept, call reset()"
             )
         self._q, self._v, self._positions, self._velocities = q, v, positions, velocities
+
+    def _box_step(self, tau: np.ndarray, dt: float) -> np.ndarray | None:
+        """One step of dt with the box rows alone (the learned limit off): no network evaluation, and the
+        mass matrix only fetched when the free motion would leave the box."""
+        skeleton = self._skeleton
+        skeleton.setForces(tau)
+        skeleton.computeForwardDynamics()
+        _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt, self._v_free,
+                     self._end_pose)  # fmt: skip
+        force = None
+        if _box_violated(self._q, self._bounded_dofs, self._lower, self._upper, self._v_free, dt, self._box_targets):
+            force = np.empty(self.spec.n_dof)
+            _solve_rows(self._box_rows, self._box_targets, self._v_free, skeleton.getAugMassMatrix(), dt,
+                        self._box_impulses, force, self._v_plus, self._v_free)  # fmt: skip
+            skeleton.setForces(tau + force)
+        self._advance()
+        return force
 
     def _enforced_step(self, tau: np.ndarray, dt: float, may_split: bool) -> np.ndarray | None:
         """One step of dt with the learned limit; returns the constraint force (DART coordinates) or None.
@@ -603,20 +637,28 @@ class LimbSimulator:
         for relinearisations in range(MAX_RELINEARISATIONS + 1):
             slack, moved = _solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force,
                                        self._v_plus, trial)  # fmt: skip
-            if moved < RELINEARISATION_TOLERANCE:
+            if moved < RELINEARISATION_TOLERANCE and not relinearisations:
                 self._z = goal + dt * slack  # the row at the velocity taken: z where the step ends
                 break
-            if relinearisations == MAX_RELINEARISATIONS:  # an unconverged impact: see where it ends
-                self._z = self._logit(self._positions + dt * self._signs * self._v_plus)
+            if moved < RELINEARISATION_TOLERANCE or relinearisations == MAX_RELINEARISATIONS:
+                # An impact's solution: see exactly where it ends. Near a steep, curved boundary (|dz/dq| up
+                # to ~200/rad with the sharper networks) even a sub-tolerance move leaves a second-order
+                # remainder of ~0.1 in logit; the evaluation there is also the next linearisation.
+                trial = self._v_plus.copy()
+                self._z = z_trial = self._logit(self._positions + dt * self._signs * trial)
                 self.evaluations += 1
-                settled = self._z >= goal - TARGET_LOGIT
-                break
-            # An impact moved the end pose beyond the linearisation's reach: linearise again, where this
-            # solution ends, then halfway between trial and solution (damped, so that the iteration does not
-            # flip between the two sides of a ridge of the network).
-            trial = trial + (0.5 if relinearisations else 1.0) * (self._v_plus - trial)
-            z_trial = self._logit(self._positions + dt * self._signs * trial)
-            self.evaluations += 1
+                if self._z >= goal - TARGET_LOGIT:
+                    break
+                if relinearisations == MAX_RELINEARISATIONS:  # an unconverged impact: substeps
+                    settled = False
+                    break
+            else:
+                # An impact moved the end pose beyond the linearisation's reach: linearise again, where this
+                # solution ends, then halfway between trial and solution (damped, so that the iteration does
+                # not flip between the two sides of a ridge of the network).
+                trial = trial + (0.5 if relinearisations else 1.0) * (self._v_plus - trial)
+                z_trial = self._logit(self._positions + dt * self._signs * trial)
+                self.evaluations += 1
             _build_rows(self._q, goal, z_trial, self._gradient, trial, self._signs, self._bounded_dofs,
                         self._lower, self._upper, self._v_free, dt, self._rows, self._targets)  # fmt: skip
         return force, settled

@@ -50,6 +50,13 @@ FLEXION_TORQUE = {"arm": 5.0, "leg": 15.0}  # N m: above gravity on the forearm 
 HOLD_STIFFNESS = 1e5  # N m/rad, implicit (stable at any stiffness): the held joints give a fraction of a degree
 HOLD_DAMPING = 100.0  # N m s/rad on the held DOFs, so that the stiff hold does not ring
 BEHIND_THE_BACK = RANGE_POSES["arm"]["upper arm behind the torso"][:3]
+# Fig. 9 starts where the arm behind the back still lets the elbow flex some way: the nominal extension
+# can lie at the very edge of a network's behind-the-back set (a sliver of elbow range, next to a local
+# maximum of the elbow's limit over the shoulder, where the shoulder has nothing to give), so the start is
+# taken at the most extended shoulder, scanned down from the nominal one, whose valid elbow interval is
+# at least this wide.
+UNLOCKING_ELBOW_RANGE = np.pi / 4  # rad
+UNLOCKING_EXTENSION_STEP = np.radians(1.0)
 STABILITY_SAMPLE_EVERY = 10  # steps between the energy and C samples of a stability run
 
 
@@ -223,6 +230,7 @@ class ShoulderUnlocking:
     start: np.ndarray
     learned: UnlockingRun
     box_only: UnlockingRun
+    start_elbow_interval: tuple[float, float] = (np.nan, np.nan)  # the model's valid elbow angles at the start
 
 
 def _shoulder_rotation(q: np.ndarray) -> np.ndarray:
@@ -237,10 +245,15 @@ def shoulder_unlocking(model: LimbModel, duration: float = 2.0, elbow_torque: fl
     spec = model.spec
     if spec.kind != "arm":
         raise ValueError(f"shoulder unlocking needs an arm, got {spec.name}")
-    shoulder = np.array([*BEHIND_THE_BACK, 0.0]) * spec.mirror_signs
-    low, high = valid_interval(model, shoulder, FLEXION_DOF, 1801)
-    if np.isnan(low):
-        raise ValueError(f"{spec.name}: the model finds no valid elbow angle with the arm behind the back")
+    nominal = np.array([*BEHIND_THE_BACK, 0.0])  # canonical coordinates
+    for extension in np.arange(nominal[1], 0.0, -UNLOCKING_EXTENSION_STEP):
+        shoulder = np.array([nominal[0], extension, *nominal[2:]]) * spec.mirror_signs
+        low, high = valid_interval(model, shoulder, FLEXION_DOF, 1801)
+        if high - low >= UNLOCKING_ELBOW_RANGE:  # False while no valid angle (NaN)
+            break
+    else:
+        raise ValueError(f"{spec.name}: the model finds no valid elbow range of {np.degrees(UNLOCKING_ELBOW_RANGE):.0f}"
+                         " degrees with the arm behind the back")  # fmt: skip
     start = shoulder.copy()
     start[FLEXION_DOF] = low + 0.25 * (high - low)
     runs = {}
@@ -259,7 +272,7 @@ def shoulder_unlocking(model: LimbModel, duration: float = 2.0, elbow_torque: fl
         cosine = np.clip((np.trace(before.T @ after) - 1.0) / 2.0, -1.0, 1.0)
         runs[enforce] = UnlockingRun(float(np.arccos(cosine)), float(end[FLEXION_DOF]), float(max_elbow),
                                      float(lowest), float(sim.value))  # fmt: skip
-    return ShoulderUnlocking(start, runs[True], runs[False])
+    return ShoulderUnlocking(start, runs[True], runs[False], (low, high))
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -20,8 +20,7 @@ from human_limits_ros.sim_experiments import EXPLORATION_TORQUE, random_valid_po
 
 TOLERANCE = -0.02  # the lowest C the learned constraint may leave (the paper: none invalid)
 NO_GRAVITY = (0.0, 0.0, 0.0)
-LCP_LIMIT_SLACK = 1e-8  # rad: the simulator's own box rows are exact up to their 1e-9 compliance
-DART_LIMIT_SLACK = 1e-3  # rad: DART's own joint-limit LCP lets a limit give by up to ~1e-4 at high speed
+LCP_LIMIT_SLACK = 1e-8  # rad: the simulator's box rows (learned limit on or off), exact up to their 1e-9 compliance
 
 
 def angle_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -132,7 +131,7 @@ def test_learned_limits_hold_under_strong_random_torques_and_box_only_does_not(m
         sim = LimbSimulator(limb, model=model, enforce_learned_limits=enforce)
         sim.reset(start)
         results[enforce] = run_random_torques(sim, 6000, scale=2.0, seed=11)
-        assert box_excess(sim.spec, results[enforce][0]) <= (LCP_LIMIT_SLACK if enforce else DART_LIMIT_SLACK)
+        assert box_excess(sim.spec, results[enforce][0]) <= LCP_LIMIT_SLACK
     assert results[True][1].min() >= TOLERANCE
     assert np.mean(results[False][1] < 0.0) > 0.2
     assert results[False][1].min() < -0.1
@@ -199,15 +198,16 @@ def test_box_and_learned_limit_hold_together_at_a_corner(models, limb):
     assert np.min(np.abs(positions[:, dof] - bound)) < 1e-6  # the box face was in contact too
 
 
-def test_box_limits_hold_with_dart_alone_when_the_learned_limit_is_off(models):
+def test_box_limits_hold_without_a_network_evaluation_when_the_learned_limit_is_off(models):
     sim = LimbSimulator("left_arm", model=models("left_arm"), enforce_learned_limits=False)
     sim.reset(mid_pose("left_arm"))
     for sign in (1.0, -1.0):
         torque = np.array([0.0, 0.0, 20.0 * sign, 300.0 * sign])
         positions = np.array([_step_positions(sim, torque) for _ in range(800)])
-        assert box_excess(sim.spec, positions) <= DART_LIMIT_SLACK
+        assert box_excess(sim.spec, positions) <= LCP_LIMIT_SLACK
         bound = (sim.spec.upper if sign > 0 else sim.spec.lower)[3]
         assert positions[-1, 3] == pytest.approx(bound, abs=1e-3)
+    assert sim.evaluations == 0
 
 
 def _step_positions(sim: LimbSimulator, torque: np.ndarray) -> np.ndarray:
@@ -247,9 +247,13 @@ def test_enforcement_can_be_switched_at_run_time(models, rng):
     for _ in range(4000):
         sim.step(np.zeros(sim.spec.n_dof))
     assert sim.value >= 0.0 and sim.activations > 0
-    sim.enforce_learned_limits = False  # DART holds the box again
+    sim.enforce_learned_limits = False  # the box rows alone again
+    evaluations = sim.evaluations
+    # 300 N m on the elbow at its limit drives the passive shoulder into the Euler singularity (q2 -> 3 pi/2),
+    # where the Euler rates reach ~100 rad/s: a limit enforced only once crossed (DART's) overshoots by v dt
     positions = np.array([_step_positions(sim, np.array([0.0, 0.0, 0.0, 300.0])) for _ in range(500)])
-    assert box_excess(sim.spec, positions) <= DART_LIMIT_SLACK
+    assert box_excess(sim.spec, positions) <= LCP_LIMIT_SLACK
+    assert sim.evaluations == evaluations
 
 
 # -- inputs and guards --------------------------------------------------------------------------------------

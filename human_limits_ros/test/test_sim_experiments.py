@@ -10,6 +10,7 @@ import pytest
 
 from human_limits_ros.model import SHIPPED_NETWORKS
 from human_limits_ros.sim_experiments import (
+    FLEXION_DOF,
     constraint_satisfaction,
     pose_dependent_range,
     shoulder_unlocking,
@@ -70,6 +71,11 @@ def test_shoulder_gives_way_under_the_learned_limit(models):
     assert result.learned.min_value >= TOLERANCE
     assert result.box_only.final_value < 0.0
     assert result.learned.shoulder_rotation > result.box_only.shoulder_rotation + np.radians(10.0)
+    # the upper arm's give lets the elbow flex past what the network allows at the start's shoulder pose
+    low, high = result.start_elbow_interval
+    assert low <= result.start[FLEXION_DOF] <= high
+    assert result.learned.max_elbow > high + np.radians(10.0)
+    assert result.box_only.max_elbow > result.learned.max_elbow  # box only, nothing stops the elbow
 
 
 @pytest.mark.slow
