@@ -234,21 +234,14 @@ def _build_rows(  # pragma: no cover - compiled
 ):
     """The learned row linearised where v_at ends, G v+ >= G v_at + (goal - z(q + dt v_at)) / dt, and the
     box rows' targets (their G is fixed). Returns whether v_free violates any row: if not, lam = 0."""
-    violated = False
     at, free = 0.0, 0.0
     for j in range(q.shape[0]):
         rows[0, j] = gradient_at[j] * signs[j]
         at += rows[0, j] * v_at[j]
         free += rows[0, j] * v_free[j]
     targets[0] = at + (goal - z_at) / dt
-    violated |= free < targets[0]
-    row = 1
-    for j in bounded_dofs:
-        targets[row] = (lower[j] - q[j]) / dt
-        targets[row + 1] = (q[j] - upper[j]) / dt
-        violated |= v_free[j] < targets[row] or -v_free[j] < targets[row + 1]
-        row += 2
-    return violated
+    box_violated = _box_violated(q, bounded_dofs, lower, upper, v_free, dt, targets[1:])  # fills the targets
+    return box_violated or free < targets[0]
 
 
 @njit(cache=True)
