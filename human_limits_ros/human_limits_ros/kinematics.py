@@ -146,9 +146,3 @@ def _build_chain_arrays(spec: LimbSpec) -> ChainArrays:
         points=np.array([joint.point for joint in spec.joint_axes], dtype=np.int64),
         directions=np.array(spec.segment_directions, dtype=float),
     )
-
-
-def segment_directions(spec: LimbSpec, q: np.ndarray) -> np.ndarray:
-    """(N, n_segments, 3) unit segment directions in the body frame, root to tip."""
-    points, _ = forward_kinematics(spec, q, lengths=np.ones(len(spec.segment_directions)))
-    return np.diff(points, axis=1)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from human_limits_ros.kinematics import axis_rotation, check_poses, forward_kinematics, segment_directions
+from human_limits_ros.kinematics import axis_rotation, check_poses, forward_kinematics
 from human_limits_ros.limbs import LIMBS
 
 MIRROR = np.diag([-1.0, 1.0, 1.0])
@@ -52,12 +52,6 @@ def test_jacobian_matches_finite_differences(name, rng):
         delta[dof] = step
         numeric = (forward_kinematics(spec, q + delta)[0] - forward_kinematics(spec, q - delta)[0]) / (2 * step)
         np.testing.assert_allclose(jac[..., dof], numeric, atol=1e-8)
-
-
-def test_segment_directions_are_unit(rng):
-    spec = LIMBS["left_leg"]
-    directions = segment_directions(spec, rng.uniform(spec.lower, spec.upper, (100, spec.n_dof)))
-    np.testing.assert_allclose(np.linalg.norm(directions, axis=-1), 1.0)
 
 
 def test_neutral_arm_hangs_down():
