@@ -92,10 +92,6 @@ class Satisfaction:
     def min_learned(self) -> float:
         return float(self.learned.min())
 
-    @property
-    def min_box_only(self) -> float:
-        return float(self.box_only.min())
-
 
 def _sampled_trajectories(
     sim: LimbSimulator, starts: np.ndarray, torques: list[RandomTorque], samples: int, sample_every: int,
