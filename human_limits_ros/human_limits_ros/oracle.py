@@ -113,7 +113,8 @@ class PosePrior:
 
     def __init__(self, path: str | os.PathLike | None = None) -> None:
         self.path = Path(path) if path is not None else default_poseprior_dir()
-        model = self._load("jointAngleModel_v2.mat", ("jmp", "chlds", "prnts", "angleSprd", "sepPlane", "E2", "bounds"))
+        tables = ("jmp", "chlds", "prnts", "edges", "angleSprd", "sepPlane", "E2", "bounds")
+        model = self._load("jointAngleModel_v2.mat", tables)
         static = self._load("staticPose.mat", ("di", "a"))
         test = self._load("testPose.mat", ("S1",))
         name = "jointAngleModel_v2.mat"
@@ -121,6 +122,8 @@ class PosePrior:
             self.bin_deg = float(np.asarray(model["jmp"]).item())
             children = [int(c) for c in np.asarray(model["chlds"]).ravel()]
             parents = [int(p) for p in np.asarray(model["prnts"]).ravel()]
+            # Bone k runs from joint edges[k, 0] (parent) to edges[k, 1] (child), 1-based in the table.
+            self._edges = np.asarray(model["edges"], dtype=np.intp).reshape(N_BONES, 2) - 1
             self.reference_dirs = np.asarray(static["di"], dtype=float).reshape(3, N_BONES).T
             self.fixed_vector = np.asarray(static["a"], dtype=float).reshape(3)
             self.test_pose = np.asarray(test["S1"], dtype=float).reshape(3, N_JOINTS).T
@@ -132,29 +135,6 @@ class PosePrior:
             raise PosePriorError(f"{self.path / name}: malformed oracle table ({error})") from None
         if len(children) != 11:
             raise PosePriorError(f"{self.path / name}: expected 11 judged bones, found {len(children)}")
-        self._edges = (
-            np.array(
-                [
-                    (1, 2),
-                    (2, 3),
-                    (3, 4),
-                    (4, 5),
-                    (2, 6),
-                    (6, 7),
-                    (7, 8),
-                    (2, 9),
-                    (1, 10),
-                    (10, 11),
-                    (11, 12),
-                    (12, 13),
-                    (1, 14),
-                    (14, 15),
-                    (15, 16),
-                    (16, 17),
-                ]
-            )
-            - 1
-        )
 
     def _load(self, name: str, keys: tuple[str, ...]) -> dict:
         from scipy.io import loadmat
