@@ -10,6 +10,15 @@ Feature sets:
   bounded DOFs, whose box spans at most pi, as cos(q - lower), one-to-one there.
 - ``directions``: the unit segment directions in the body frame. The oracle
   judges joint positions only, so its labels are a function of these vectors.
+- ``frames``: each bone after the first in the local frame the oracle judges it
+  in, built from its parent bone as the oracle builds it (ISVALID.md step 2).
+  There the oracle's verdict on the bone is a plane and a box, chosen by the
+  parent's direction: nearly linear in these coordinates, which raised the
+  accuracy by 0.8 points at equal data on the leg. The oracle's frame turns
+  over where the parent bone passes its reference vector; the cross product
+  is normalised softly there (FRAME_SOFTENING), so the features and their
+  gradients stay bounded everywhere. The reference vectors come from the
+  oracle's tables (``PosePrior.frame_references``) and ship with the weights.
 - ``fourier``: cos and sin of a fixed random Gaussian projection of the
   directions (random Fourier features; the projection ships with the weights).
   They let a small network place the oracle's sharp, 3-degree-binned boundary
@@ -28,7 +37,17 @@ from numba import njit
 from .kinematics import chain_arrays, chain_kinematics
 from .limbs import LIMBS, LimbSpec
 
-FEATURE_SETS = ("angles", "directions", "angles+directions", "angles+directions+fourier")
+FEATURE_SETS = (
+    "angles",
+    "directions",
+    "angles+directions",
+    "angles+directions+fourier",
+    "angles+directions+frames",
+    "angles+directions+frames+fourier",
+)
+# The oracle's frame axis cross(reference, u) / |...| becomes cross(...) / sqrt(|...|^2 + FRAME_SOFTENING^2):
+# exact within 0.5 % where the parent bone is more than 35 degrees from the reference, bounded at it.
+FRAME_SOFTENING = 0.1
 
 
 def canonical_limb(spec: LimbSpec) -> LimbSpec:
@@ -55,18 +74,82 @@ def fourier_projection(spec: LimbSpec, count: int, scale: float, rng: np.random.
 
 
 @njit(cache=True, nogil=True)
-def feature_kernel(qc, dofs, phases, use_angles, use_directions, projection, axes, signs, joint_points, offsets, pull):
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+@njit(cache=True, nogil=True)
+def _cross_tangents(a, da, b, db):
+    """d(a x b) for tangents da, db of shape (3, n_dof)."""
+    out = np.empty_like(da)
+    for dof in range(da.shape[1]):
+        out[:, dof] = _cross(da[:, dof], b) + _cross(a, db[:, dof])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _oracle_frames(direction, direction_jac, references, out, out_jac, pull):
+    """The ``frames`` features of one pose: bones 2.. in the oracle's frames, with d/dq when ``pull``.
+
+    The oracle's bone vectors run child to parent: b = -direction. Bone k's frame is
+    [u, v, u x v] with u its parent's vector and v = soft-normalised (r x u); r is references[0]
+    for the second bone, and the parent's own frame times references[1] deeper in the chain.
+    """
+    n_segments, n_dof = direction.shape[0] // 3, direction_jac.shape[1]
+    ref, ref_jac = references[0].copy(), np.zeros((3, n_dof))
+    for level in range(1, n_segments):
+        u, b = -direction[3 * level - 3 : 3 * level], -direction[3 * level : 3 * level + 3]
+        du, db = -direction_jac[3 * level - 3 : 3 * level], -direction_jac[3 * level : 3 * level + 3]
+        c = _cross(ref, u)
+        scale = 1.0 / np.sqrt(c @ c + FRAME_SOFTENING * FRAME_SOFTENING)
+        v = c * scale
+        w = _cross(u, v)
+        row = 3 * (level - 1)
+        out[row], out[row + 1], out[row + 2] = u @ b, v @ b, w @ b
+        if not pull:
+            ref = references[1, 0] * u + references[1, 1] * v + references[1, 2] * w
+            continue
+        dc = _cross_tangents(ref, ref_jac, u, du)
+        dv = dc * scale - np.outer(c, c @ dc) * scale**3
+        dw = _cross_tangents(u, du, v, dv)
+        out_jac[row] = b @ du + u @ db
+        out_jac[row + 1] = b @ dv + v @ db
+        out_jac[row + 2] = b @ dw + w @ db
+        ref = references[1, 0] * u + references[1, 1] * v + references[1, 2] * w
+        ref_jac = references[1, 0] * du + references[1, 1] * dv + references[1, 2] * dw
+
+
+@njit(cache=True, nogil=True)
+def feature_kernel(
+    qc,
+    dofs,
+    phases,
+    use_angles,
+    use_directions,
+    use_frames,
+    references,
+    projection,
+    axes,
+    signs,
+    joint_points,
+    offsets,
+    pull,
+):
     """Compiled features of canonical poses, and what their pullback needs (empty when not asked)."""
     n, n_dof = qc.shape
     points, point_jac = chain_kinematics(qc, axes, signs, joint_points, offsets, pull)
     n_dir, n_fourier = 3 * offsets.shape[0], projection.shape[1]
     n_angles = dofs.shape[0] if use_angles else 0
-    size = n_angles + (n_dir if use_directions else 0) + 2 * n_fourier
+    n_frames = n_dir - 3 if use_frames else 0
+    size = n_angles + (n_dir if use_directions else 0) + n_frames + 2 * n_fourier
     values = np.empty((n, size))
     keep = n if pull else 0
     angle_sin, fourier_cos = np.empty((keep, n_angles)), np.empty((keep, n_fourier))
     fourier_sin, direction_jac = np.empty((keep, n_fourier)), np.empty((keep, n_dir, n_dof))
+    frame_jac = np.empty((keep, n_frames, n_dof))
     direction = np.empty(n_dir)
+    one_direction_jac = np.zeros((n_dir, n_dof))
+    frames, one_frame_jac = np.empty(n_frames), np.empty((n_frames, n_dof))
     for i in range(n):
         column = 0
         for j in range(n_angles):
@@ -80,10 +163,18 @@ def feature_kernel(qc, dofs, phases, use_angles, use_directions, projection, axe
             direction[k] = points[i, segment + 1, axis] - points[i, segment, axis]
             if pull:
                 for dof in range(n_dof):
-                    direction_jac[i, k, dof] = point_jac[i, segment + 1, axis, dof] - point_jac[i, segment, axis, dof]
+                    one_direction_jac[k, dof] = point_jac[i, segment + 1, axis, dof] - point_jac[i, segment, axis, dof]
+        if pull:
+            direction_jac[i] = one_direction_jac
         if use_directions:
             values[i, column : column + n_dir] = direction
             column += n_dir
+        if use_frames:
+            _oracle_frames(direction, one_direction_jac, references, frames, one_frame_jac, pull)
+            values[i, column : column + n_frames] = frames
+            if pull:
+                frame_jac[i] = one_frame_jac
+            column += n_frames
         for f in range(n_fourier):
             phase = 0.0
             for k in range(n_dir):
@@ -92,13 +183,16 @@ def feature_kernel(qc, dofs, phases, use_angles, use_directions, projection, axe
             values[i, column + f], values[i, column + n_fourier + f] = c, s
             if pull:
                 fourier_cos[i, f], fourier_sin[i, f] = c, s
-    return values, angle_sin, fourier_cos, fourier_sin, direction_jac
+    return values, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac
 
 
 @njit(cache=True, nogil=True)
-def pullback_kernel(grad, dofs, use_directions, projection, angle_sin, fourier_cos, fourier_sin, direction_jac):
+def pullback_kernel(
+    grad, dofs, use_directions, projection, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac
+):
     """dC/dq_canonical from dC/dF, through the stored feature derivatives."""
     n, n_dir, n_dof = direction_jac.shape
+    n_frames = frame_jac.shape[1]
     n_angles, n_fourier = angle_sin.shape[1], projection.shape[1]
     grad_q = np.zeros((n, n_dof))
     grad_direction = np.empty(n_dir)
@@ -110,6 +204,10 @@ def pullback_kernel(grad, dofs, use_directions, projection, angle_sin, fourier_c
             grad_direction[k] = grad[i, column + k] if use_directions else 0.0
         if use_directions:
             column += n_dir
+        for k in range(n_frames):
+            for dof in range(n_dof):
+                grad_q[i, dof] += grad[i, column + k] * frame_jac[i, k, dof]
+        column += n_frames
         for f in range(n_fourier):
             through = grad[i, column + n_fourier + f] * fourier_cos[i, f] - grad[i, column + f] * fourier_sin[i, f]
             for k in range(n_dir):
@@ -131,23 +229,44 @@ class FeatureMap:
     Both are compiled loops over poses, so a single pose costs microseconds.
     """
 
-    def __init__(self, spec: LimbSpec, name: str, projection: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        spec: LimbSpec,
+        name: str,
+        projection: np.ndarray | None = None,
+        references: np.ndarray | None = None,
+    ) -> None:
         if name not in FEATURE_SETS:
             raise ValueError(f"unknown feature set {name!r}; choose one of {', '.join(FEATURE_SETS)}")
         parts = name.split("+")
-        if ("fourier" in parts) != (projection is not None):
-            need = "needs" if projection is None else "takes no"
-            raise ValueError(f"feature set {name!r} {need} a fourier projection")
+        for part, given, what in (
+            ("fourier", projection, "a fourier projection"),
+            ("frames", references, "frame references"),
+        ):
+            if (part in parts) != (given is not None):
+                need = "needs" if given is None else "takes no"
+                raise ValueError(f"feature set {name!r} {need} {what}")
         self.spec, self.name = spec, name
         self.canonical = canonical_limb(spec)
         self.dofs, self.phases = _angle_layout(self.canonical)
-        self.use_angles, self.use_directions = "angles" in parts, "directions" in parts
+        self.use_angles, self.use_directions, self.use_frames = (
+            part in parts for part in ("angles", "directions", "frames")
+        )
         self.chain = chain_arrays(self.canonical)
         n_directions = 3 * len(spec.segment_directions)
         self.projection = np.zeros((n_directions, 0)) if projection is None else np.asarray(projection, dtype=float)
         if self.projection.shape[0] != n_directions:
             raise ValueError(f"fourier projection must have {n_directions} rows, got {self.projection.shape}")
-        self.size = len(self.dofs) * self.use_angles + n_directions * self.use_directions + 2 * self.projection.shape[1]
+        self.references = np.zeros((2, 3)) if references is None else np.asarray(references, dtype=float)
+        if self.references.shape != (2, 3):
+            raise ValueError(f"frame references must have shape (2, 3), got {self.references.shape}")
+        n_frames = (n_directions - 3) * self.use_frames
+        self.size = (
+            len(self.dofs) * self.use_angles
+            + n_directions * self.use_directions
+            + n_frames
+            + 2 * self.projection.shape[1]
+        )
 
     @property
     def layout(self) -> tuple:
@@ -158,6 +277,8 @@ class FeatureMap:
             self.phases,
             self.use_angles,
             self.use_directions,
+            self.use_frames,
+            self.references,
             self.projection,
             chain.axes,
             chain.signs,

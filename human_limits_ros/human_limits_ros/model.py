@@ -40,15 +40,31 @@ ACTIVATIONS = ("tanh",)  # smooth and bounded: what the simulator's constraint i
 
 @njit(cache=True, fastmath=True)
 def _one_pose_logit(
-    q, mirror, dofs, phases, use_angles, use_directions, projection, axes, signs, points, directions, weights, biases
+    q,
+    mirror,
+    dofs,
+    phases,
+    use_angles,
+    use_directions,
+    use_frames,
+    references,
+    projection,
+    axes,
+    signs,
+    points,
+    directions,
+    weights,
+    biases,
 ):  # pragma: no cover - compiled
     """z and dz/dq of one pose, the layers as compiled loops: no per-layer call overhead."""
-    features, angle_sin, fourier_cos, fourier_sin, direction_jac = feature_kernel(
+    features, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac = feature_kernel(
         (q * mirror).reshape(1, -1),
         dofs,
         phases,
         use_angles,
         use_directions,
+        use_frames,
+        references,
         projection,
         axes,
         signs,
@@ -101,6 +117,7 @@ def _one_pose_logit(
         fourier_cos,
         fourier_sin,
         direction_jac,
+        frame_jac,
     )[0]
     for j in range(grad.shape[0]):
         grad[j] *= mirror[j]
@@ -118,6 +135,7 @@ class LimbModel:
     biases: tuple[np.ndarray, ...]
     card: dict
     projection: np.ndarray | None = None  # the fourier features' matrix, if the feature set has them
+    references: np.ndarray | None = None  # the frames features' vectors (PosePrior.frame_references), if any
 
     @property
     def name(self) -> str:
@@ -136,7 +154,7 @@ class LimbModel:
         return self.spec.upper
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "features", FeatureMap(self.spec, self.feature_set, self.projection))
+        object.__setattr__(self, "features", FeatureMap(self.spec, self.feature_set, self.projection, self.references))
         # The network was trained in float32; evaluating it so halves the cost of its matrix products.
         layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in zip(self.weights, self.biases, strict=True)]
         object.__setattr__(self, "_layers", layers)
@@ -218,6 +236,7 @@ def save_limb_model(
     biases: list[np.ndarray],
     card: dict,
     projection: np.ndarray | None = None,
+    references: np.ndarray | None = None,
 ) -> Path:
     """Write ``<limb>.npz`` and its card ``<limb>.json``; returns the card path."""
     directory = Path(directory)
@@ -227,6 +246,8 @@ def save_limb_model(
     arrays |= {f"bias_{i}": np.asarray(b, dtype=np.float64) for i, b in enumerate(biases)}
     if projection is not None:
         arrays["fourier_projection"] = np.asarray(projection, dtype=np.float64)
+    if references is not None:
+        arrays["frame_references"] = np.asarray(references, dtype=np.float64)
     np.savez(npz, **arrays)
     card = {
         "format": CARD_FORMAT,
@@ -280,9 +301,13 @@ def load_limb_model(name: str, directory: str | os.PathLike | None = None) -> Li
             weights = tuple(arrays[f"weight_{i}"] for i in range(count))
             biases = tuple(arrays[f"bias_{i}"] for i in range(count))
             projection = arrays["fourier_projection"] if "fourier_projection" in arrays.files else None
+            references = arrays["frame_references"] if "frame_references" in arrays.files else None
     except (OSError, ValueError, KeyError) as error:
         raise ModelError(f"{npz}: unreadable weights ({error})") from None
-    model = LimbModel(spec, feature_set, activation, weights, biases, card, projection)
+    try:
+        model = LimbModel(spec, feature_set, activation, weights, biases, card, projection, references)
+    except ValueError as error:
+        raise ModelError(f"{npz}: arrays do not fit {feature_set} features ({error})") from None
     probe = np.where(spec.periodic, 0.0, spec.lower)[None]
     try:
         model.evaluate(probe)

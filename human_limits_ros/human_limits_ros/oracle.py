@@ -27,6 +27,8 @@ N_BONES, N_JOINTS = 16, 17
 TORSO_CHILDREN = (3, 6, 8, 10, 14)
 SHOULDER_LINE_CHILDREN = (3, 6, 8)  # the others hang from the hip line
 N_AZIMUTH, N_ELEVATION = 121, 61
+MIRROR = np.array([-1.0, 1.0, 1.0])  # a right limb's points are the left's seen through x -> -x
+FRAME_FLIP = np.array([1.0, -1.0, 1.0])  # what the mirror does to a local frame's axes
 
 # The fixed neutral body (CONVENTIONS.md) a limb pose is placed into: joints 1..17.
 NEUTRAL_BODY = np.array(
@@ -173,11 +175,12 @@ class PosePrior:
             frame = gram_schmidt(e1, e2, np.cross(e1, e2))
         return _ChildTable(child, parent, None, plane, frame, bounds)
 
-    def bone_validity(self, poses: np.ndarray, bones: tuple[int, ...] | None = None) -> np.ndarray:
-        """(N, len(bones)) flags for 1-based bones of (N, 17, 3) joint positions.
+    def local_bones(
+        self, poses: np.ndarray, bones: tuple[int, ...] | None = None
+    ) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
+        """Each bone in the local frame the oracle judges it in: frames (N, 3, 3) and vectors (N, 3) by bone.
 
-        ``bones`` must list whole chains from a torso child outwards (default:
-        every judged bone); a child's flag does not look at its parent's flag.
+        ``bones`` (1-based, default: every judged bone) must list whole chains from a torso child outwards.
         """
         poses = np.asarray(poses, dtype=float)
         if poses.ndim != 3 or poses.shape[1:] != (N_JOINTS, 3):
@@ -189,8 +192,7 @@ class PosePrior:
             return vectors[:, k - 1]
 
         frames: dict[int, np.ndarray] = {}
-        bins: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        flags = []
+        local: dict[int, np.ndarray] = {}
         for child in bones:
             table = self._tables[child]
             if table.spread is not None:
@@ -206,14 +208,42 @@ class PosePrior:
                 degenerate = (np.linalg.norm(u - ra, axis=-1) < 1e-4) | (np.linalg.norm(u + ra, axis=-1) < 1e-4)
                 with np.errstate(invalid="ignore", divide="ignore"):
                     v = np.where(degenerate[:, None], _normalise(np.cross(u, reference)), _normalise(np.cross(ra, u)))
-            frame = gram_schmidt(u, v, _normalise(np.cross(u, v)))
-            local = np.einsum("nji,nj->ni", frame, bone(child))
-            frames[child], bins[child] = frame, _spherical_bins(local, self.bin_deg)
+            frames[child] = gram_schmidt(u, v, _normalise(np.cross(u, v)))
+            local[child] = np.einsum("nji,nj->ni", frames[child], bone(child))
+        return frames, local
+
+    def bone_validity(self, poses: np.ndarray, bones: tuple[int, ...] | None = None) -> np.ndarray:
+        """(N, len(bones)) flags for 1-based bones of (N, 17, 3) joint positions.
+
+        ``bones`` must list whole chains from a torso child outwards (default:
+        every judged bone); a child's flag does not look at its parent's flag.
+        """
+        _, local = self.local_bones(poses, bones)
+        bins = {child: _spherical_bins(vector, self.bin_deg) for child, vector in local.items()}
+        flags = []
+        for child, vector in local.items():
+            table = self._tables[child]
             if table.spread is not None:
                 flags.append(table.spread[bins[child]])
             else:
-                flags.append(self._conditioned_flags(table, local, bins[table.parent]))
+                flags.append(self._conditioned_flags(table, vector, bins[table.parent]))
         return np.stack(flags, axis=1)
+
+    def frame_references(self, spec: LimbSpec) -> np.ndarray:
+        """(2, 3) what the ``frames`` features need of the oracle, in the limb's canonical coordinates.
+
+        Row 0: the vector the oracle crosses the limb's first bone with to frame the second
+        (the torso frame times its fixed vector a). Row 1: a itself, with which a deeper bone's
+        frame is built from its parent's. A right limb's pose maps to the left limb's by the mirror
+        M = diag(-1, 1, 1); in those coordinates the oracle's frames keep their construction if row 0
+        is mirrored too and a's second component flips (each frame's second axis changes sign).
+        """
+        first = spec.oracle_bones[0]
+        frames, _ = self.local_bones(NEUTRAL_BODY[None], (first,))
+        reference = frames[first][0] @ self.fixed_vector
+        if spec.side == "left":
+            return np.stack([reference, self.fixed_vector])
+        return np.stack([reference * MIRROR, self.fixed_vector * FRAME_FLIP])
 
     @staticmethod
     def _conditioned_flags(

@@ -36,7 +36,7 @@ class TrainConfig:
     weight_decay: float = 0.0
     hidden: tuple[int, ...] = (128, 128, 128)
     activation: str = "tanh"
-    features: str = "angles+directions+fourier"
+    features: str = "angles+directions+frames+fourier"
     fourier_features: int = 48
     fourier_scale: float = 3.0
     balance_classes: bool = True  # weigh valid samples by n_invalid / n_valid in the loss
@@ -57,14 +57,17 @@ class TrainConfig:
 RATIONALE = (
     "Inputs: the paper's angle encoding plus the unit segment directions, because the oracle judges "
     "joint positions only, so its labels are a function of those directions and the network need not "
-    "learn forward kinematics; plus random Fourier features of the directions (Gaussian projection, "
-    "scale 3), which let a small network follow the oracle's sharp, 3-degree-binned boundary more "
-    "closely (+0.6 points of accuracy at equal data against directions alone). tanh hidden layers keep "
-    "C smooth (infinitely differentiable, bounded gradients) for the simulator's constraint impulse; "
-    "the width stays at 128 so that one pose with gradient costs microseconds. Balanced data as in "
-    "Algorithm 1, but far more of it than the paper (the leg overfits 200k per category); binary "
-    "cross-entropy on the logit with the valid class weighed up to the invalid classes' count, so "
-    "both recalls come out alike; AdamW with a one-cycle learning-rate schedule."
+    "learn forward kinematics; plus each bone after the first in the local frame the oracle judges it in "
+    "(built from its parent bone, softly normalised where that frame turns over), where the oracle's "
+    "verdict is a plane and a box chosen by the parent's direction (+0.8 points of accuracy at equal data "
+    "on the leg); plus random Fourier features of the directions (Gaussian projection, scale 3), which "
+    "let a small network follow the oracle's sharp, 3-degree-binned boundary more closely (+0.6 points at "
+    "equal data against directions alone). tanh hidden layers keep C smooth (infinitely differentiable, "
+    "bounded gradients) for the simulator's constraint impulse; the width stays at 128 so that one pose "
+    "with gradient costs microseconds. Balanced data as in Algorithm 1, but far more of it than the paper "
+    "(the leg overfits 200k per category); binary cross-entropy on the logit with the valid class weighed "
+    "up to the invalid classes' count, so both recalls come out alike; AdamW with a one-cycle "
+    "learning-rate schedule."
 )
 
 
@@ -99,6 +102,7 @@ def _fit(
     test: LabelledPoses,
     config: TrainConfig,
     projection: np.ndarray | None,
+    references: np.ndarray | None,
     progress: bool,
 ):
     """Adam on binary cross-entropy; returns layer arrays and the learning curve rows."""
@@ -107,7 +111,7 @@ def _fit(
 
     torch.manual_seed(config.seed)
 
-    feature_map = FeatureMap(spec, config.features, projection)
+    feature_map = FeatureMap(spec, config.features, projection, references)
 
     def inputs(data: LabelledPoses):
         """float32 features, computed in chunks so millions of poses fit in memory."""
@@ -200,9 +204,12 @@ def train_limb(
         if "fourier" in config.features.split("+")
         else None
     )
-    weights, biases, curve = _fit(spec, train, test, config, projection, progress)
+    references = oracle.frame_references(spec) if "frames" in config.features.split("+") else None
+    weights, biases, curve = _fit(spec, train, test, config, projection, references, progress)
     elapsed = time.perf_counter() - started
-    model = LimbModel(spec, config.features, config.activation, tuple(weights), tuple(biases), {}, projection)
+    model = LimbModel(
+        spec, config.features, config.activation, tuple(weights), tuple(biases), {}, projection, references
+    )
     metrics = {
         "balanced_test": classification_metrics(model, test),
         "uniform_test": classification_metrics(model, uniform),
@@ -228,7 +235,7 @@ def train_limb(
         "rationale": RATIONALE,
         "learning_curve": f"{spec.name}.curve.csv",
     }
-    save_limb_model(output, spec, config.features, config.activation, weights, biases, card, projection)
+    save_limb_model(output, spec, config.features, config.activation, weights, biases, card, projection, references)
     with (output / f"{spec.name}.curve.csv").open("w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=list(curve[0]))
         writer.writeheader()

@@ -3,12 +3,14 @@ import pytest
 
 from human_limits_ros.features import FEATURE_SETS, FeatureMap, fourier_projection
 from human_limits_ros.limbs import LIMBS
+from human_limits_ros.oracle import FRAME_FLIP
 
 
 def feature_map(name: str, feature_set: str, rng) -> FeatureMap:
     spec = LIMBS[name]
     projection = fourier_projection(spec, 16, 3.0, rng) if "fourier" in feature_set else None
-    return FeatureMap(spec, feature_set, projection)
+    references = rng.normal(size=(2, 3)) if "frames" in feature_set else None
+    return FeatureMap(spec, feature_set, projection, references)
 
 
 @pytest.mark.parametrize("name", list(LIMBS))
@@ -76,3 +78,32 @@ def test_fourier_features_need_their_projection():
 def test_unknown_feature_set_is_refused():
     with pytest.raises(ValueError, match="unknown feature set"):
         FeatureMap(LIMBS["left_arm"], "quaternions")
+
+
+@pytest.mark.parametrize("name", list(LIMBS))
+def test_frames_are_the_bones_in_the_oracles_local_frames(name, oracle, rng):
+    """Away from the soft spot of each frame, the features are the oracle's local bone directions."""
+    spec = LIMBS[name]
+    q = rng.uniform(spec.lower, spec.upper, (4000, spec.n_dof))
+    frames, local = oracle.local_bones(oracle.place_limb(spec, q), spec.oracle_bones)
+    expected, sharp = [], np.ones(len(q), dtype=bool)
+    for parent, child in zip(spec.oracle_bones, spec.oracle_bones[1:], strict=False):
+        reference = frames[parent] @ oracle.fixed_vector
+        sharp &= np.linalg.norm(np.cross(reference, frames[child][:, :, 0]), axis=1) > 0.8
+        direction = local[child] / np.linalg.norm(local[child], axis=1, keepdims=True)
+        expected.append(direction * (FRAME_FLIP if spec.side == "right" else 1.0))
+    features = FeatureMap(spec, "angles+directions+frames", references=oracle.frame_references(spec))(q)[0]
+    n_frames = 3 * (len(spec.oracle_bones) - 1)
+    assert sharp.mean() > 0.2
+    # The soft normalisation shortens the frame's second and third axes by under 1 % where sharp.
+    np.testing.assert_allclose(features[sharp, -n_frames:], np.concatenate(expected, axis=1)[sharp], atol=0.01)
+
+
+def test_frames_need_their_references():
+    with pytest.raises(ValueError, match="needs frame references"):
+        FeatureMap(LIMBS["left_leg"], "angles+directions+frames")
+
+
+def test_frame_references_of_a_wrong_shape_are_refused():
+    with pytest.raises(ValueError, match=r"frame references must have shape \(2, 3\)"):
+        FeatureMap(LIMBS["left_leg"], "angles+directions+frames", references=np.zeros(3))
