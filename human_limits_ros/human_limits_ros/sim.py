@@ -50,6 +50,13 @@ Rows:
   still short of the goal then is done again in SUBSTEPS substeps, each
   moving the pose that much less: a light foot driven into a corner of the
   box and the learned boundary otherwise leaks C down to -0.2.
+  A step that is no impact is checked the same way where the boundary is
+  curved on the scale of a step: where z at the free motion's end misses the
+  previous step's first-order prediction by more than CURVATURE_TOLERANCE
+  (measured: a right arm pressed along a ridge of its network otherwise
+  ended steps at C = -0.07 while the row claimed the target, 7 steps of
+  200,000; with the check none of any limb ends below C = -0.02, for 0.15
+  more evaluations per step on the arms, none more on the legs).
 - a lower and an upper row per bounded DOF of the training box,
   b = (limit - q)/dt, exact since DART integrates q+ = q + dt v+.
 The LCP is solved exactly by active-set pivoting (at most 1 + 2 x 4 rows;
@@ -94,6 +101,8 @@ ERROR_REDUCTION = 0.2
 MAX_ERROR_REDUCTION_VELOCITY = 10.0  # logit units per second
 # An impact: the impulse moves the end pose further than this from where the row was linearised.
 RELINEARISATION_TOLERANCE = 3e-3  # rad: the second-order remainder is then ~ |H| 5e-6 in logit
+# Curvature: the network at the free motion's end misses the last step's linearisation by this much (logit).
+CURVATURE_TOLERANCE = 0.02
 MAX_RELINEARISATIONS = 3  # extra network evaluations a step may spend on an impact
 SUBSTEPS = 8  # an impact left short after them is redone in this many substeps
 # Relative compliance on the LCP diagonal: keeps the active rows' system regular when the learned row is
@@ -617,8 +626,12 @@ class LimbSimulator:
         skeleton.computeForwardDynamics()
         _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt, self._v_free,
                      self._end_pose)  # fmt: skip
+        # Where the last step's first-order picture already misses the network here, the boundary is curved on
+        # the scale of a step: this step's solution is then checked where it ends, as at an impact.
+        predicted = self._z + self._gradient @ (self._end_pose - self._positions)
         z_free = self._logit(self._end_pose)
         self.evaluations += 1
+        curved = abs(z_free - predicted) > CURVATURE_TOLERANCE
         violated = _build_rows(self._q, goal, z_free, self._gradient, self._v_free, self._signs,
                                self._bounded_dofs, self._lower, self._upper, self._v_free, dt, self._rows,
                                self._targets)  # fmt: skip
@@ -630,7 +643,7 @@ class LimbSimulator:
         for relinearisations in range(MAX_RELINEARISATIONS + 1):
             slack, moved = _solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force,
                                        self._v_plus, trial)  # fmt: skip
-            if moved < RELINEARISATION_TOLERANCE and not relinearisations:
+            if moved < RELINEARISATION_TOLERANCE and not relinearisations and not curved:
                 self._z = goal + dt * slack  # the row at the velocity taken: z where the step ends
                 break
             if moved < RELINEARISATION_TOLERANCE or relinearisations == MAX_RELINEARISATIONS:
