@@ -14,11 +14,14 @@ Feature sets:
   in, built from its parent bone as the oracle builds it (ISVALID.md step 2).
   There the oracle's verdict on the bone is a plane and a box, chosen by the
   parent's direction: nearly linear in these coordinates, which raised the
-  accuracy by 0.8 points at equal data on the leg. The oracle's frame turns
-  over where the parent bone passes its reference vector; the cross product
-  is normalised softly there (FRAME_SOFTENING), so the features and their
-  gradients stay bounded everywhere. The reference vectors come from the
-  oracle's tables (``PosePrior.frame_references``) and ship with the weights.
+  accuracy by 0.7 points at equal data on the leg. The oracle's frame turns
+  over where the parent bone passes its reference vector (for the foot: a
+  straight knee), so the cross product is normalised softly, by
+  sqrt(|.|^2 + softening^2): at softening 0.1 the leg's network learned the
+  turnover, with |dz/dq| up to 1,500/rad at a straight knee, which the
+  simulator cannot hold; 0.5 keeps the accuracy and halves the steepest
+  gradients. The reference vectors (``PosePrior.frame_references``) and the
+  softening ship with the weights.
 - ``fourier``: cos and sin of a fixed random Gaussian projection of the
   directions (random Fourier features; the projection ships with the weights).
   They let a small network place the oracle's sharp, 3-degree-binned boundary
@@ -45,9 +48,8 @@ FEATURE_SETS = (
     "angles+directions+frames",
     "angles+directions+frames+fourier",
 )
-# The oracle's frame axis cross(reference, u) / |...| becomes cross(...) / sqrt(|...|^2 + FRAME_SOFTENING^2):
-# exact within 0.5 % where the parent bone is more than 35 degrees from the reference, bounded at it.
-FRAME_SOFTENING = 0.1
+# The oracle's frame axis cross(reference, u) / |...| becomes cross(...) / sqrt(|...|^2 + softening^2).
+FRAME_SOFTENING = 0.5
 
 
 def canonical_limb(spec: LimbSpec) -> LimbSpec:
@@ -88,7 +90,7 @@ def _cross_tangents(a, da, b, db):
 
 
 @njit(cache=True, nogil=True)
-def _oracle_frames(direction, direction_jac, references, out, out_jac, pull):
+def _oracle_frames(direction, direction_jac, references, softening, out, out_jac, pull):
     """The ``frames`` features of one pose: bones 2.. in the oracle's frames, with d/dq when ``pull``.
 
     The oracle's bone vectors run child to parent: b = -direction. Bone k's frame is
@@ -101,7 +103,7 @@ def _oracle_frames(direction, direction_jac, references, out, out_jac, pull):
         u, b = -direction[3 * level - 3 : 3 * level], -direction[3 * level : 3 * level + 3]
         du, db = -direction_jac[3 * level - 3 : 3 * level], -direction_jac[3 * level : 3 * level + 3]
         c = _cross(ref, u)
-        scale = 1.0 / np.sqrt(c @ c + FRAME_SOFTENING * FRAME_SOFTENING)
+        scale = 1.0 / np.sqrt(c @ c + softening * softening)
         v = c * scale
         w = _cross(u, v)
         row = 3 * (level - 1)
@@ -128,6 +130,7 @@ def feature_kernel(
     use_directions,
     use_frames,
     references,
+    softening,
     projection,
     axes,
     signs,
@@ -170,7 +173,7 @@ def feature_kernel(
             values[i, column : column + n_dir] = direction
             column += n_dir
         if use_frames:
-            _oracle_frames(direction, one_direction_jac, references, frames, one_frame_jac, pull)
+            _oracle_frames(direction, one_direction_jac, references, softening, frames, one_frame_jac, pull)
             values[i, column : column + n_frames] = frames
             if pull:
                 frame_jac[i] = one_frame_jac
@@ -235,6 +238,7 @@ class FeatureMap:
         name: str,
         projection: np.ndarray | None = None,
         references: np.ndarray | None = None,
+        softening: float = FRAME_SOFTENING,
     ) -> None:
         if name not in FEATURE_SETS:
             raise ValueError(f"unknown feature set {name!r}; choose one of {', '.join(FEATURE_SETS)}")
@@ -260,6 +264,9 @@ class FeatureMap:
         self.references = np.zeros((2, 3)) if references is None else np.asarray(references, dtype=float)
         if self.references.shape != (2, 3):
             raise ValueError(f"frame references must have shape (2, 3), got {self.references.shape}")
+        if not softening > 0.0:
+            raise ValueError(f"frame softening must be positive, got {softening}")
+        self.softening = float(softening)
         n_frames = (n_directions - 3) * self.use_frames
         self.size = (
             len(self.dofs) * self.use_angles
@@ -279,6 +286,7 @@ class FeatureMap:
             self.use_directions,
             self.use_frames,
             self.references,
+            self.softening,
             self.projection,
             chain.axes,
             chain.signs,

@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 from threadpoolctl import ThreadpoolController
 
-from .features import FEATURE_SETS, FeatureMap, feature_kernel, pullback_kernel
+from .features import FEATURE_SETS, FRAME_SOFTENING, FeatureMap, feature_kernel, pullback_kernel
 from .kinematics import check_poses
 from .limbs import LimbSpec, get_limb
 
@@ -48,6 +48,7 @@ def _one_pose_logit(
     use_directions,
     use_frames,
     references,
+    softening,
     projection,
     axes,
     signs,
@@ -65,6 +66,7 @@ def _one_pose_logit(
         use_directions,
         use_frames,
         references,
+        softening,
         projection,
         axes,
         signs,
@@ -136,6 +138,7 @@ class LimbModel:
     card: dict
     projection: np.ndarray | None = None  # the fourier features' matrix, if the feature set has them
     references: np.ndarray | None = None  # the frames features' vectors (PosePrior.frame_references), if any
+    frame_softening: float = FRAME_SOFTENING  # how softly the frames features normalise (features.py)
 
     @property
     def name(self) -> str:
@@ -154,7 +157,11 @@ class LimbModel:
         return self.spec.upper
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "features", FeatureMap(self.spec, self.feature_set, self.projection, self.references))
+        object.__setattr__(
+            self,
+            "features",
+            FeatureMap(self.spec, self.feature_set, self.projection, self.references, self.frame_softening),
+        )
         # The network was trained in float32; evaluating it so halves the cost of its matrix products.
         layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in zip(self.weights, self.biases, strict=True)]
         object.__setattr__(self, "_layers", layers)
@@ -237,6 +244,7 @@ def save_limb_model(
     card: dict,
     projection: np.ndarray | None = None,
     references: np.ndarray | None = None,
+    frame_softening: float = FRAME_SOFTENING,
 ) -> Path:
     """Write ``<limb>.npz`` and its card ``<limb>.json``; returns the card path."""
     directory = Path(directory)
@@ -248,6 +256,7 @@ def save_limb_model(
         arrays["fourier_projection"] = np.asarray(projection, dtype=np.float64)
     if references is not None:
         arrays["frame_references"] = np.asarray(references, dtype=np.float64)
+        arrays["frame_softening"] = np.float64(frame_softening)
     np.savez(npz, **arrays)
     card = {
         "format": CARD_FORMAT,
@@ -302,10 +311,11 @@ def load_limb_model(name: str, directory: str | os.PathLike | None = None) -> Li
             biases = tuple(arrays[f"bias_{i}"] for i in range(count))
             projection = arrays["fourier_projection"] if "fourier_projection" in arrays.files else None
             references = arrays["frame_references"] if "frame_references" in arrays.files else None
+            softening = float(arrays["frame_softening"]) if "frame_softening" in arrays.files else FRAME_SOFTENING
     except (OSError, ValueError, KeyError) as error:
         raise ModelError(f"{npz}: unreadable weights ({error})") from None
     try:
-        model = LimbModel(spec, feature_set, activation, weights, biases, card, projection, references)
+        model = LimbModel(spec, feature_set, activation, weights, biases, card, projection, references, softening)
     except ValueError as error:
         raise ModelError(f"{npz}: arrays do not fit {feature_set} features ({error})") from None
     probe = np.where(spec.periodic, 0.0, spec.lower)[None]

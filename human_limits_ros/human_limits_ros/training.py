@@ -18,11 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .features import FEATURE_SETS, FeatureMap, fourier_projection
+from .features import FEATURE_SETS, FRAME_SOFTENING, FeatureMap, fourier_projection
 from .limbs import LIMBS, LimbSpec, get_limb
 from .model import SHIPPED_NETWORKS, LimbModel, load_limb_model, save_limb_model
 from .oracle import PosePrior, PosePriorError, poseprior_hashes
 from .sampling import LabelledPoses, balanced_poses, boundary_poses, uniform_labelled
+
+# Measured at 300k per category: the frames features gave the leg +0.7 points and the arm +0.1, not
+# worth a frame that turns over where the upper arm points sideways, a common pose.
+DEFAULT_FEATURES = {"arm": "angles+directions+fourier", "leg": "angles+directions+frames+fourier"}
 
 
 @dataclass(frozen=True)
@@ -36,9 +40,10 @@ class TrainConfig:
     weight_decay: float = 0.0
     hidden: tuple[int, ...] = (128, 128, 128)
     activation: str = "tanh"
-    features: str = "angles+directions+frames+fourier"
+    features: str | None = None  # None: DEFAULT_FEATURES of the limb's kind
     fourier_features: int = 48
     fourier_scale: float = 3.0
+    frame_softening: float = FRAME_SOFTENING
     balance_classes: bool = True  # weigh valid samples by n_invalid / n_valid in the loss
     boundary_samples: int = 0  # extra poses straddling the oracle's boundary (see sampling.boundary_poses)
     boundary_jitter_deg: float = 2.0
@@ -111,14 +116,14 @@ def _fit(
 
     torch.manual_seed(config.seed)
 
-    feature_map = FeatureMap(spec, config.features, projection, references)
+    feature_map = FeatureMap(spec, config.features, projection, references, config.frame_softening)
 
     def inputs(data: LabelledPoses):
-        """float32 features, computed in chunks so millions of poses fit in memory."""
-        chunks = [
-            feature_map(data.poses[i : i + 100_000])[0].astype(np.float32) for i in range(0, len(data.poses), 100_000)
-        ]
-        return torch.from_numpy(np.concatenate(chunks))
+        """float32 features, computed in chunks into one array, so millions of poses fit in memory."""
+        out = np.empty((len(data.poses), feature_map.size), dtype=np.float32)
+        for i in range(0, len(data.poses), 100_000):
+            out[i : i + 100_000] = feature_map(data.poses[i : i + 100_000])[0]
+        return torch.from_numpy(out)
 
     x, x_test = inputs(train), inputs(test)
     y = torch.tensor(train.valid, dtype=torch.float32)
@@ -187,6 +192,7 @@ def train_limb(
     For a right limb, the left network in ``left_networks`` (if there, when training ends) is
     measured on the same test sets as its mirror image, for the model card.
     """
+    config = dataclasses.replace(config, features=config.features or DEFAULT_FEATURES[spec.kind])
     rng = np.random.default_rng(config.seed)
     started = time.perf_counter()
     train = balanced_poses(oracle, spec, config.per_category, rng)
@@ -208,7 +214,15 @@ def train_limb(
     weights, biases, curve = _fit(spec, train, test, config, projection, references, progress)
     elapsed = time.perf_counter() - started
     model = LimbModel(
-        spec, config.features, config.activation, tuple(weights), tuple(biases), {}, projection, references
+        spec,
+        config.features,
+        config.activation,
+        tuple(weights),
+        tuple(biases),
+        {},
+        projection,
+        references,
+        config.frame_softening,
     )
     metrics = {
         "balanced_test": classification_metrics(model, test),
@@ -235,7 +249,18 @@ def train_limb(
         "rationale": RATIONALE,
         "learning_curve": f"{spec.name}.curve.csv",
     }
-    save_limb_model(output, spec, config.features, config.activation, weights, biases, card, projection, references)
+    save_limb_model(
+        output,
+        spec,
+        config.features,
+        config.activation,
+        weights,
+        biases,
+        card,
+        projection,
+        references,
+        config.frame_softening,
+    )
     with (output / f"{spec.name}.curve.csv").open("w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=list(curve[0]))
         writer.writeheader()
@@ -258,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--features", choices=FEATURE_SETS)
     parser.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths")
     parser.add_argument("--fourier-features", type=int, help="number of random Fourier features")
+    parser.add_argument("--frame-softening", type=float, help="soft normalisation of the frames features")
     parser.add_argument("--boundary-samples", type=int, help="extra poses straddling the boundary")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -269,6 +295,7 @@ def main(argv: list[str] | None = None) -> int:
         "hidden": tuple(args.hidden) if args.hidden else None,
         "fourier_features": args.fourier_features,
         "boundary_samples": args.boundary_samples,
+        "frame_softening": args.frame_softening,
     }
     config = TrainConfig(**(asdict(config) | {k: v for k, v in overrides.items() if v is not None}))
     try:

@@ -82,21 +82,21 @@ def test_unknown_feature_set_is_refused():
 
 @pytest.mark.parametrize("name", list(LIMBS))
 def test_frames_are_the_bones_in_the_oracles_local_frames(name, oracle, rng):
-    """Away from the soft spot of each frame, the features are the oracle's local bone directions."""
+    """Softened only a little, the features are the oracle's local bone directions away from where it turns over."""
     spec = LIMBS[name]
     q = rng.uniform(spec.lower, spec.upper, (4000, spec.n_dof))
     frames, local = oracle.local_bones(oracle.place_limb(spec, q), spec.oracle_bones)
     expected, sharp = [], np.ones(len(q), dtype=bool)
     for parent, child in zip(spec.oracle_bones, spec.oracle_bones[1:], strict=False):
         reference = frames[parent] @ oracle.fixed_vector
-        sharp &= np.linalg.norm(np.cross(reference, frames[child][:, :, 0]), axis=1) > 0.8
+        sharp &= np.linalg.norm(np.cross(reference, frames[child][:, :, 0]), axis=1) > 0.1
         direction = local[child] / np.linalg.norm(local[child], axis=1, keepdims=True)
         expected.append(direction * (FRAME_FLIP if spec.side == "right" else 1.0))
-    features = FeatureMap(spec, "angles+directions+frames", references=oracle.frame_references(spec))(q)[0]
+    references = oracle.frame_references(spec)
+    features = FeatureMap(spec, "angles+directions+frames", references=references, softening=1e-3)(q)[0]
     n_frames = 3 * (len(spec.oracle_bones) - 1)
     assert sharp.mean() > 0.2
-    # The soft normalisation shortens the frame's second and third axes by under 1 % where sharp.
-    np.testing.assert_allclose(features[sharp, -n_frames:], np.concatenate(expected, axis=1)[sharp], atol=0.01)
+    np.testing.assert_allclose(features[sharp, -n_frames:], np.concatenate(expected, axis=1)[sharp], atol=1e-4)
 
 
 def test_frames_need_their_references():

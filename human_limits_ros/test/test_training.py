@@ -8,13 +8,13 @@ import pytest
 
 from human_limits_ros.model import load_limb_model, sha256_file
 from human_limits_ros.oracle import poseprior_hashes
-from human_limits_ros.training import main
+from human_limits_ros.training import DEFAULT_FEATURES, TrainConfig, main
 
 
 @pytest.fixture(scope="module")
 def trained(oracle, tmp_path_factory):
     output = tmp_path_factory.mktemp("networks")
-    for limb in ("left_arm", "right_arm"):
+    for limb in ("left_arm", "right_arm", "left_leg"):
         assert main(["--limb", limb, "--quick", "--seed", "7", "--output", str(output), "--no-progress"]) == 0
     return output
 
@@ -36,6 +36,15 @@ def test_quick_network_learns_something(trained):
     assert metrics["accuracy"] > 0.7
     counts = np.array(metrics["confusion_matrix"]["counts"])
     assert counts.sum() == metrics["samples"] == 3 * 2_000
+
+
+def test_each_kind_gets_its_default_features(trained, oracle):
+    arm, leg = load_limb_model("left_arm", trained), load_limb_model("left_leg", trained)
+    assert (arm.feature_set, leg.feature_set) == (DEFAULT_FEATURES["arm"], DEFAULT_FEATURES["leg"])
+    # The leg's frames features load with what they were trained with: the oracle's vectors, the softening.
+    np.testing.assert_array_equal(leg.references, oracle.frame_references(leg.spec))
+    assert leg.frame_softening == TrainConfig().frame_softening
+    assert leg.card["training"]["features"] == DEFAULT_FEATURES["leg"]
 
 
 def test_learning_curve_is_saved_beside(trained):
