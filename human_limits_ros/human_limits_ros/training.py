@@ -62,17 +62,18 @@ class TrainConfig:
 RATIONALE = (
     "Inputs: the paper's angle encoding plus the unit segment directions, because the oracle judges "
     "joint positions only, so its labels are a function of those directions and the network need not "
-    "learn forward kinematics; plus each bone after the first in the local frame the oracle judges it in "
-    "(built from its parent bone, softly normalised where that frame turns over), where the oracle's "
-    "verdict is a plane and a box chosen by the parent's direction (+0.8 points of accuracy at equal data "
-    "on the leg); plus random Fourier features of the directions (Gaussian projection, scale 3), which "
-    "let a small network follow the oracle's sharp, 3-degree-binned boundary more closely (+0.6 points at "
-    "equal data against directions alone). tanh hidden layers keep C smooth (infinitely differentiable, "
+    "learn forward kinematics; plus random Fourier features of the directions (Gaussian projection, "
+    "scale 3), which let a small network follow the oracle's sharp, 3-degree-binned boundary more closely "
+    "(+0.6 points of accuracy at equal data against directions alone). The leg's networks also see the "
+    "shank and the foot in the local frames the oracle judges them in (built from the parent bone, "
+    "normalised softly where that frame turns over, as at a straight knee for the foot): there the "
+    "oracle's verdict is a plane and a box chosen by the parent's direction (+0.7 points at equal data; "
+    "the arm gained 0.1 and goes without). tanh hidden layers keep C smooth (infinitely differentiable, "
     "bounded gradients) for the simulator's constraint impulse; the width stays at 128 so that one pose "
     "with gradient costs microseconds. Balanced data as in Algorithm 1, but far more of it than the paper "
-    "(the leg overfits 200k per category); binary cross-entropy on the logit with the valid class weighed "
-    "up to the invalid classes' count, so both recalls come out alike; AdamW with a one-cycle "
-    "learning-rate schedule."
+    "(accuracy grows with data up to millions of poses per category); binary cross-entropy on the logit "
+    "with the valid class weighed up to the invalid classes' count, so both recalls come out alike; AdamW "
+    "with a one-cycle learning-rate schedule."
 )
 
 
