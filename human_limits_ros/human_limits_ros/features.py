@@ -10,17 +10,17 @@ Feature sets:
   bounded DOFs, whose box spans at most pi, as cos(q - lower), one-to-one there.
 - ``directions``: the unit segment directions in the body frame. The oracle
   judges joint positions only, so its labels are a function of these vectors.
-- ``frames``: each bone after the first in the local frame the oracle judges it
-  in, built from its parent bone as the oracle builds it (ISVALID.md step 2).
-  There the oracle's verdict on the bone is a plane and a box, chosen by the
-  parent's direction: nearly linear in these coordinates, which raised the
-  accuracy by 0.7 points at equal data on the leg. The oracle's frame turns
-  over where the parent bone passes its reference vector (for the foot: a
-  straight knee), so the cross product is normalised softly, by
-  sqrt(|.|^2 + softening^2): at softening 0.1 the leg's network learned the
-  turnover, with |dz/dq| up to 1,500/rad at a straight knee, which the
-  simulator cannot hold; 0.5 keeps the accuracy and halves the steepest
-  gradients. The reference vectors (``PosePrior.frame_references``) and the
+- ``frames``: the limb's second bone (forearm, shank) in the local frame the
+  oracle judges it in, built from the first bone as the oracle builds it
+  (ISVALID.md step 2): there the oracle's verdict on the bone is a plane and a
+  box chosen by the first bone's direction, nearly linear in these
+  coordinates (measured on the leg at equal data: +0.4 points of accuracy).
+  The oracle's frame turns over where the first bone passes its reference
+  vector, so the cross product is normalised softly, by
+  sqrt(|.|^2 + softening^2). The foot is left out: its oracle frame turns over
+  at a straight knee, where the network would learn the turnover (+0.3 points,
+  but |dz/dq| up to 1,500/rad at a straight knee, which the simulator cannot
+  hold). The reference vector (``PosePrior.frame_reference``) and the
   softening ship with the weights.
 - ``fourier``: cos and sin of a fixed random Gaussian projection of the
   directions (random Fourier features; the projection ships with the weights).
@@ -81,44 +81,28 @@ def _cross(a, b):
 
 
 @njit(cache=True, nogil=True)
-def _cross_tangents(a, da, b, db):
-    """d(a x b) for tangents da, db of shape (3, n_dof)."""
-    out = np.empty_like(da)
-    for dof in range(da.shape[1]):
-        out[:, dof] = _cross(da[:, dof], b) + _cross(a, db[:, dof])
-    return out
+def _oracle_frame(direction, direction_jac, reference, softening, out, out_jac, pull):
+    """The ``frames`` features of one pose: the second bone in the oracle's frame, with d/dq when ``pull``.
 
-
-@njit(cache=True, nogil=True)
-def _oracle_frames(direction, direction_jac, references, softening, out, out_jac, pull):
-    """The ``frames`` features of one pose: bones 2.. in the oracle's frames, with d/dq when ``pull``.
-
-    The oracle's bone vectors run child to parent: b = -direction. Bone k's frame is
-    [u, v, u x v] with u its parent's vector and v = soft-normalised (r x u); r is references[0]
-    for the second bone, and the parent's own frame times references[1] deeper in the chain.
+    The oracle's bone vectors run child to parent: b = -direction. The frame is [u, v, u x v] with u
+    the first bone's vector and v = soft-normalised (reference x u).
     """
-    n_segments, n_dof = direction.shape[0] // 3, direction_jac.shape[1]
-    ref, ref_jac = references[0].copy(), np.zeros((3, n_dof))
-    for level in range(1, n_segments):
-        u, b = -direction[3 * level - 3 : 3 * level], -direction[3 * level : 3 * level + 3]
-        du, db = -direction_jac[3 * level - 3 : 3 * level], -direction_jac[3 * level : 3 * level + 3]
-        c = _cross(ref, u)
-        scale = 1.0 / np.sqrt(c @ c + softening * softening)
-        v = c * scale
-        w = _cross(u, v)
-        row = 3 * (level - 1)
-        out[row], out[row + 1], out[row + 2] = u @ b, v @ b, w @ b
-        if not pull:
-            ref = references[1, 0] * u + references[1, 1] * v + references[1, 2] * w
-            continue
-        dc = _cross_tangents(ref, ref_jac, u, du)
-        dv = dc * scale - np.outer(c, c @ dc) * scale**3
-        dw = _cross_tangents(u, du, v, dv)
-        out_jac[row] = b @ du + u @ db
-        out_jac[row + 1] = b @ dv + v @ db
-        out_jac[row + 2] = b @ dw + w @ db
-        ref = references[1, 0] * u + references[1, 1] * v + references[1, 2] * w
-        ref_jac = references[1, 0] * du + references[1, 1] * dv + references[1, 2] * dw
+    u, b = -direction[0:3], -direction[3:6]
+    c = _cross(reference, u)
+    scale = 1.0 / np.sqrt(c @ c + softening * softening)
+    v = c * scale
+    w = _cross(u, v)
+    out[0], out[1], out[2] = u @ b, v @ b, w @ b
+    if not pull:
+        return
+    du, db = -direction_jac[0:3], -direction_jac[3:6]
+    for dof in range(du.shape[1]):
+        dc = _cross(reference, du[:, dof])
+        dv = dc * scale - c * (c @ dc) * scale**3
+        dw = _cross(du[:, dof], v) + _cross(u, dv)
+        out_jac[0, dof] = b @ du[:, dof] + u @ db[:, dof]
+        out_jac[1, dof] = b @ dv + v @ db[:, dof]
+        out_jac[2, dof] = b @ dw + w @ db[:, dof]
 
 
 @njit(cache=True, nogil=True)
@@ -129,7 +113,7 @@ def feature_kernel(
     use_angles,
     use_directions,
     use_frames,
-    references,
+    reference,
     softening,
     projection,
     axes,
@@ -143,7 +127,7 @@ def feature_kernel(
     points, point_jac = chain_kinematics(qc, axes, signs, joint_points, offsets, pull)
     n_dir, n_fourier = 3 * offsets.shape[0], projection.shape[1]
     n_angles = dofs.shape[0] if use_angles else 0
-    n_frames = n_dir - 3 if use_frames else 0
+    n_frames = 3 if use_frames else 0
     size = n_angles + (n_dir if use_directions else 0) + n_frames + 2 * n_fourier
     values = np.empty((n, size))
     keep = n if pull else 0
@@ -173,7 +157,7 @@ def feature_kernel(
             values[i, column : column + n_dir] = direction
             column += n_dir
         if use_frames:
-            _oracle_frames(direction, one_direction_jac, references, softening, frames, one_frame_jac, pull)
+            _oracle_frame(direction, one_direction_jac, reference, softening, frames, one_frame_jac, pull)
             values[i, column : column + n_frames] = frames
             if pull:
                 frame_jac[i] = one_frame_jac
@@ -237,7 +221,7 @@ class FeatureMap:
         spec: LimbSpec,
         name: str,
         projection: np.ndarray | None = None,
-        references: np.ndarray | None = None,
+        reference: np.ndarray | None = None,
         softening: float = FRAME_SOFTENING,
     ) -> None:
         if name not in FEATURE_SETS:
@@ -245,7 +229,7 @@ class FeatureMap:
         parts = name.split("+")
         for part, given, what in (
             ("fourier", projection, "a fourier projection"),
-            ("frames", references, "frame references"),
+            ("frames", reference, "a frame reference"),
         ):
             if (part in parts) != (given is not None):
                 need = "needs" if given is None else "takes no"
@@ -261,13 +245,13 @@ class FeatureMap:
         self.projection = np.zeros((n_directions, 0)) if projection is None else np.asarray(projection, dtype=float)
         if self.projection.shape[0] != n_directions:
             raise ValueError(f"fourier projection must have {n_directions} rows, got {self.projection.shape}")
-        self.references = np.zeros((2, 3)) if references is None else np.asarray(references, dtype=float)
-        if self.references.shape != (2, 3):
-            raise ValueError(f"frame references must have shape (2, 3), got {self.references.shape}")
+        self.reference = np.zeros(3) if reference is None else np.asarray(reference, dtype=float)
+        if self.reference.shape != (3,):
+            raise ValueError(f"the frame reference must have shape (3,), got {self.reference.shape}")
         if not softening > 0.0:
             raise ValueError(f"frame softening must be positive, got {softening}")
         self.softening = float(softening)
-        n_frames = (n_directions - 3) * self.use_frames
+        n_frames = 3 * self.use_frames
         self.size = (
             len(self.dofs) * self.use_angles
             + n_directions * self.use_directions
@@ -285,7 +269,7 @@ class FeatureMap:
             self.use_angles,
             self.use_directions,
             self.use_frames,
-            self.references,
+            self.reference,
             self.softening,
             self.projection,
             chain.axes,

@@ -47,7 +47,7 @@ def _one_pose_logit(
     use_angles,
     use_directions,
     use_frames,
-    references,
+    reference,
     softening,
     projection,
     axes,
@@ -65,7 +65,7 @@ def _one_pose_logit(
         use_angles,
         use_directions,
         use_frames,
-        references,
+        reference,
         softening,
         projection,
         axes,
@@ -137,7 +137,7 @@ class LimbModel:
     biases: tuple[np.ndarray, ...]
     card: dict
     projection: np.ndarray | None = None  # the fourier features' matrix, if the feature set has them
-    references: np.ndarray | None = None  # the frames features' vectors (PosePrior.frame_references), if any
+    reference: np.ndarray | None = None  # the frames features' vector (PosePrior.frame_reference), if any
     frame_softening: float = FRAME_SOFTENING  # how softly the frames features normalise (features.py)
 
     @property
@@ -160,7 +160,7 @@ class LimbModel:
         object.__setattr__(
             self,
             "features",
-            FeatureMap(self.spec, self.feature_set, self.projection, self.references, self.frame_softening),
+            FeatureMap(self.spec, self.feature_set, self.projection, self.reference, self.frame_softening),
         )
         # The network was trained in float32; evaluating it so halves the cost of its matrix products.
         layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in zip(self.weights, self.biases, strict=True)]
@@ -243,7 +243,7 @@ def save_limb_model(
     biases: list[np.ndarray],
     card: dict,
     projection: np.ndarray | None = None,
-    references: np.ndarray | None = None,
+    reference: np.ndarray | None = None,
     frame_softening: float = FRAME_SOFTENING,
 ) -> Path:
     """Write ``<limb>.npz`` and its card ``<limb>.json``; returns the card path."""
@@ -254,8 +254,8 @@ def save_limb_model(
     arrays |= {f"bias_{i}": np.asarray(b, dtype=np.float64) for i, b in enumerate(biases)}
     if projection is not None:
         arrays["fourier_projection"] = np.asarray(projection, dtype=np.float64)
-    if references is not None:
-        arrays["frame_references"] = np.asarray(references, dtype=np.float64)
+    if reference is not None:
+        arrays["frame_reference"] = np.asarray(reference, dtype=np.float64)
         arrays["frame_softening"] = np.float64(frame_softening)
     np.savez(npz, **arrays)
     card = {
@@ -310,12 +310,12 @@ def load_limb_model(name: str, directory: str | os.PathLike | None = None) -> Li
             weights = tuple(arrays[f"weight_{i}"] for i in range(count))
             biases = tuple(arrays[f"bias_{i}"] for i in range(count))
             projection = arrays["fourier_projection"] if "fourier_projection" in arrays.files else None
-            references = arrays["frame_references"] if "frame_references" in arrays.files else None
+            reference = arrays["frame_reference"] if "frame_reference" in arrays.files else None
             softening = float(arrays["frame_softening"]) if "frame_softening" in arrays.files else FRAME_SOFTENING
     except (OSError, ValueError, KeyError) as error:
         raise ModelError(f"{npz}: unreadable weights ({error})") from None
     try:
-        model = LimbModel(spec, feature_set, activation, weights, biases, card, projection, references, softening)
+        model = LimbModel(spec, feature_set, activation, weights, biases, card, projection, reference, softening)
     except ValueError as error:
         raise ModelError(f"{npz}: arrays do not fit {feature_set} features ({error})") from None
     probe = np.where(spec.periodic, 0.0, spec.lower)[None]

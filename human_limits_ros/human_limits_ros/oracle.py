@@ -28,7 +28,6 @@ TORSO_CHILDREN = (3, 6, 8, 10, 14)
 SHOULDER_LINE_CHILDREN = (3, 6, 8)  # the others hang from the hip line
 N_AZIMUTH, N_ELEVATION = 121, 61
 MIRROR = np.array([-1.0, 1.0, 1.0])  # a right limb's points are the left's seen through x -> -x
-FRAME_FLIP = np.array([1.0, -1.0, 1.0])  # what the mirror does to a local frame's axes
 
 # The fixed neutral body (CONVENTIONS.md) a limb pose is placed into: joints 1..17.
 NEUTRAL_BODY = np.array(
@@ -229,21 +228,17 @@ class PosePrior:
                 flags.append(self._conditioned_flags(table, vector, bins[table.parent]))
         return np.stack(flags, axis=1)
 
-    def frame_references(self, spec: LimbSpec) -> np.ndarray:
-        """(2, 3) what the ``frames`` features need of the oracle, in the limb's canonical coordinates.
+    def frame_reference(self, spec: LimbSpec) -> np.ndarray:
+        """(3,) what the ``frames`` features need of the oracle: the vector it crosses the limb's first bone
+        with to frame the second (the torso frame times its fixed vector a), in canonical coordinates.
 
-        Row 0: the vector the oracle crosses the limb's first bone with to frame the second
-        (the torso frame times its fixed vector a). Row 1: a itself, with which a deeper bone's
-        frame is built from its parent's. A right limb's pose maps to the left limb's by the mirror
-        M = diag(-1, 1, 1); in those coordinates the oracle's frames keep their construction if row 0
-        is mirrored too and a's second component flips (each frame's second axis changes sign).
+        A right limb's pose maps to the left limb's by the mirror x -> -x; the oracle's construction keeps
+        its form there with the reference mirrored too (the frame's second axis then changes sign).
         """
         first = spec.oracle_bones[0]
         frames, _ = self.local_bones(NEUTRAL_BODY[None], (first,))
         reference = frames[first][0] @ self.fixed_vector
-        if spec.side == "left":
-            return np.stack([reference, self.fixed_vector])
-        return np.stack([reference * MIRROR, self.fixed_vector * FRAME_FLIP])
+        return reference * MIRROR if spec.side == "right" else reference
 
     @staticmethod
     def _conditioned_flags(

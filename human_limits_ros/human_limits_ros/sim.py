@@ -104,6 +104,7 @@ RELINEARISATION_TOLERANCE = 3e-3  # rad: the second-order remainder is then ~ |H
 # Curvature: the network at the free motion's end misses the last step's linearisation by this much (logit).
 CURVATURE_TOLERANCE = 0.02
 MAX_RELINEARISATIONS = 3  # extra network evaluations a step may spend on an impact
+SPLIT_DEPTH = 2  # a substep left short may itself be split, once
 SUBSTEPS = 8  # an impact left short after them is redone in this many substeps
 # Relative compliance on the LCP diagonal: keeps the active rows' system regular when the learned row is
 # (nearly) parallel to a box row, and changes a well-posed answer by one part in 10^9 (DART's CFM too).
@@ -554,7 +555,7 @@ class LimbSimulator:
             if self._diverged:
                 raise SimulationDiverged(f"{self.spec.name}: the simulation diverged; call reset()")
             tau = self._signs * torque
-            force = self._enforced_step(tau, self.dt, may_split=True) if self._enforce else self._box_step(tau, self.dt)
+            force = self._enforced_step(tau, self.dt, SPLIT_DEPTH) if self._enforce else self._box_step(tau, self.dt)
             self.steps += 1
             self._value_logit = None
             constraint_torque = self._no_torque if force is None else self._signs * force
@@ -590,7 +591,7 @@ class LimbSimulator:
         self._advance()
         return force
 
-    def _enforced_step(self, tau: np.ndarray, dt: float, may_split: bool) -> np.ndarray | None:
+    def _enforced_step(self, tau: np.ndarray, dt: float, splits_left: int) -> np.ndarray | None:
         """One step of dt with the learned limit; returns the constraint force (DART coordinates) or None.
 
         An impact the Newton steps cannot settle within one dt is done again in SUBSTEPS steps: each moves
@@ -598,12 +599,12 @@ class LimbSimulator:
         self._skeleton.setForces(tau)
         start = self._z, self.violations
         force, settled = self._constraint_force(dt)
-        if not settled and may_split:
+        if not settled and splits_left:
             self._z, self.violations = start
             self.split_steps += 1
             self._world.setTimeStep(dt / SUBSTEPS)
             try:
-                forces = [self._enforced_step(tau, dt / SUBSTEPS, may_split=False) for _ in range(SUBSTEPS)]
+                forces = [self._enforced_step(tau, dt / SUBSTEPS, splits_left - 1) for _ in range(SUBSTEPS)]
             finally:
                 self._world.setTimeStep(dt)
             return sum((f for f in forces if f is not None), np.zeros(self.spec.n_dof)) / SUBSTEPS

@@ -24,7 +24,7 @@ from .model import SHIPPED_NETWORKS, LimbModel, load_limb_model, save_limb_model
 from .oracle import PosePrior, PosePriorError, poseprior_hashes
 from .sampling import LabelledPoses, balanced_poses, boundary_poses, uniform_labelled
 
-# Measured at 300k per category: the frames features gave the leg +0.7 points and the arm +0.1, not
+# Measured at 300k per category: the frames features gave the leg +0.4 points and the arm +0.1, not
 # worth a frame that turns over where the upper arm points sideways, a common pose.
 DEFAULT_FEATURES = {"arm": "angles+directions+fourier", "leg": "angles+directions+frames+fourier"}
 
@@ -60,20 +60,20 @@ class TrainConfig:
 
 
 RATIONALE = (
-    "Inputs: the paper's angle encoding plus the unit segment directions, because the oracle judges "
-    "joint positions only, so its labels are a function of those directions and the network need not "
-    "learn forward kinematics; plus random Fourier features of the directions (Gaussian projection, "
-    "scale 3), which let a small network follow the oracle's sharp, 3-degree-binned boundary more closely "
-    "(+0.6 points of accuracy at equal data against directions alone). The leg's networks also see the "
-    "shank and the foot in the local frames the oracle judges them in (built from the parent bone, "
-    "normalised softly where that frame turns over, as at a straight knee for the foot): there the "
-    "oracle's verdict is a plane and a box chosen by the parent's direction (+0.7 points at equal data; "
-    "the arm gained 0.1 and goes without). tanh hidden layers keep C smooth (infinitely differentiable, "
-    "bounded gradients) for the simulator's constraint impulse; the width stays at 128 so that one pose "
-    "with gradient costs microseconds. Balanced data as in Algorithm 1, but far more of it than the paper "
-    "(accuracy grows with data up to millions of poses per category); binary cross-entropy on the logit "
-    "with the valid class weighed up to the invalid classes' count, so both recalls come out alike; AdamW "
-    "with a one-cycle learning-rate schedule."
+    "Inputs: the paper's angle encoding plus the unit segment directions, because the oracle judges joint"
+    " positions only, so its labels are a function of those directions and the network need not learn "
+    "forward kinematics; plus random Fourier features of the directions (Gaussian projection, scale 3), "
+    "which let a small network follow the oracle's sharp, 3-degree-binned boundary more closely (+0.6 "
+    "points of accuracy at equal data against directions alone). The leg's networks also see the shank in"
+    " the local frame the oracle judges it in (built from the thigh, normalised softly where that frame "
+    "turns over): there the oracle's verdict is a plane and a box chosen by the thigh's direction (+0.4 "
+    "points at equal data; the arm gained 0.1 and goes without; the foot's frame, which turns over at a "
+    "straight knee, gave 0.3 more but a C too steep there to simulate). tanh hidden layers keep C smooth "
+    "(infinitely differentiable, bounded gradients) for the simulator's constraint impulse; the width "
+    "stays at 128 so that one pose with gradient costs microseconds. Balanced data as in Algorithm 1, but"
+    " far more of it than the paper (accuracy grows with data up to millions of poses per category); "
+    "binary cross-entropy on the logit with the valid class weighed up to the invalid classes' count, so "
+    "both recalls come out alike; AdamW with a one-cycle learning-rate schedule."
 )
 
 
@@ -108,7 +108,7 @@ def _fit(
     test: LabelledPoses,
     config: TrainConfig,
     projection: np.ndarray | None,
-    references: np.ndarray | None,
+    reference: np.ndarray | None,
     progress: bool,
 ):
     """Adam on binary cross-entropy; returns layer arrays and the learning curve rows."""
@@ -117,7 +117,7 @@ def _fit(
 
     torch.manual_seed(config.seed)
 
-    feature_map = FeatureMap(spec, config.features, projection, references, config.frame_softening)
+    feature_map = FeatureMap(spec, config.features, projection, reference, config.frame_softening)
 
     def inputs(data: LabelledPoses):
         """float32 features, computed in chunks into one array, so millions of poses fit in memory."""
@@ -211,8 +211,8 @@ def train_limb(
         if "fourier" in config.features.split("+")
         else None
     )
-    references = oracle.frame_references(spec) if "frames" in config.features.split("+") else None
-    weights, biases, curve = _fit(spec, train, test, config, projection, references, progress)
+    reference = oracle.frame_reference(spec) if "frames" in config.features.split("+") else None
+    weights, biases, curve = _fit(spec, train, test, config, projection, reference, progress)
     elapsed = time.perf_counter() - started
     model = LimbModel(
         spec,
@@ -222,7 +222,7 @@ def train_limb(
         tuple(biases),
         {},
         projection,
-        references,
+        reference,
         config.frame_softening,
     )
     metrics = {
@@ -259,7 +259,7 @@ def train_limb(
         biases,
         card,
         projection,
-        references,
+        reference,
         config.frame_softening,
     )
     with (output / f"{spec.name}.curve.csv").open("w", newline="") as file:

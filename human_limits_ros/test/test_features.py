@@ -3,14 +3,13 @@ import pytest
 
 from human_limits_ros.features import FEATURE_SETS, FeatureMap, fourier_projection
 from human_limits_ros.limbs import LIMBS
-from human_limits_ros.oracle import FRAME_FLIP
 
 
 def feature_map(name: str, feature_set: str, rng) -> FeatureMap:
     spec = LIMBS[name]
     projection = fourier_projection(spec, 16, 3.0, rng) if "fourier" in feature_set else None
-    references = rng.normal(size=(2, 3)) if "frames" in feature_set else None
-    return FeatureMap(spec, feature_set, projection, references)
+    reference = rng.normal(size=3) if "frames" in feature_set else None
+    return FeatureMap(spec, feature_set, projection, reference)
 
 
 @pytest.mark.parametrize("name", list(LIMBS))
@@ -81,29 +80,28 @@ def test_unknown_feature_set_is_refused():
 
 
 @pytest.mark.parametrize("name", list(LIMBS))
-def test_frames_are_the_bones_in_the_oracles_local_frames(name, oracle, rng):
-    """Softened only a little, the features are the oracle's local bone directions away from where it turns over."""
+def test_frames_are_the_second_bone_in_the_oracles_local_frame(name, oracle, rng):
+    """Softened only a little, the features are the oracle's local direction of the second bone, away from
+    where its frame turns over; on a right limb, mirrored (the frame's second axis flips)."""
     spec = LIMBS[name]
     q = rng.uniform(spec.lower, spec.upper, (4000, spec.n_dof))
+    first, second = spec.oracle_bones[:2]
     frames, local = oracle.local_bones(oracle.place_limb(spec, q), spec.oracle_bones)
-    expected, sharp = [], np.ones(len(q), dtype=bool)
-    for parent, child in zip(spec.oracle_bones, spec.oracle_bones[1:], strict=False):
-        reference = frames[parent] @ oracle.fixed_vector
-        sharp &= np.linalg.norm(np.cross(reference, frames[child][:, :, 0]), axis=1) > 0.1
-        direction = local[child] / np.linalg.norm(local[child], axis=1, keepdims=True)
-        expected.append(direction * (FRAME_FLIP if spec.side == "right" else 1.0))
-    references = oracle.frame_references(spec)
-    features = FeatureMap(spec, "angles+directions+frames", references=references, softening=1e-3)(q)[0]
-    n_frames = 3 * (len(spec.oracle_bones) - 1)
-    assert sharp.mean() > 0.2
-    np.testing.assert_allclose(features[sharp, -n_frames:], np.concatenate(expected, axis=1)[sharp], atol=1e-4)
+    sharp = np.linalg.norm(np.cross(frames[first] @ oracle.fixed_vector, frames[second][:, :, 0]), axis=1) > 0.1
+    expected = local[second] / np.linalg.norm(local[second], axis=1, keepdims=True)
+    if spec.side == "right":
+        expected[:, 1] *= -1.0
+    reference = oracle.frame_reference(spec)
+    features = FeatureMap(spec, "angles+directions+frames", reference=reference, softening=1e-3)(q)[0]
+    assert sharp.mean() > 0.8
+    np.testing.assert_allclose(features[sharp, -3:], expected[sharp], atol=1e-4)
 
 
-def test_frames_need_their_references():
-    with pytest.raises(ValueError, match="needs frame references"):
+def test_frames_need_their_reference():
+    with pytest.raises(ValueError, match="needs a frame reference"):
         FeatureMap(LIMBS["left_leg"], "angles+directions+frames")
 
 
-def test_frame_references_of_a_wrong_shape_are_refused():
-    with pytest.raises(ValueError, match=r"frame references must have shape \(2, 3\)"):
-        FeatureMap(LIMBS["left_leg"], "angles+directions+frames", references=np.zeros(3))
+def test_a_frame_reference_of_a_wrong_shape_is_refused():
+    with pytest.raises(ValueError, match=r"the frame reference must have shape \(3,\)"):
+        FeatureMap(LIMBS["left_leg"], "angles+directions+frames", reference=np.zeros((2, 3)))

@@ -41,8 +41,8 @@ def test_quick_network_learns_something(trained):
 def test_each_kind_gets_its_default_features(trained, oracle):
     arm, leg = load_limb_model("left_arm", trained), load_limb_model("left_leg", trained)
     assert (arm.feature_set, leg.feature_set) == (DEFAULT_FEATURES["arm"], DEFAULT_FEATURES["leg"])
-    # The leg's frames features load with what they were trained with: the oracle's vectors, the softening.
-    np.testing.assert_array_equal(leg.references, oracle.frame_references(leg.spec))
+    # The leg's frames features load with what they were trained with: the oracle's vector, the softening.
+    np.testing.assert_array_equal(leg.reference, oracle.frame_reference(leg.spec))
     assert leg.frame_softening == TrainConfig().frame_softening
     assert leg.card["training"]["features"] == DEFAULT_FEATURES["leg"]
 
