@@ -597,10 +597,15 @@ class LimbSimulator:
         An impact the Newton steps cannot settle within one dt is done again in SUBSTEPS steps: each moves
         the pose SUBSTEPS times less, well within the network's linearisation."""
         self._skeleton.setForces(tau)
-        start = self._z, self.violations
+        violations_before = self.violations
         force, settled = self._constraint_force(dt)
         if not settled and splits_left:
-            self._z, self.violations = start
+            # The substeps start from z evaluated here, not from the last row's estimate: a short substep asks
+            # for the whole gap between its goal and its linearisation within dt / SUBSTEPS, so an estimate off
+            # by 0.1 in logit would become a kick of hundreds of rad/s (measured: a leg diverged so).
+            self.violations = violations_before
+            self._z = self._logit(self._positions)
+            self.evaluations += 1
             self.split_steps += 1
             self._world.setTimeStep(dt / SUBSTEPS)
             try:
