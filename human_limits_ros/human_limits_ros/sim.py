@@ -55,8 +55,8 @@ Rows:
   previous step's first-order prediction by more than CURVATURE_TOLERANCE
   (measured: a right arm pressed along a ridge of its network otherwise
   ended steps at C = -0.07 while the row claimed the target, 7 steps of
-  200,000; with the check none of any limb ends below C = -0.02, for 0.15
-  more evaluations per step on the arms, none more on the legs).
+  200,000; with the check none of any limb ends below C = -0.02, for 0.1-0.2
+  more evaluations per step on the arms, 0.05 on the legs).
 - a lower and an upper row per bounded DOF of the training box,
   b = (limit - q)/dt, exact since DART integrates q+ = q + dt v+.
 The LCP is solved exactly by active-set pivoting (at most 1 + 2 x 4 rows;
@@ -102,7 +102,7 @@ MAX_ERROR_REDUCTION_VELOCITY = 10.0  # logit units per second
 # An impact: the impulse moves the end pose further than this from where the row was linearised.
 RELINEARISATION_TOLERANCE = 3e-3  # rad: the second-order remainder is then ~ |H| 5e-6 in logit
 # Curvature: the network at the free motion's end misses the last step's linearisation by this much (logit).
-CURVATURE_TOLERANCE = 0.02
+CURVATURE_TOLERANCE = 0.01
 MAX_RELINEARISATIONS = 3  # extra network evaluations a step may spend on an impact
 SPLIT_DEPTH = 2  # a substep left short may itself be split, once
 SUBSTEPS = 8  # an impact left short after them is redone in this many substeps
