@@ -18,10 +18,10 @@ Feature sets:
   The oracle's frame turns over where the first bone passes its reference
   vector, so the cross product is normalised softly, by
   sqrt(|.|^2 + softening^2). The foot is left out: its oracle frame turns over
-  at a straight knee, where the network would learn the turnover (+0.3 points,
-  but |dz/dq| up to 1,500/rad at a straight knee, which the simulator cannot
-  hold). The reference vector (``PosePrior.frame_reference``) and the
-  softening ship with the weights.
+  at a straight knee, and a network that sees it learns the turnover (+0.3
+  points, but |dz/dq| six times steeper at a straight knee, where a simulated
+  leg often rests against its box). The reference vector
+  (``PosePrior.frame_reference``) and the softening ship with the weights.
 - ``fourier``: cos and sin of a fixed random Gaussian projection of the
   directions (random Fourier features; the projection ships with the weights).
   They let a small network place the oracle's sharp, 3-degree-binned boundary
