@@ -81,6 +81,11 @@ def _cross(a, b):
 
 
 @njit(cache=True, nogil=True)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True, nogil=True)
 def _oracle_frame(direction, direction_jac, reference, softening, out, out_jac, pull):
     """The ``frames`` features of one pose: the second bone in the oracle's frame, with d/dq when ``pull``.
 
@@ -89,20 +94,20 @@ def _oracle_frame(direction, direction_jac, reference, softening, out, out_jac, 
     """
     u, b = -direction[0:3], -direction[3:6]
     c = _cross(reference, u)
-    scale = 1.0 / np.sqrt(c @ c + softening * softening)
+    scale = 1.0 / np.sqrt(_dot(c, c) + softening * softening)
     v = c * scale
     w = _cross(u, v)
-    out[0], out[1], out[2] = u @ b, v @ b, w @ b
+    out[0], out[1], out[2] = _dot(u, b), _dot(v, b), _dot(w, b)
     if not pull:
         return
-    du, db = -direction_jac[0:3], -direction_jac[3:6]
-    for dof in range(du.shape[1]):
-        dc = _cross(reference, du[:, dof])
-        dv = dc * scale - c * (c @ dc) * scale**3
-        dw = _cross(du[:, dof], v) + _cross(u, dv)
-        out_jac[0, dof] = b @ du[:, dof] + u @ db[:, dof]
-        out_jac[1, dof] = b @ dv + v @ db[:, dof]
-        out_jac[2, dof] = b @ dw + w @ db[:, dof]
+    for dof in range(direction_jac.shape[1]):
+        du, db = -direction_jac[0:3, dof], -direction_jac[3:6, dof]
+        dc = _cross(reference, du)
+        dv = dc * scale - c * (_dot(c, dc) * scale**3)
+        dw = _cross(du, v) + _cross(u, dv)
+        out_jac[0, dof] = _dot(b, du) + _dot(u, db)
+        out_jac[1, dof] = _dot(b, dv) + _dot(v, db)
+        out_jac[2, dof] = _dot(b, dw) + _dot(w, db)
 
 
 @njit(cache=True, nogil=True)
