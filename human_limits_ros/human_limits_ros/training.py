@@ -20,7 +20,7 @@ import numpy as np
 
 from .features import FEATURE_SETS, FRAME_SOFTENING, FeatureMap, fourier_projection
 from .limbs import LIMBS, LimbSpec, get_limb
-from .model import SHIPPED_NETWORKS, LimbModel, load_limb_model, save_limb_model
+from .model import SHIPPED_NETWORKS, LimbModel, ModelError, load_limb_model, save_limb_model
 from .oracle import PosePrior, PosePriorError, poseprior_hashes
 from .sampling import LabelledPoses, balanced_poses, boundary_poses, uniform_labelled
 
@@ -48,6 +48,7 @@ class TrainConfig:
     boundary_samples: int = 0  # extra poses straddling the oracle's boundary (see sampling.boundary_poses)
     boundary_jitter_deg: float = 2.0
     seed: int = 0
+    calibrate: bool = True  # shift the output bias to the most accurate threshold (calibrated_bias_shift)
     test_per_category: int = 50_000
     uniform_test: int = 200_000
 
@@ -58,6 +59,9 @@ class TrainConfig:
             per_category=2_000, epochs=2, batch_size=256, test_per_category=2_000, uniform_test=10_000, seed=seed
         )
 
+
+CALIBRATION_RECALL = 0.955  # the issue asks >= 95 % of each class; half a point of room for fresh data
+CALIBRATION_SHIFTS = np.linspace(-2.0, 2.0, 801)  # logit units
 
 RATIONALE = (
     "Inputs: the paper's angle encoding plus the unit segment directions, because the oracle judges joint"
@@ -100,6 +104,29 @@ def classification_metrics(model: LimbModel, data: LabelledPoses) -> dict:
         },
         "accuracy_per_category": per_category,
     }
+
+
+def calibrated_bias_shift(model: LimbModel, validation: LabelledPoses, min_recall: float = CALIBRATION_RECALL) -> float:
+    """The shift of the output bias that maximises accuracy on a validation set, both recalls >= min_recall.
+
+    The loss weighs the valid class up so that both recalls come out alike; this moves the threshold
+    back to where the balanced data are classified best (0 if no shift keeps both recalls).
+    """
+    logit = model.logit(validation.poses, gradient=False)[0]
+    valid = validation.valid
+    best, best_accuracy = 0.0, -1.0
+    for shift in CALIBRATION_SHIFTS:
+        predicted = logit + shift >= 0.0
+        recalls = (np.mean(predicted[valid]), np.mean(~predicted[~valid]))
+        accuracy = float(np.mean(predicted == valid))
+        if min(recalls) >= min_recall and accuracy > best_accuracy + 1e-12:
+            best, best_accuracy = float(shift), accuracy
+    return best
+
+
+def _calibration_set(oracle: PosePrior, spec: LimbSpec, config: TrainConfig) -> LabelledPoses:
+    """Balanced poses from a stream of their own, so calibration leaves every other draw of a run as it was."""
+    return balanced_poses(oracle, spec, config.test_per_category, np.random.default_rng([config.seed, 1]))
 
 
 def _fit(
@@ -180,22 +207,18 @@ def _fit(
     return weights, biases, curve
 
 
-def train_limb(
-    spec: LimbSpec,
-    oracle: PosePrior,
-    config: TrainConfig,
-    output: Path,
-    left_networks: Path | None = None,
-    progress: bool = True,
-) -> LimbModel:
-    """Generate data, train, measure and write the network of one limb; returns it loaded back.
+@dataclass(frozen=True)
+class _Draws:
+    """Every random draw of a training run, in the order one seeded stream makes them."""
 
-    For a right limb, the left network in ``left_networks`` (if there, when training ends) is
-    measured on the same test sets as its mirror image, for the model card.
-    """
-    config = dataclasses.replace(config, features=config.features or DEFAULT_FEATURES[spec.kind])
+    train: LabelledPoses
+    test: LabelledPoses  # fresh draws: never seen in training
+    uniform: LabelledPoses
+    projection: np.ndarray | None
+
+
+def _draws(oracle: PosePrior, spec: LimbSpec, config: TrainConfig) -> _Draws:
     rng = np.random.default_rng(config.seed)
-    started = time.perf_counter()
     train = balanced_poses(oracle, spec, config.per_category, rng)
     if config.boundary_samples:
         extra = boundary_poses(
@@ -204,46 +227,105 @@ def train_limb(
         train = LabelledPoses(
             np.concatenate([train.poses, extra.poses]), np.concatenate([train.categories, extra.categories])
         )
-    test = balanced_poses(oracle, spec, config.test_per_category, rng)  # fresh draws: never seen
+    test = balanced_poses(oracle, spec, config.test_per_category, rng)
     uniform = uniform_labelled(oracle, spec, config.uniform_test, rng)
     projection = (
         fourier_projection(spec, config.fourier_features, config.fourier_scale, rng)
         if "fourier" in config.features.split("+")
         else None
     )
+    return _Draws(train, test, uniform, projection)
+
+
+def train_limb(
+    spec: LimbSpec,
+    oracle: PosePrior,
+    config: TrainConfig,
+    output: Path,
+    left_networks: Path | None = None,
+    progress: bool = True,
+) -> LimbModel:
+    """Generate data, train, calibrate, measure and write the network of one limb; returns it loaded back.
+
+    For a right limb, the left network in ``left_networks`` (if there, when training ends) is
+    measured on the same test sets as its mirror image, for the model card.
+    """
+    config = dataclasses.replace(config, features=config.features or DEFAULT_FEATURES[spec.kind])
+    started = time.perf_counter()
+    draws = _draws(oracle, spec, config)
     reference = oracle.frame_reference(spec) if "frames" in config.features.split("+") else None
-    weights, biases, curve = _fit(spec, train, test, config, projection, reference, progress)
-    elapsed = time.perf_counter() - started
+    weights, biases, curve = _fit(spec, draws.train, draws.test, config, draws.projection, reference, progress)
+    output.mkdir(parents=True, exist_ok=True)
+    with (output / f"{spec.name}.curve.csv").open("w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(curve[0]))
+        writer.writeheader()
+        writer.writerows(curve)
     model = LimbModel(
-        spec,
-        config.features,
-        config.activation,
-        tuple(weights),
-        tuple(biases),
-        {},
-        projection,
-        reference,
+        spec, config.features, config.activation, tuple(weights), tuple(biases), {}, draws.projection, reference,
         config.frame_softening,
+    )  # fmt: skip
+    return _finish(model, oracle, config, draws, output, left_networks, time.perf_counter() - started)
+
+
+def calibrate_trained(name: str, directory: Path, oracle: PosePrior, left_networks: Path | None = None) -> LimbModel:
+    """Calibrate a network trained with ``calibrate`` off, as if the run had calibrated it.
+
+    The run's draws are replayed from its card's settings (checked against the stored Fourier projection),
+    so the card's metrics are measured on the same test sets a calibrating run would have used.
+    """
+    model = load_limb_model(name, directory)
+    recorded = model.card["training"]
+    config = TrainConfig(
+        **{
+            field.name: (tuple(recorded[field.name]) if field.name == "hidden" else recorded[field.name])
+            for field in dataclasses.fields(TrainConfig)
+            if field.name in recorded
+        }
+        | {"calibrate": True}
     )
+    if recorded.get("calibrate"):
+        raise ValueError(f"{name}: already calibrated (output bias shift {recorded['output_bias_shift']})")
+    draws = _draws(oracle, model.spec, config)
+    if draws.projection is not None and not np.array_equal(draws.projection, model.projection):
+        raise ValueError(f"{name}: replaying the card's settings does not give its Fourier projection")
+    return _finish(model, oracle, config, draws, directory, left_networks, recorded["wall_time_s"])
+
+
+def _finish(
+    model: LimbModel,
+    oracle: PosePrior,
+    config: TrainConfig,
+    draws: _Draws,
+    output: Path,
+    left_networks: Path | None,
+    elapsed: float,
+) -> LimbModel:
+    """Calibrate (if configured), measure on the test sets, write the network and its card."""
+    spec, shift = model.spec, 0.0
+    if config.calibrate:
+        shift = calibrated_bias_shift(model, _calibration_set(oracle, spec, config))
+        biases = (*model.biases[:-1], model.biases[-1] + shift)
+        model = dataclasses.replace(model, biases=biases)
     metrics = {
-        "balanced_test": classification_metrics(model, test),
-        "uniform_test": classification_metrics(model, uniform),
+        "balanced_test": classification_metrics(model, draws.test),
+        "uniform_test": classification_metrics(model, draws.uniform),
     }
     left = f"left_{spec.kind}"
     if spec.side == "right" and left_networks is not None and (left_networks / f"{left}.json").is_file():
         # The left network evaluated on this limb: features are canonical, so this is its mirror image.
         mirrored = dataclasses.replace(load_limb_model(left, left_networks), spec=spec)
         metrics["mirrored_left_network"] = {
-            "balanced_test": classification_metrics(mirrored, test),
-            "uniform_test": classification_metrics(mirrored, uniform),
+            "balanced_test": classification_metrics(mirrored, draws.test),
+            "uniform_test": classification_metrics(mirrored, draws.uniform),
         }
     card = {
         "training": {
             **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
-            "samples": len(train.poses),
+            "samples": len(draws.train.poses),
             "categories": len(spec.oracle_bones) + 1,
             "oracle_side_bones": list(spec.oracle_bones),
             "wall_time_s": round(elapsed, 1),
+            "output_bias_shift": shift,
         },
         "poseprior_sha256": poseprior_hashes(oracle.path),
         "metrics": metrics,
@@ -251,21 +333,9 @@ def train_limb(
         "learning_curve": f"{spec.name}.curve.csv",
     }
     save_limb_model(
-        output,
-        spec,
-        config.features,
-        config.activation,
-        weights,
-        biases,
-        card,
-        projection,
-        reference,
-        config.frame_softening,
-    )
-    with (output / f"{spec.name}.curve.csv").open("w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=list(curve[0]))
-        writer.writeheader()
-        writer.writerows(curve)
+        output, spec, model.feature_set, model.activation, list(model.weights), list(model.biases), card,
+        model.projection, model.reference, model.frame_softening,
+    )  # fmt: skip
     return load_limb_model(spec.name, output)
 
 
@@ -286,6 +356,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fourier-features", type=int, help="number of random Fourier features")
     parser.add_argument("--frame-softening", type=float, help="soft normalisation of the frames features")
     parser.add_argument("--boundary-samples", type=int, help="extra poses straddling the boundary")
+    parser.add_argument("--no-calibration", action="store_true", help="keep the output bias as trained")
+    parser.add_argument(
+        "--calibrate-trained", action="store_true",
+        help="calibrate the networks in --output that were trained with --no-calibration, without retraining",
+    )  # fmt: skip
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     config = TrainConfig.quick(args.seed) if args.quick else TrainConfig(seed=args.seed)
@@ -297,6 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         "fourier_features": args.fourier_features,
         "boundary_samples": args.boundary_samples,
         "frame_softening": args.frame_softening,
+        "calibrate": False if args.no_calibration else None,
     }
     config = TrainConfig(**(asdict(config) | {k: v for k, v in overrides.items() if v is not None}))
     try:
@@ -307,7 +383,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     left_networks = args.mirror_from or args.output
     for name in sorted(names, key=lambda n: not n.startswith("left")):  # left first, for the mirror check
-        model = train_limb(get_limb(name), oracle, config, args.output, left_networks, not args.no_progress)
+        if args.calibrate_trained:
+            try:
+                model = calibrate_trained(name, args.output, oracle, left_networks)
+            except (ValueError, ModelError) as error:
+                print(f"human-limits-train: {error}", file=sys.stderr)
+                return 2
+        else:
+            model = train_limb(get_limb(name), oracle, config, args.output, left_networks, not args.no_progress)
         test = model.card["metrics"]["balanced_test"]
         print(
             f"{name}: balanced accuracy {test['accuracy']:.4f} (recall valid {test['recall_valid']:.4f}, "

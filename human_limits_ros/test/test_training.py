@@ -64,3 +64,29 @@ def test_same_seed_same_weights(trained, tmp_path):
 def test_missing_tables_are_one_clear_error(tmp_path, capsys):
     assert main(["--limb", "left_arm", "--quick", "--poseprior", str(tmp_path), "--output", str(tmp_path)]) == 2
     assert "jointAngleModel_v2.mat not found" in capsys.readouterr().err
+
+
+def test_calibration_moves_the_output_bias_only(trained, tmp_path):
+    assert main(["--limb", "left_arm", "--quick", "--seed", "7", "--output", str(tmp_path), "--no-progress",
+                 "--no-calibration"]) == 0  # fmt: skip
+    calibrated, raw = load_limb_model("left_arm", trained), load_limb_model("left_arm", tmp_path)
+    shift = calibrated.card["training"]["output_bias_shift"]
+    assert raw.card["training"]["output_bias_shift"] == 0.0 and not raw.card["training"]["calibrate"]
+    np.testing.assert_array_equal(calibrated.biases[-1], raw.biases[-1] + shift)
+    for a, b in zip(calibrated.weights, raw.weights, strict=True):
+        np.testing.assert_array_equal(a, b)
+    metrics = calibrated.card["metrics"]["balanced_test"]
+    assert min(metrics["recall_valid"], metrics["recall_invalid"]) > 0.5
+
+
+def test_calibrating_a_trained_network_equals_a_calibrating_run(trained, tmp_path):
+    """The replay of a run's draws: the card and the weights come out as if the run had calibrated."""
+    arguments = ["--limb", "left_arm", "--quick", "--seed", "7", "--output", str(tmp_path), "--no-progress"]
+    assert main([*arguments, "--no-calibration"]) == 0
+    assert main([*arguments, "--calibrate-trained"]) == 0
+    replayed, calibrated = load_limb_model("left_arm", tmp_path), load_limb_model("left_arm", trained)
+    np.testing.assert_array_equal(replayed.biases[-1], calibrated.biases[-1])
+    without_time = [{k: v for k, v in m.card["training"].items() if k != "wall_time_s"} for m in (replayed, calibrated)]
+    assert without_time[0] == without_time[1]
+    assert replayed.card["metrics"] == calibrated.card["metrics"]
+    assert main([*arguments, "--calibrate-trained"]) == 2  # once only
