@@ -48,15 +48,17 @@ Rows:
   (measured: an arm at 17 rad/s against the learned boundary and a shoulder
   box face ended at C = -0.027 while the row claimed the target). An impact
   still short of the goal then is done again in SUBSTEPS substeps, each
-  moving the pose that much less: a light foot driven into a corner of the
-  box and the learned boundary otherwise leaks C down to -0.2.
+  moving the pose that much less (a substep still short is split once more,
+  SPLIT_DEPTH), starting from z evaluated at the pose: a light foot driven
+  into a corner of the box and the learned boundary otherwise leaks C down
+  to -0.2.
   A step that is no impact is checked the same way where the boundary is
   curved on the scale of a step: where z at the free motion's end misses the
   previous step's first-order prediction by more than CURVATURE_TOLERANCE
   (measured: a right arm pressed along a ridge of its network otherwise
   ended steps at C = -0.07 while the row claimed the target, 7 steps of
-  200,000; with the check none of any limb ends below C = -0.02, for 0.1-0.2
-  more evaluations per step on the arms, 0.05 on the legs).
+  200,000; with the check none of any limb ends below C = -0.02, at about
+  1.2 network evaluations per step in all).
 - a lower and an upper row per bounded DOF of the training box,
   b = (limit - q)/dt, exact since DART integrates q+ = q + dt v+.
 The LCP is solved exactly by active-set pivoting (at most 1 + 2 x 4 rows;
