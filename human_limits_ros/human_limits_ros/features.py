@@ -27,7 +27,20 @@ Feature sets:
   They let a small network place the oracle's sharp, 3-degree-binned boundary
   closer than the directions alone (measured: +0.6 points of accuracy at equal
   data), while C stays infinitely differentiable.
-Names join with "+" to concatenate, e.g. ``angles+directions+fourier``.
+- ``bins``: a learned table over the first bone's spherical bin in the oracle's
+  torso frame (ISVALID.md step 3), interpolated by quadratic B-splines on the
+  oracle's own 3-degree grid. The oracle judges the second bone by a plane and
+  a box looked up in that bin, and neighbouring bins' planes and boxes differ:
+  89 % of the arm network's errors without it lay where a neighbouring bin's
+  table would have judged the forearm otherwise (measured on 60k balanced
+  poses), structure a smooth function of the directions follows only coarsely.
+  The table's values are trained weights (they ship in the npz, with the
+  fixed rotation ``PosePrior.bin_frame`` into the oracle's torso frame); the
+  interpolation is continuously differentiable, and the features are weighted
+  by cos^2 of the elevation so that they and their gradient stay bounded where
+  the azimuth is undefined (the bone along the torso's forward axis).
+Names join with "+" to concatenate, e.g. ``angles+directions+fourier``; the
+bins come last, after the fixed features.
 """
 
 from __future__ import annotations
@@ -47,9 +60,16 @@ FEATURE_SETS = (
     "angles+directions+fourier",
     "angles+directions+frames",
     "angles+directions+frames+fourier",
+    "angles+directions+fourier+bins",
 )
 # The oracle's frame axis cross(reference, u) / |...| becomes cross(...) / sqrt(|...|^2 + softening^2).
 FRAME_SOFTENING = 0.5
+BIN_CHANNELS = 8  # values per bin of a ``bins`` table (measured at 300k per category: 16 gave no more)
+
+
+def empty_bin_table() -> np.ndarray:
+    """The (rows, columns, channels) table of a feature set without ``bins``: no channels."""
+    return np.zeros((1, 2, 0))
 
 
 def canonical_limb(spec: LimbSpec) -> LimbSpec:
@@ -111,6 +131,64 @@ def _oracle_frame(direction, direction_jac, reference, softening, out, out_jac, 
 
 
 @njit(cache=True, nogil=True)
+def _spline_weights(position):
+    """Quadratic B-spline weights of the three knots nearest ``position`` (knots at integers), their
+    derivatives, and the middle knot."""
+    middle = np.floor(position + 0.5)
+    t = position - middle
+    weights = np.array([0.5 * (0.5 - t) ** 2, 0.75 - t * t, 0.5 * (0.5 + t) ** 2])
+    slopes = np.array([t - 0.5, -2.0 * t, t + 0.5])
+    return weights, slopes, int(middle)
+
+
+@njit(cache=True, nogil=True)
+def _bin_features(direction, direction_jac, bin_frame, table, out, out_jac, pull):
+    """The ``bins`` features of one pose: cos^2(elevation) times the table's B-spline at the first bone's
+    (azimuth, elevation) in the oracle's torso frame, with d/dq when ``pull``.
+
+    Knots sit at the bin centres, periodic in azimuth and clamped in elevation. With b the unit bone in the
+    oracle's frame and r = cos(elevation) = |b_xy|, r^2 d(azimuth) and r^2 d(elevation) have no 1/r left:
+    the gradient stays bounded at the poles, where the features vanish."""
+    rows, columns, channels = table.shape
+    width = 2.0 * np.pi / columns
+    b, db = np.zeros(3), np.zeros(3)
+    for k in range(3):
+        for m in range(3):
+            b[k] += bin_frame[k, m] * direction[m]
+    r2 = b[0] * b[0] + b[1] * b[1]
+    r = np.sqrt(r2)
+    azimuth, elevation = np.arctan2(b[1], b[0]), np.arctan2(b[2], r)
+    wa, sa, ia = _spline_weights((azimuth + np.pi) / width - 0.5)
+    we, se, ie = _spline_weights((elevation + 0.5 * np.pi) / width - 0.5)
+    spline = np.zeros(channels)
+    d_azimuth, d_elevation = np.zeros(channels), np.zeros(channels)
+    for e in range(3):
+        row = min(max(ie + e - 1, 0), rows - 1)
+        for a in range(3):
+            column = (ia + a - 1) % columns
+            for c in range(channels):
+                value = table[row, column, c]
+                spline[c] += wa[a] * we[e] * value
+                d_azimuth[c] += sa[a] * we[e] * value / width
+                d_elevation[c] += wa[a] * se[e] * value / width
+    for c in range(channels):
+        out[c] = r2 * spline[c]
+    if not pull:
+        return
+    for dof in range(direction_jac.shape[1]):
+        for k in range(3):
+            db[k] = 0.0
+            for m in range(3):
+                db[k] += bin_frame[k, m] * direction_jac[m, dof]
+        radial = b[0] * db[0] + b[1] * db[1]  # r dr
+        dr2 = 2.0 * radial
+        r2_azimuth = b[0] * db[1] - b[1] * db[0]  # r^2 d(azimuth)
+        r2_elevation = r2 * (r * db[2]) - b[2] * r * radial  # r^2 d(elevation), |b| = 1
+        for c in range(channels):
+            out_jac[c, dof] = dr2 * spline[c] + d_azimuth[c] * r2_azimuth + d_elevation[c] * r2_elevation
+
+
+@njit(cache=True, nogil=True)
 def feature_kernel(
     qc,
     dofs,
@@ -125,6 +203,8 @@ def feature_kernel(
     signs,
     joint_points,
     offsets,
+    bin_frame,
+    bin_table,
     pull,
 ):
     """Compiled features of canonical poses, and what their pullback needs (empty when not asked)."""
@@ -133,15 +213,17 @@ def feature_kernel(
     n_dir, n_fourier = 3 * offsets.shape[0], projection.shape[1]
     n_angles = dofs.shape[0] if use_angles else 0
     n_frames = 3 if use_frames else 0
-    size = n_angles + (n_dir if use_directions else 0) + n_frames + 2 * n_fourier
+    n_bins = bin_table.shape[2]
+    size = n_angles + (n_dir if use_directions else 0) + n_frames + 2 * n_fourier + n_bins
     values = np.empty((n, size))
     keep = n if pull else 0
     angle_sin, fourier_cos = np.empty((keep, n_angles)), np.empty((keep, n_fourier))
     fourier_sin, direction_jac = np.empty((keep, n_fourier)), np.empty((keep, n_dir, n_dof))
-    frame_jac = np.empty((keep, n_frames, n_dof))
+    frame_jac, bin_jac = np.empty((keep, n_frames, n_dof)), np.empty((keep, n_bins, n_dof))
     direction = np.empty(n_dir)
     one_direction_jac = np.zeros((n_dir, n_dof))
     frames, one_frame_jac = np.empty(n_frames), np.empty((n_frames, n_dof))
+    bins, one_bin_jac = np.empty(n_bins), np.empty((n_bins, n_dof))
     for i in range(n):
         column = 0
         for j in range(n_angles):
@@ -175,16 +257,21 @@ def feature_kernel(
             values[i, column + f], values[i, column + n_fourier + f] = c, s
             if pull:
                 fourier_cos[i, f], fourier_sin[i, f] = c, s
-    return values, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac
+        if n_bins:
+            _bin_features(direction, one_direction_jac, bin_frame, bin_table, bins, one_bin_jac, pull)
+            values[i, column + 2 * n_fourier :] = bins
+            if pull:
+                bin_jac[i] = one_bin_jac
+    return values, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac
 
 
 @njit(cache=True, nogil=True)
 def pullback_kernel(
-    grad, dofs, use_directions, projection, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac
+    grad, dofs, use_directions, projection, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac
 ):
     """dC/dq_canonical from dC/dF, through the stored feature derivatives."""
     n, n_dir, n_dof = direction_jac.shape
-    n_frames = frame_jac.shape[1]
+    n_frames, n_bins = frame_jac.shape[1], bin_jac.shape[1]
     n_angles, n_fourier = angle_sin.shape[1], projection.shape[1]
     grad_q = np.zeros((n, n_dof))
     grad_direction = np.empty(n_dir)
@@ -204,6 +291,10 @@ def pullback_kernel(
             through = grad[i, column + n_fourier + f] * fourier_cos[i, f] - grad[i, column + f] * fourier_sin[i, f]
             for k in range(n_dir):
                 grad_direction[k] += through * projection[k, f]
+        column += 2 * n_fourier
+        for k in range(n_bins):
+            for dof in range(n_dof):
+                grad_q[i, dof] += grad[i, column + k] * bin_jac[i, k, dof]
         for k in range(n_dir):
             for dof in range(n_dof):
                 grad_q[i, dof] += grad_direction[k] * direction_jac[i, k, dof]
@@ -228,6 +319,8 @@ class FeatureMap:
         projection: np.ndarray | None = None,
         reference: np.ndarray | None = None,
         softening: float = FRAME_SOFTENING,
+        bin_frame: np.ndarray | None = None,
+        bin_table: np.ndarray | None = None,
     ) -> None:
         if name not in FEATURE_SETS:
             raise ValueError(f"unknown feature set {name!r}; choose one of {', '.join(FEATURE_SETS)}")
@@ -235,6 +328,8 @@ class FeatureMap:
         for part, given, what in (
             ("fourier", projection, "a fourier projection"),
             ("frames", reference, "a frame reference"),
+            ("bins", bin_frame, "a bin frame"),
+            ("bins", bin_table, "a bin table"),
         ):
             if (part in parts) != (given is not None):
                 need = "needs" if given is None else "takes no"
@@ -256,12 +351,20 @@ class FeatureMap:
         if not softening > 0.0:
             raise ValueError(f"frame softening must be positive, got {softening}")
         self.softening = float(softening)
+        self.bin_frame = np.eye(3) if bin_frame is None else np.asarray(bin_frame, dtype=float)
+        self.bin_table = empty_bin_table() if bin_table is None else np.ascontiguousarray(bin_table, dtype=float)
+        if self.bin_frame.shape != (3, 3) or not np.allclose(self.bin_frame @ self.bin_frame.T, np.eye(3)):
+            raise ValueError(f"the bin frame must be a (3, 3) orthogonal matrix, got shape {self.bin_frame.shape}")
+        rows, columns = self.bin_table.shape[:2] if self.bin_table.ndim == 3 else (0, 0)
+        if not (rows >= 1 and columns == 2 * rows):
+            raise ValueError(f"a bin table must have shape (rows, 2 * rows, channels), got {self.bin_table.shape}")
         n_frames = 3 * self.use_frames
         self.size = (
             len(self.dofs) * self.use_angles
             + n_directions * self.use_directions
             + n_frames
             + 2 * self.projection.shape[1]
+            + self.bin_table.shape[2]
         )
 
     @property
@@ -281,6 +384,8 @@ class FeatureMap:
             chain.signs,
             chain.points,
             chain.directions,
+            self.bin_frame,
+            self.bin_table,
         )
 
     def __call__(self, q: np.ndarray, pullback: bool = False) -> tuple[np.ndarray, Pullback | None]:

@@ -54,11 +54,13 @@ def _one_pose_logit(
     signs,
     points,
     directions,
+    bin_frame,
+    bin_table,
     weights,
     biases,
 ):  # pragma: no cover - compiled
     """z and dz/dq of one pose, the layers as compiled loops: no per-layer call overhead."""
-    features, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac = feature_kernel(
+    features, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac = feature_kernel(
         (q * mirror).reshape(1, -1),
         dofs,
         phases,
@@ -72,6 +74,8 @@ def _one_pose_logit(
         signs,
         points,
         directions,
+        bin_frame,
+        bin_table,
         True,
     )
     n_hidden = len(weights) - 1
@@ -120,6 +124,7 @@ def _one_pose_logit(
         fourier_sin,
         direction_jac,
         frame_jac,
+        bin_jac,
     )[0]
     for j in range(grad.shape[0]):
         grad[j] *= mirror[j]
@@ -139,6 +144,8 @@ class LimbModel:
     projection: np.ndarray | None = None  # the fourier features' matrix, if the feature set has them
     reference: np.ndarray | None = None  # the frames features' vector (PosePrior.frame_reference), if any
     frame_softening: float = FRAME_SOFTENING  # how softly the frames features normalise (features.py)
+    bin_frame: np.ndarray | None = None  # the bins features' rotation into the oracle's frame (PosePrior.bin_frame)
+    bin_table: np.ndarray | None = None  # the bins features' trained table (rows, 2 rows, channels)
 
     @property
     def name(self) -> str:
@@ -160,8 +167,9 @@ class LimbModel:
         object.__setattr__(
             self,
             "features",
-            FeatureMap(self.spec, self.feature_set, self.projection, self.reference, self.frame_softening),
-        )
+            FeatureMap(self.spec, self.feature_set, self.projection, self.reference, self.frame_softening,
+                       self.bin_frame, self.bin_table),
+        )  # fmt: skip
         # The network was trained in float32; evaluating it so halves the cost of its matrix products.
         layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in zip(self.weights, self.biases, strict=True)]
         object.__setattr__(self, "_layers", layers)
@@ -245,6 +253,8 @@ def save_limb_model(
     projection: np.ndarray | None = None,
     reference: np.ndarray | None = None,
     frame_softening: float = FRAME_SOFTENING,
+    bin_frame: np.ndarray | None = None,
+    bin_table: np.ndarray | None = None,
 ) -> Path:
     """Write ``<limb>.npz`` and its card ``<limb>.json``; returns the card path."""
     directory = Path(directory)
@@ -257,6 +267,9 @@ def save_limb_model(
     if reference is not None:
         arrays["frame_reference"] = np.asarray(reference, dtype=np.float64)
         arrays["frame_softening"] = np.float64(frame_softening)
+    if bin_table is not None:
+        arrays["bin_frame"] = np.asarray(bin_frame, dtype=np.float64)
+        arrays["bin_table"] = np.asarray(bin_table, dtype=np.float64)
     np.savez(npz, **arrays)
     card = {
         "format": CARD_FORMAT,
@@ -312,10 +325,14 @@ def load_limb_model(name: str, directory: str | os.PathLike | None = None) -> Li
             projection = arrays["fourier_projection"] if "fourier_projection" in arrays.files else None
             reference = arrays["frame_reference"] if "frame_reference" in arrays.files else None
             softening = float(arrays["frame_softening"]) if "frame_softening" in arrays.files else FRAME_SOFTENING
+            bin_frame, bin_table = (arrays[key] if key in arrays.files else None for key in ("bin_frame", "bin_table"))
     except (OSError, ValueError, KeyError) as error:
         raise ModelError(f"{npz}: unreadable weights ({error})") from None
     try:
-        model = LimbModel(spec, feature_set, activation, weights, biases, card, projection, reference, softening)
+        model = LimbModel(
+            spec, feature_set, activation, weights, biases, card, projection, reference, softening, bin_frame,
+            bin_table,
+        )  # fmt: skip
     except ValueError as error:
         raise ModelError(f"{npz}: arrays do not fit {feature_set} features ({error})") from None
     probe = np.where(spec.periodic, 0.0, spec.lower)[None]

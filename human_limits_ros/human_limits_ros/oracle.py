@@ -240,6 +240,14 @@ class PosePrior:
         reference = frames[first][0] @ self.fixed_vector
         return reference * MIRROR if spec.side == "right" else reference
 
+    def bin_frame(self, spec: LimbSpec) -> np.ndarray:
+        """(3, 3) what the ``bins`` features need of the oracle: the rotation taking the limb's first bone,
+        as a unit direction in canonical coordinates, to the local vector whose spherical bin the oracle
+        looks up (the torso frame, bone vectors running child to parent; a right limb mirrored back)."""
+        frames, _ = self.local_bones(NEUTRAL_BODY[None], (spec.oracle_bones[0],))
+        mirror = MIRROR if spec.side == "right" else np.ones(3)
+        return -frames[spec.oracle_bones[0]][0].T * mirror
+
     @staticmethod
     def _conditioned_flags(
         table: _ChildTable, local: np.ndarray, parent_bin: tuple[np.ndarray, np.ndarray]

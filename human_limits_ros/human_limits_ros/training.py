@@ -18,15 +18,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .features import FEATURE_SETS, FRAME_SOFTENING, FeatureMap, fourier_projection
+from .features import BIN_CHANNELS, FEATURE_SETS, FRAME_SOFTENING, FeatureMap, fourier_projection
 from .limbs import LIMBS, LimbSpec, get_limb
 from .model import SHIPPED_NETWORKS, LimbModel, ModelError, load_limb_model, save_limb_model
 from .oracle import PosePrior, PosePriorError, poseprior_hashes
 from .sampling import LabelledPoses, balanced_poses, boundary_poses, uniform_labelled
 
 # Measured at 300k per category: the frames features gave the leg +0.4 points and the arm +0.1, not
-# worth a frame that turns over where the upper arm points sideways, a common pose.
-DEFAULT_FEATURES = {"arm": "angles+directions+fourier", "leg": "angles+directions+frames+fourier"}
+# worth a frame that turns over where the upper arm points sideways, a common pose; the bins gave the
+# arm +0.8 (96.1 -> 96.9 % before calibration).
+DEFAULT_FEATURES = {"arm": "angles+directions+fourier+bins", "leg": "angles+directions+frames+fourier"}
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,7 @@ class TrainConfig:
     fourier_features: int = 48
     fourier_scale: float = 3.0
     frame_softening: float = FRAME_SOFTENING
+    bin_channels: int = BIN_CHANNELS
     balance_classes: bool = True  # weigh valid samples by n_invalid / n_valid in the loss
     boundary_samples: int = 0  # extra poses straddling the oracle's boundary (see sampling.boundary_poses)
     boundary_jitter_deg: float = 2.0
@@ -72,7 +74,11 @@ RATIONALE = (
     " the local frame the oracle judges it in (built from the thigh, normalised softly where that frame "
     "turns over): there the oracle's verdict is a plane and a box chosen by the thigh's direction (+0.4 "
     "points at equal data; the arm gained 0.1 and goes without; the foot's frame, which turns over at a "
-    "straight knee, gave 0.3 more but a C too steep there to simulate). tanh hidden layers keep C smooth "
+    "straight knee, gave 0.3 more but a C too steep there to simulate). The arm's networks see instead a "
+    "learned table over the upper arm's 3-degree oracle bin, read by quadratic B-splines (continuously "
+    "differentiable): the oracle judges the forearm by a plane and a box it looks up in that bin, and 89 % "
+    "of the arm's errors without the table lay where a neighbouring bin would have judged otherwise (+0.8 "
+    "points at equal data; a fourth layer or 2.5 times the data gave nothing). tanh hidden layers keep C smooth "
     "(infinitely differentiable, bounded gradients) for the simulator's constraint impulse; the width "
     "stays at 128 so that one pose with gradient costs microseconds. Balanced data as in Algorithm 1, but"
     " far more of it than the paper (accuracy grows with data up to millions of poses per category); "
@@ -129,6 +135,39 @@ def _calibration_set(oracle: PosePrior, spec: LimbSpec, config: TrainConfig) -> 
     return balanced_poses(oracle, spec, config.test_per_category, np.random.default_rng([config.seed, 1]))
 
 
+def _bin_table_module(rows: int, channels: int):
+    """The ``bins`` features in torch, as features._bin_features computes them: a trainable (rows, 2 rows,
+    channels) table, read by quadratic B-splines at the bone's (azimuth, elevation), times cos^2(elevation)."""
+    import torch
+
+    class BinTable(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.table = torch.nn.Parameter(0.01 * torch.randn(rows, 2 * rows, channels))
+            self.width = np.pi / rows
+
+        @staticmethod
+        def _spline(position):
+            middle = torch.floor(position + 0.5)
+            t = position - middle
+            return torch.stack([0.5 * (0.5 - t) ** 2, 0.75 - t * t, 0.5 * (0.5 + t) ** 2], 1), middle.long()
+
+        def forward(self, bone):
+            """(N, channels) features of unit bone vectors (N, 3) in the oracle's frame."""
+            radius = torch.hypot(bone[:, 0], bone[:, 1])
+            azimuth, elevation = torch.atan2(bone[:, 1], bone[:, 0]), torch.atan2(bone[:, 2], radius)
+            wa, ia = self._spline((azimuth + np.pi) / self.width - 0.5)
+            we, ie = self._spline((elevation + 0.5 * np.pi) / self.width - 0.5)
+            out = 0.0
+            for e in range(3):
+                row = torch.clamp(ie + e - 1, 0, rows - 1)
+                for a in range(3):
+                    out = out + (wa[:, a] * we[:, e])[:, None] * self.table[row, (ia + a - 1) % (2 * rows)]
+            return out * (radius * radius)[:, None]
+
+    return BinTable()
+
+
 def _fit(
     spec: LimbSpec,
     train: LabelledPoses,
@@ -136,34 +175,56 @@ def _fit(
     config: TrainConfig,
     projection: np.ndarray | None,
     reference: np.ndarray | None,
+    bin_frame: np.ndarray | None,
+    bin_rows: int,
     progress: bool,
 ):
-    """Adam on binary cross-entropy; returns layer arrays and the learning curve rows."""
+    """Adam on binary cross-entropy; returns layer arrays, the bins table (None without) and the learning
+    curve rows. The fixed features are computed once; the bins table trains with the layers."""
     import torch
     from tqdm import tqdm
 
     torch.manual_seed(config.seed)
 
-    feature_map = FeatureMap(spec, config.features, projection, reference, config.frame_softening)
+    fixed_features = config.features.removesuffix("+bins")
+    feature_map = FeatureMap(spec, fixed_features, projection, reference, config.frame_softening)
+    first_bone = FeatureMap(spec, "directions")
 
     def inputs(data: LabelledPoses):
-        """float32 features, computed in chunks into one array, so millions of poses fit in memory."""
+        """float32 fixed features and, for the bins, the first bone in the oracle's frame (N, 3), computed in
+        chunks into one array each, so millions of poses fit in memory."""
         out = np.empty((len(data.poses), feature_map.size), dtype=np.float32)
+        bone = np.empty((len(data.poses), 3 if bin_frame is not None else 0), dtype=np.float32)
         for i in range(0, len(data.poses), 100_000):
             out[i : i + 100_000] = feature_map(data.poses[i : i + 100_000])[0]
-        return torch.from_numpy(out)
+            if bin_frame is not None:
+                bone[i : i + 100_000] = first_bone(data.poses[i : i + 100_000])[0][:, :3] @ bin_frame.T
+        return torch.from_numpy(out), torch.from_numpy(bone)
 
-    x, x_test = inputs(train), inputs(test)
+    (x, bone), (x_test, bone_test) = inputs(train), inputs(test)
     y = torch.tensor(train.valid, dtype=torch.float32)
     y_test = torch.tensor(test.valid, dtype=torch.float32)
     activation = {"tanh": torch.nn.Tanh}[config.activation]
-    layers, width = [], x.shape[1]
+    channels = config.bin_channels if bin_frame is not None else 0
+    layers, width = [], x.shape[1] + channels
     for size in config.hidden:
         layers += [torch.nn.Linear(width, size), activation()]
         width = size
     net = torch.nn.Sequential(*layers, torch.nn.Linear(width, 1))
+    parameters = list(net.parameters())
+    if channels:
+        bins = _bin_table_module(bin_rows, channels)
+        parameters += list(bins.parameters())
+
+        def forward(features, bones):
+            return net(torch.cat([features, bins(bones)], 1))[:, 0]
+    else:
+
+        def forward(features, _bones):
+            return net(features)[:, 0]
+
     steps_per_epoch = max(1, len(x) // config.batch_size)
-    optimiser = torch.optim.AdamW(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    optimiser = torch.optim.AdamW(parameters, lr=config.learning_rate, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.OneCycleLR(
         optimiser, max_lr=config.learning_rate, total_steps=config.epochs * steps_per_epoch
     )
@@ -174,21 +235,19 @@ def _fit(
     curve = []
     bar = tqdm(total=config.epochs * steps_per_epoch, desc=f"train {spec.name}", unit="batch", disable=not progress)
     for epoch in range(1, config.epochs + 1):
-        net.train()
         order = torch.randperm(len(x), generator=generator)
         total = 0.0
         for step in range(steps_per_epoch):
             batch = order[step * config.batch_size : (step + 1) * config.batch_size]
             optimiser.zero_grad()
-            loss = loss_fn(net(x[batch])[:, 0], y[batch])
+            loss = loss_fn(forward(x[batch], bone[batch]), y[batch])
             loss.backward()
             optimiser.step()
             schedule.step()
             total += loss.item()
             bar.update()
-        net.eval()
         with torch.no_grad():
-            logits = net(x_test)[:, 0]
+            logits = forward(x_test, bone_test)
             test_loss = float(loss_fn(logits, y_test))
             test_accuracy = float(((logits >= 0) == (y_test > 0.5)).float().mean())
         curve.append(
@@ -204,7 +263,8 @@ def _fit(
     linear = [m for m in net if isinstance(m, torch.nn.Linear)]
     weights = [m.weight.detach().double().numpy().T.copy() for m in linear]
     biases = [m.bias.detach().double().numpy().copy() for m in linear]
-    return weights, biases, curve
+    table = bins.table.detach().double().numpy().copy() if channels else None
+    return weights, biases, table, curve
 
 
 @dataclass(frozen=True)
@@ -253,8 +313,13 @@ def train_limb(
     config = dataclasses.replace(config, features=config.features or DEFAULT_FEATURES[spec.kind])
     started = time.perf_counter()
     draws = _draws(oracle, spec, config)
-    reference = oracle.frame_reference(spec) if "frames" in config.features.split("+") else None
-    weights, biases, curve = _fit(spec, draws.train, draws.test, config, draws.projection, reference, progress)
+    parts = config.features.split("+")
+    reference = oracle.frame_reference(spec) if "frames" in parts else None
+    bin_frame = oracle.bin_frame(spec) if "bins" in parts else None
+    bin_rows = round(180.0 / oracle.bin_deg)  # the oracle's elevation bins
+    weights, biases, table, curve = _fit(
+        spec, draws.train, draws.test, config, draws.projection, reference, bin_frame, bin_rows, progress
+    )
     output.mkdir(parents=True, exist_ok=True)
     with (output / f"{spec.name}.curve.csv").open("w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=list(curve[0]))
@@ -262,7 +327,7 @@ def train_limb(
         writer.writerows(curve)
     model = LimbModel(
         spec, config.features, config.activation, tuple(weights), tuple(biases), {}, draws.projection, reference,
-        config.frame_softening,
+        config.frame_softening, bin_frame, table,
     )  # fmt: skip
     return _finish(model, oracle, config, draws, output, left_networks, time.perf_counter() - started)
 
@@ -334,7 +399,7 @@ def _finish(
     }
     save_limb_model(
         output, spec, model.feature_set, model.activation, list(model.weights), list(model.biases), card,
-        model.projection, model.reference, model.frame_softening,
+        model.projection, model.reference, model.frame_softening, model.bin_frame, model.bin_table,
     )  # fmt: skip
     return load_limb_model(spec.name, output)
 
@@ -354,6 +419,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--features", choices=FEATURE_SETS)
     parser.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths")
     parser.add_argument("--fourier-features", type=int, help="number of random Fourier features")
+    parser.add_argument("--fourier-scale", type=float, help="standard deviation of the Fourier projection")
     parser.add_argument("--frame-softening", type=float, help="soft normalisation of the frames features")
     parser.add_argument("--boundary-samples", type=int, help="extra poses straddling the boundary")
     parser.add_argument("--no-calibration", action="store_true", help="keep the output bias as trained")
@@ -370,6 +436,7 @@ def main(argv: list[str] | None = None) -> int:
         "features": args.features,
         "hidden": tuple(args.hidden) if args.hidden else None,
         "fourier_features": args.fourier_features,
+        "fourier_scale": args.fourier_scale,
         "boundary_samples": args.boundary_samples,
         "frame_softening": args.frame_softening,
         "calibrate": False if args.no_calibration else None,

@@ -1,15 +1,19 @@
 import numpy as np
 import pytest
 
-from human_limits_ros.features import FEATURE_SETS, FeatureMap, fourier_projection
+from human_limits_ros.features import BIN_CHANNELS, FEATURE_SETS, FeatureMap, fourier_projection
 from human_limits_ros.limbs import LIMBS
+from human_limits_ros.oracle import _spherical_bins
 
 
 def feature_map(name: str, feature_set: str, rng) -> FeatureMap:
     spec = LIMBS[name]
     projection = fourier_projection(spec, 16, 3.0, rng) if "fourier" in feature_set else None
     reference = rng.normal(size=3) if "frames" in feature_set else None
-    return FeatureMap(spec, feature_set, projection, reference)
+    bins = "bins" in feature_set
+    bin_frame = np.linalg.qr(rng.normal(size=(3, 3)))[0] if bins else None
+    bin_table = rng.normal(size=(60, 120, BIN_CHANNELS)) if bins else None
+    return FeatureMap(spec, feature_set, projection, reference, bin_frame=bin_frame, bin_table=bin_table)
 
 
 @pytest.mark.parametrize("name", list(LIMBS))
@@ -105,3 +109,35 @@ def test_frames_need_their_reference():
 def test_a_frame_reference_of_a_wrong_shape_is_refused():
     with pytest.raises(ValueError, match=r"the frame reference must have shape \(3,\)"):
         FeatureMap(LIMBS["left_leg"], "angles+directions+frames", reference=np.zeros((2, 3)))
+
+
+@pytest.mark.parametrize("name", list(LIMBS))
+def test_bins_read_the_oracles_bin_of_the_first_bone(name, oracle, rng):
+    """Quadratic B-splines reproduce linear functions, so a table holding each knot's column and row index
+    reads back the bone's position on the oracle's grid: rounded, the oracle's own bin (ISVALID.md step 3)."""
+    spec = LIMBS[name]
+    q = rng.uniform(spec.lower, spec.upper, (4000, spec.n_dof))
+    rows = round(180.0 / oracle.bin_deg)
+    table = np.stack(np.meshgrid(np.arange(2 * rows), np.arange(rows)), axis=-1).astype(float)
+    values = FeatureMap(spec, "angles+directions+fourier+bins", np.zeros((3 * len(spec.segment_directions), 1)),
+                        bin_frame=oracle.bin_frame(spec), bin_table=table)(q)[0][:, -2:]  # fmt: skip
+    _, local = oracle.local_bones(oracle.place_limb(spec, q), spec.oracle_bones)
+    bone = local[spec.oracle_bones[0]] / np.linalg.norm(local[spec.oracle_bones[0]], axis=1, keepdims=True)
+    weight = bone[:, 0] ** 2 + bone[:, 1] ** 2  # cos^2 of the elevation
+    position = values / weight[:, None]
+    expected = np.stack(_spherical_bins(bone, oracle.bin_deg), axis=1)
+    # Away from the azimuth's wrap and the clamped top and bottom rows, where the linear table is not linear.
+    inner = (expected[:, 0] > 1) & (expected[:, 0] < 2 * rows - 2) & (expected[:, 1] > 1) & (expected[:, 1] < rows - 2)
+    assert inner.mean() > 0.8
+    np.testing.assert_array_equal(np.floor(position[inner] + 0.5), expected[inner])
+
+
+def test_bins_need_their_table():
+    with pytest.raises(ValueError, match="needs a bin frame"):
+        FeatureMap(LIMBS["left_arm"], "angles+directions+fourier+bins", np.zeros((6, 4)))
+
+
+def test_a_bin_table_of_a_wrong_shape_is_refused():
+    with pytest.raises(ValueError, match=r"a bin table must have shape \(rows, 2 \* rows, channels\)"):
+        FeatureMap(LIMBS["left_arm"], "angles+directions+fourier+bins", np.zeros((6, 4)), bin_frame=np.eye(3),
+                   bin_table=np.zeros((60, 60, 8)))  # fmt: skip
