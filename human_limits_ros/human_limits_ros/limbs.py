@@ -11,6 +11,7 @@ read) by flipping the sign of the rotations about z and y.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -49,7 +50,7 @@ class LimbSpec:
     end_effector: str  # the point IK reaches: "wrist" or "heel"
     neutral: np.ndarray  # a relaxed, valid pose: start of IK and of the simulator
 
-    @property
+    @cached_property  # read on the simulator's per-step path
     def n_dof(self) -> int:
         return len(self.dof_names)
 

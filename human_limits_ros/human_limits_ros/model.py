@@ -173,7 +173,10 @@ class LimbModel:
         # The network was trained in float32; evaluating it so halves the cost of its matrix products.
         layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in zip(self.weights, self.biases, strict=True)]
         object.__setattr__(self, "_layers", layers)
-        object.__setattr__(self, "_compiled_layers", (tuple(w for w, _ in layers), tuple(b for _, b in layers)))
+        compiled_layers = (tuple(w for w, _ in layers), tuple(b for _, b in layers))
+        # Everything logit_one passes besides q, built once: it is the simulator's per-step call.
+        arguments = (self.spec.mirror_signs, *self.features.layout, *compiled_layers)
+        object.__setattr__(self, "_one_pose_arguments", arguments)
 
     def logit_one(self, q: np.ndarray) -> tuple[float, np.ndarray]:
         """z and dz/dq (n_dof,) of one pose (n_dof,), unchecked: the simulator's per-step call.
@@ -181,7 +184,7 @@ class LimbModel:
         Same arithmetic as ``logit`` (float32 layers), as compiled loops instead of matrix products,
         which for one pose are all call overhead.
         """
-        return _one_pose_logit(q, self.spec.mirror_signs, *self.features.layout, *self._compiled_layers)
+        return _one_pose_logit(q, *self._one_pose_arguments)
 
     def logit(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """The network's pre-sigmoid output z (N,) and dz/dq: C = sigmoid(z) - 0.5.
