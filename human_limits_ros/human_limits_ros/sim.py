@@ -57,8 +57,12 @@ Rows:
   previous step's first-order prediction by more than CURVATURE_TOLERANCE
   (measured: a right arm pressed along a ridge of its network otherwise
   ended steps at C = -0.07 while the row claimed the target, 7 steps of
-  200,000; with the check none of any limb ends below C = -0.02, at about
-  1.2 network evaluations per step in all).
+  200,000), and a push is checked where it ends when it moves z by more than
+  PUSH_TOLERANCE to first order (the arms' networks, which read the oracle's
+  3-degree bins, have ridges on which such a push of 1-2 mrad ended 0.1-0.2
+  lower in logit). With both checks none of any limb ends a step below
+  C = -0.02 in 10 x 20,000 steps of exploration, at 1.3-1.6 network
+  evaluations per step.
 - a lower and an upper row per bounded DOF of the training box,
   b = (limit - q)/dt, exact since DART integrates q+ = q + dt v+.
 The LCP is solved exactly by active-set pivoting (at most 1 + 2 x 4 rows;
@@ -104,7 +108,10 @@ MAX_ERROR_REDUCTION_VELOCITY = 10.0  # logit units per second
 # An impact: the impulse moves the end pose further than this from where the row was linearised.
 RELINEARISATION_TOLERANCE = 3e-3  # rad: the second-order remainder is then ~ |H| 5e-6 in logit
 # Curvature: the network at the free motion's end misses the last step's linearisation by this much (logit).
-CURVATURE_TOLERANCE = 0.01
+CURVATURE_TOLERANCE = 0.005
+# A push that moves z by more than this (logit, to first order) is checked where it ends, however small the
+# move: on the arms' networks a push of 0.02 across 1.5 mrad ended 0.2 lower (a ridge of the network).
+PUSH_TOLERANCE = 0.05
 MAX_RELINEARISATIONS = 3  # extra network evaluations a step may spend on an impact
 SPLIT_DEPTH = 2  # a substep left short may itself be split, once
 SUBSTEPS = 8  # an impact left short after them is redone in this many substeps
@@ -233,11 +240,15 @@ def logistic(z: float) -> float:
 
 
 @njit(cache=True)
-def _free_motion(v, acceleration, positions, signs, dt, v_free, end_pose):  # pragma: no cover - compiled
-    """v_free = v + dt a (DART coordinates) and the pose it ends at, q_f = q + dt v_free (project's)."""
+def _free_motion(v, acceleration, positions, signs, dt, gradient, v_free, end_pose):  # pragma: no cover - compiled
+    """v_free = v + dt a (DART coordinates) and the pose it ends at, q_f = q + dt v_free (project's);
+    returns gradient . (q_f - q), the first-order change of z along it."""
+    change = 0.0
     for j in range(v.shape[0]):
         v_free[j] = v[j] + dt * acceleration[j]
         end_pose[j] = positions[j] + dt * signs[j] * v_free[j]
+        change += gradient[j] * (end_pose[j] - positions[j])
+    return change
 
 
 @njit(cache=True)
@@ -582,8 +593,8 @@ class LimbSimulator:
         skeleton = self._skeleton
         skeleton.setForces(tau)
         skeleton.computeForwardDynamics()
-        _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt, self._v_free,
-                     self._end_pose)  # fmt: skip
+        _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt, self._gradient,
+                     self._v_free, self._end_pose)  # fmt: skip
         force = None
         if _box_violated(self._q, self._bounded_dofs, self._lower, self._upper, self._v_free, dt, self._box_targets):
             force = np.empty(self.spec.n_dof)
@@ -632,11 +643,11 @@ class LimbSimulator:
         self.violations += self._z < 0.0
         goal = self._goal(self._z, dt)
         skeleton.computeForwardDynamics()
-        _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt, self._v_free,
-                     self._end_pose)  # fmt: skip
+        change = _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt,
+                              self._gradient, self._v_free, self._end_pose)  # fmt: skip
         # Where the last step's first-order picture already misses the network here, the boundary is curved on
         # the scale of a step: this step's solution is then checked where it ends, as at an impact.
-        predicted = self._z + self._gradient @ (self._end_pose - self._positions)
+        predicted = self._z + change
         z_free = self._logit(self._end_pose)
         self.evaluations += 1
         curved = abs(z_free - predicted) > CURVATURE_TOLERANCE
@@ -651,7 +662,9 @@ class LimbSimulator:
         for relinearisations in range(MAX_RELINEARISATIONS + 1):
             slack, moved = _solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force,
                                        self._v_plus, trial)  # fmt: skip
-            if moved < RELINEARISATION_TOLERANCE and not relinearisations and not curved:
+            pushed = abs(goal + dt * slack - z_free)  # how far the impulses move z, to first order
+            trusted = moved < RELINEARISATION_TOLERANCE and pushed < PUSH_TOLERANCE and not curved
+            if trusted and not relinearisations:
                 self._z = goal + dt * slack  # the row at the velocity taken: z where the step ends
                 break
             if moved < RELINEARISATION_TOLERANCE or relinearisations == MAX_RELINEARISATIONS:
@@ -661,7 +674,7 @@ class LimbSimulator:
                 trial = self._v_plus.copy()
                 self._z = z_trial = self._logit(self._positions + dt * self._signs * trial)
                 self.evaluations += 1
-                if self._z >= goal - TARGET_LOGIT:
+                if self._z >= self._floor(goal):
                     break
                 if relinearisations == MAX_RELINEARISATIONS:  # an unconverged impact: substeps
                     settled = False
@@ -681,6 +694,12 @@ class LimbSimulator:
         """z at one pose (project coordinates), the network's one-pose path; dz/dq lands in self._gradient."""
         z, self._gradient = self.model.logit_one(q)
         return z
+
+    @staticmethod
+    def _floor(goal: float) -> float:
+        """The lowest z a checked step may end at: valid (z >= 0) while the goal is, else the goal itself, so
+        that steps accepted short of their goal cannot walk a violation deeper."""
+        return max(goal - TARGET_LOGIT, min(goal, 0.0))
 
     @staticmethod
     def _goal(z: float, dt: float) -> float:
