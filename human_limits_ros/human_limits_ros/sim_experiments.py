@@ -148,6 +148,9 @@ class JointRange:
     model_range: tuple[float, float]  # the largest contiguous valid interval along the flexion DOF (rad)
     held_drift: float  # largest displacement of a held DOF during the run (rad)
     min_value: float  # lowest C along the simulated run
+    # The same interval at the pose of simulated_max: the push moves the held joints a little, and where the
+    # held pose sits at an edge of the oracle's 3-degree bins, a quarter degree moves the limit by degrees.
+    model_range_at_max: tuple[float, float] = (np.nan, np.nan)
 
     @property
     def model_max(self) -> float:
@@ -192,15 +195,16 @@ def pose_dependent_range(model: LimbModel, scan_points: int = 1801, duration: fl
         sim.hold(held, HOLD_STIFFNESS)
         torque = np.zeros(spec.n_dof)
         torque[FLEXION_DOF] = FLEXION_TORQUE[spec.kind]
-        reached, drift, lowest = start[FLEXION_DOF], 0.0, sim.value
+        reached, drift, lowest, at_max = start[FLEXION_DOF], 0.0, sim.value, start
         for _ in range(round(duration / sim.dt)):
             sim.step(torque)
             q = sim.state.positions
-            reached = max(reached, q[FLEXION_DOF])
+            if q[FLEXION_DOF] > reached:
+                reached, at_max = q[FLEXION_DOF], q
             drift = max(drift, float(np.max(np.abs(_angle_difference(q[held], start[held])))))
             lowest = min(lowest, sim.value)
         results.append(JointRange(label, pose, float(start[FLEXION_DOF]), float(reached), (low, high), drift,
-                                  float(lowest)))  # fmt: skip
+                                  float(lowest), valid_interval(model, at_max, FLEXION_DOF, scan_points)))  # fmt: skip
     return results
 
 

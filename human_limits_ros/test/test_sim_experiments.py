@@ -51,8 +51,9 @@ def test_simulated_flexion_stops_where_the_model_says(models, limb):
             pytest.skip(f"{limb}: the network has no valid interval at '{result.label}'")
         assert result.min_value >= TOLERANCE
         assert result.held_drift < np.radians(1.0)
-        # The held joints give by up to a degree under the flexing torque, which moves the limit a little.
-        assert result.simulated_max == pytest.approx(result.model_max, abs=np.radians(4.0)), result.label
+        # The held joints give by up to a degree under the flexing torque, which moves the limit: compare with
+        # the model at the pose of the largest flexion (at an edge of the oracle's bins the limit jumps by degrees).
+        assert result.simulated_max == pytest.approx(result.model_range_at_max[1], abs=np.radians(2.0)), result.label
 
 
 def test_elbow_range_depends_on_the_shoulder_as_in_the_paper(models):

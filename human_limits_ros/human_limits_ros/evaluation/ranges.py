@@ -106,6 +106,7 @@ def measure_pose_ranges(ctx: EvalContext, model: LimbModel) -> dict:
                 "held_drift_deg": None if run is None else np.degrees(run.held_drift),
                 "simulated_min_value": None if run is None else run.min_value,
                 "network_largest_interval_deg": None if run is None else np.degrees(run.model_range),
+                "network_largest_interval_at_max_deg": None if run is None else np.degrees(run.model_range_at_max),
             }
         )
     return {
