@@ -10,6 +10,7 @@ from human_limits_ros.sampling import balanced_poses, uniform_labelled
 from human_limits_ros.training import classification_metrics
 
 PAPER_ACCURACY = 0.95  # Jiang & Liu's three tanh layers of 128
+TARGET_ACCURACY = 0.97  # what this project's networks reach on their cards' balanced test sets (150k+ poses)
 
 
 @pytest.mark.parametrize("name", list(LIMBS))
@@ -18,6 +19,7 @@ def test_shipped_network_keeps_its_card_accuracy_and_beats_the_paper(name, oracl
     model = load_limb_model(name)
     card = model.card["metrics"]
     fresh = classification_metrics(model, balanced_poses(oracle, model.spec, 20_000, np.random.default_rng(2024)))
+    assert card["balanced_test"]["accuracy"] >= TARGET_ACCURACY
     assert fresh["accuracy"] >= card["balanced_test"]["accuracy"] - 0.005
     assert fresh["accuracy"] > PAPER_ACCURACY
     assert fresh["recall_valid"] >= 0.95 and fresh["recall_invalid"] >= 0.95
