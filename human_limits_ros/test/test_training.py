@@ -6,9 +6,11 @@ import json
 import numpy as np
 import pytest
 
+from human_limits_ros.features import BIN_CHANNELS, FeatureMap
+from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model, sha256_file
 from human_limits_ros.oracle import poseprior_hashes
-from human_limits_ros.training import DEFAULT_FEATURES, TrainConfig, main
+from human_limits_ros.training import DEFAULT_FEATURES, TrainConfig, _bin_table_module, main
 
 
 @pytest.fixture(scope="module")
@@ -90,3 +92,22 @@ def test_calibrating_a_trained_network_equals_a_calibrating_run(trained, tmp_pat
     assert without_time[0] == without_time[1]
     assert replayed.card["metrics"] == calibrated.card["metrics"]
     assert main([*arguments, "--calibrate-trained"]) == 2  # once only
+
+
+@pytest.mark.parametrize("name", ["left_arm", "right_arm"])
+def test_the_trained_bin_table_computes_what_the_shipped_features_compute(name, oracle, rng):
+    """Training reads the bins table in torch, the model in compiled numpy: the same features of a table."""
+    import torch
+
+    spec = LIMBS[name]
+    bin_frame = oracle.bin_frame(spec)
+    module = _bin_table_module(60, BIN_CHANNELS)
+    module.table.data = torch.from_numpy(rng.normal(size=(60, 120, BIN_CHANNELS)))
+    q = rng.uniform(spec.lower, spec.upper, (2000, spec.n_dof))
+    bone = FeatureMap(spec, "directions")(q)[0][:, :3] @ bin_frame.T
+    with torch.no_grad():
+        trained = module(torch.from_numpy(bone)).numpy()
+    table = module.table.detach().double().numpy()
+    shipped = FeatureMap(spec, "angles+directions+fourier+bins", np.zeros((6, 1)), bin_frame=bin_frame,
+                         bin_table=table)(q)[0][:, -BIN_CHANNELS:]  # fmt: skip
+    np.testing.assert_allclose(trained, shipped, atol=1e-9)
