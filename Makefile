@@ -20,15 +20,15 @@ setup:
 
 run: setup
 	cd "$(ROOT)" && "$(VENV)/bin/human_limits_node" --ros-args \
-		--params-file human_limits_ros/config/human_limits.yaml $(RUN_ARGS)
+		--params-file config/human_limits.yaml $(RUN_ARGS)
 
 # ruff first, pytest last (its summary is the closing line); fails if either fails.
 test: setup
 	@cd "$(ROOT)" && export ROS_AUTOMATIC_DISCOVERY_RANGE="$${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"; \
 	ruff_rc=0; pytest_rc=0; \
-	echo "ruff check human_limits_ros"; \
-	"$(VENV)/bin/ruff" check human_limits_ros || ruff_rc=$$?; \
-	"$(VENV)/bin/python" -m pytest human_limits_ros/test -q $(PYTEST_ARGS) || pytest_rc=$$?; \
+	echo "ruff check ."; \
+	"$(VENV)/bin/ruff" check . || ruff_rc=$$?; \
+	"$(VENV)/bin/python" -m pytest test -q $(PYTEST_ARGS) || pytest_rc=$$?; \
 	if [ $$pytest_rc -ne 0 ]; then exit $$pytest_rc; fi; \
 	if [ $$ruff_rc -ne 0 ]; then echo "ruff check failed"; exit $$ruff_rc; fi
 

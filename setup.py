@@ -1,35 +1,22 @@
-import os
-from glob import glob
+"""pip's view of the package, for the venv of the README's two commands (scripts/setup.sh installs it editable).
+
+colcon builds the same package from CMakeLists.txt (ament_cmake: the interfaces, this Python package and
+its console scripts); this file serves pip only. The dependencies agree with package.xml and
+requirements.txt (test/test_packaging.py); the console scripts are setup.cfg's.
+"""
 
 from setuptools import find_packages, setup
 
-package_name = "human_limits_ros"
-
 setup(
-    name=package_name,
+    name="human_limits_ros",
     version="0.1.0",
-    packages=find_packages(exclude=["test"]),
-    package_data={package_name: ["networks/*.npz", "networks/*.json"]},
-    data_files=[
-        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
-        ("share/" + package_name, ["package.xml"]),
-        (os.path.join("share", package_name, "config"), glob("config/*.yaml")),
-        (os.path.join("share", package_name, "launch"), glob("launch/*.py")),
-    ],
-    install_requires=["numpy", "scipy", "numba", "threadpoolctl", "torch", "tqdm", "matplotlib"],
-    zip_safe=True,
+    packages=find_packages(include=["human_limits_ros", "human_limits_ros.*"]),
+    package_data={"human_limits_ros": ["networks/*.npz", "networks/*.json", "networks/*.csv", "networks/*.md"]},
+    install_requires=["numpy", "scipy", "numba", "threadpoolctl", "torch", "tqdm", "matplotlib", "dartpy"],
+    extras_require={"test": ["pytest", "pytest-timeout", "pyyaml", "ruff", "colcon-common-extensions"]},
+    zip_safe=False,
     maintainer="human_limits maintainers",
     maintainer_email="maintainers@human-limits.dev",
-    description="Learned, pose-dependent human joint limits as a ROS 2 node.",
+    description="Learned, pose-dependent human joint limits for ROS 2.",
     license="Apache-2.0",
-    extras_require={"test": ["pytest"]},
-    entry_points={
-        "console_scripts": [
-            "human_limits_node = human_limits_ros.node:main",
-            "human-limits = human_limits_ros.cli:main",
-            "human-limits-train = human_limits_ros.training:main",
-            "human-limits-eval = human_limits_ros.evaluation:main",
-            "human-limits-bench = human_limits_ros.benchmark:main",
-        ],
-    },
 )

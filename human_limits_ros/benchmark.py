@@ -35,7 +35,7 @@ import numpy as np
 import rclpy
 from sensor_msgs.msg import JointState
 
-from human_limits_interfaces.srv import CheckBatch, CheckPose
+from human_limits_ros.srv import CheckBatch, CheckPose
 
 from .cli import LimitsClient
 from .limbs import LIMBS, get_limb

@@ -37,7 +37,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-from human_limits_interfaces.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
+from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
 DEFAULT_NODE = "/human_limits"
 SERVICES = {"check_pose": CheckPose, "check_batch": CheckBatch, "project_pose": ProjectPose, "solve_ik": SolveIK}

@@ -53,8 +53,8 @@ from std_msgs.msg import ColorRGBA
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from human_limits_interfaces.msg import LimbCheck
-from human_limits_interfaces.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
+from human_limits_ros.msg import LimbCheck
+from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
 from .ik import PAPER_MARGIN, solve_ik
 from .joint_map import JointMap

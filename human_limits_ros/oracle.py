@@ -62,7 +62,7 @@ def default_poseprior_dir() -> Path:
     """The environment variable, else ``../shared/poseprior`` beside the repository."""
     if os.environ.get(POSEPRIOR_ENV):
         return Path(os.environ[POSEPRIOR_ENV])
-    return Path(__file__).resolve().parents[2].parent / "shared" / "poseprior"
+    return Path(__file__).resolve().parents[2] / "shared" / "poseprior"
 
 
 def poseprior_available(path: str | os.PathLike | None = None) -> bool:

@@ -31,7 +31,6 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from human_limits_interfaces.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.benchmark import (
     NodeProcess,
     child_environment,
@@ -46,6 +45,7 @@ from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import SHIPPED_NETWORKS, load_limb_model
 from human_limits_ros.node import PARAMETERS, float_array
 from human_limits_ros.projection import project_to_valid
+from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
 pytestmark = pytest.mark.timeout(90)
 

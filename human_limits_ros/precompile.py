@@ -1,0 +1,54 @@
+"""``python -m human_limits_ros.precompile``: compile the numba kernels once, at install or setup time.
+
+numba compiles a kernel on its first call (about 30 s for all of them) and caches the result beside the
+kernel's source. Run after an install (CMakeLists.txt) and by scripts/setup.sh, this makes every call
+the node makes once: the shipped networks evaluated one pose and a batch at a time, with and without
+gradient, projection and IK, and the simulator stepped with and without the learned limit, pressed
+against it. Why and how the cache holds: docs/packaging.md.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .ik import solve_ik
+from .limbs import LIMBS
+from .model import load_limb_model
+from .projection import project_to_valid
+from .sim import LimbSimulator
+
+FLEXION_TORQUE = 30.0  # N m on the elbow/knee: drives the limb into its learned limit and its box within the run
+STEPS = 300
+
+
+def exercise(limb: str) -> None:
+    """Every compiled path of one limb's network and simulator, once."""
+    model = load_limb_model(limb)
+    spec = model.spec
+    poses = np.random.default_rng(0).uniform(spec.lower, spec.upper, (64, spec.n_dof))
+    for q in (poses[:1], poses):
+        for gradient in (True, False):
+            model.evaluate(q, gradient=gradient)
+    project_to_valid(model, poses[:2])
+    solve_ik(model, np.array([[0.0, -0.3, -0.2]]), restarts=1, iterations=5)
+    torque = np.zeros(spec.n_dof)
+    torque[3] = FLEXION_TORQUE
+    for enforce in (True, False):
+        simulator = LimbSimulator(limb, model=model, enforce_learned_limits=enforce)
+        for _ in range(STEPS):
+            simulator.step(torque)
+        simulator.value  # noqa: B018  (evaluated on request)
+
+
+def main() -> int:
+    started = time.perf_counter()
+    for limb in LIMBS:
+        exercise(limb)
+    print(f"human_limits_ros: numba kernels compiled and cached ({time.perf_counter() - started:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
