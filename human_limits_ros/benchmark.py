@@ -11,25 +11,16 @@ its target:
 - the simulator's figures (``sim_experiments.simulator_benchmark``) and the
   jitter of the node's joint_states as a subscriber sees it.
 Node and client share this machine's cores, so DDS figures include contention.
-
-``NodeProcess`` (the node in a child process, its log captured) serves the tests too.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import random
-import re
-import signal
-import subprocess
 import sys
-import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 import rclpy
@@ -43,122 +34,11 @@ from .model import load_limb_model
 from .node import PARAMETERS_BY_NAME, float_array
 from .oracle import PosePrior, default_poseprior_dir, poseprior_available
 from .sim_experiments import simulator_benchmark
+from .testing import NodeProcess, private_domain_id
 from .timing import timings
 
-READY_LINE = re.compile(r"human_limits\]: serving ")  # the node's first log line once its services exist
 BENCH_LIMB = PARAMETERS_BY_NAME["simulate.limbs"].default[0]  # the limb the default configuration simulates
 PUBLISH_RATE = PARAMETERS_BY_NAME["simulate.publish_rate"].default
-
-
-def default_params_file() -> Path:
-    """The parameter file installed to the package share (config/human_limits.yaml)."""
-    from ament_index_python.packages import get_package_share_directory
-
-    return Path(get_package_share_directory("human_limits_ros")) / "config" / "human_limits.yaml"
-
-
-def console_script(name: str) -> str:
-    """A console script of this package beside this interpreter (the tests and the benchmark run from the venv)."""
-    return str(Path(sys.executable).with_name(name))
-
-
-def child_environment(domain_id: int) -> dict[str, str]:
-    """This environment on a private ROS domain, loopback only; the wheels' bootstrap runs again in the child."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")  # fmt: skip
-    env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
-    return env
-
-
-def private_domain_id() -> int:
-    """A ROS_DOMAIN_ID for one test module or benchmark run (100-200: clear of the default 0 and of others)."""
-    return random.SystemRandom().randint(100, 200)
-
-
-def ros_argument(value: Any) -> str:
-    """A parameter value in the YAML that ``-p name:=value`` reads (floats always with a decimal point)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return np.format_float_positional(value, trim="0") if np.isfinite(value) else str(value)
-    if isinstance(value, str):
-        return value or "''"
-    if isinstance(value, Sequence):
-        return "[" + ", ".join(ros_argument(item) for item in value) + "]"
-    return str(value)
-
-
-class NodeProcess:
-    """``human_limits_node`` in a child process on ``domain_id``, its log lines collected as they come."""
-
-    def __init__(self, domain_id: int, parameters: Mapping[str, Any] | None = None,
-                 params_file: Path | None = None, namespace: str = "") -> None:  # fmt: skip
-        """``params_file`` None = the installed default configuration; parameters override it."""
-        self.domain_id = domain_id
-        params_file = params_file or default_params_file()
-        self.command = [console_script("human_limits_node"), "--ros-args", "--params-file", str(params_file)]
-        if namespace:
-            self.command += ["-r", f"__ns:={namespace}"]
-        for name, value in (parameters or {}).items():
-            self.command += ["-p", f"{name}:={ros_argument(value)}"]
-        self.lines: list[str] = []
-        self._changed = threading.Condition()
-        self._finished = False  # the child closed its output: it has exited
-        self.process: subprocess.Popen | None = None
-
-    def start(self, timeout: float = 60.0) -> NodeProcess:
-        """Start and wait until the node says it serves; RuntimeError with its output if it does not."""
-        self.process = subprocess.Popen(self.command, env=child_environment(self.domain_id), stdout=subprocess.PIPE,
-                                        stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
-        threading.Thread(target=self._collect, name="human_limits_node_log", daemon=True).start()
-        if not self.wait_for_line(READY_LINE, timeout):
-            status = self.stop()
-            raise RuntimeError(f"human_limits_node did not start within {timeout:g} s (exit status {status}):\n"
-                               f"{self.output()}")  # fmt: skip
-        return self
-
-    def _collect(self) -> None:
-        for line in self.process.stdout:
-            with self._changed:
-                self.lines.append(line.rstrip("\n"))
-                self._changed.notify_all()
-        with self._changed:
-            self._finished = True
-            self._changed.notify_all()
-
-    def wait_for_line(self, pattern: re.Pattern | str, timeout: float, start: int = 0) -> str | None:
-        """The first log line from index ``start`` on matching ``pattern``, waiting up to ``timeout`` s."""
-        pattern = re.compile(pattern)
-        deadline = time.monotonic() + timeout
-        with self._changed:
-            while True:
-                match = next((line for line in self.lines[start:] if pattern.search(line)), None)
-                remaining = deadline - time.monotonic()
-                if match is not None or remaining <= 0 or self._finished:
-                    return match
-                start = len(self.lines)
-                self._changed.wait(remaining)
-
-    def output(self) -> str:
-        with self._changed:
-            return "\n".join(self.lines)
-
-    def stop(self, timeout: float = 10.0) -> int:
-        """Ctrl-C, then kill if it lingers; the exit status."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        return self.process.returncode
-
-    def __enter__(self) -> NodeProcess:
-        return self.start()
-
-    def __exit__(self, *_exc: object) -> None:
-        self.stop()
 
 
 # ---------------------------------------------------------------------------------------------------------

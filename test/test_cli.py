@@ -8,11 +8,10 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from test_node import copy_networks, private_ros_domain, running_node
 
-from human_limits_ros.benchmark import NodeProcess, child_environment, console_script
 from human_limits_ros.ik import end_point
 from human_limits_ros.model import load_limb_model
+from human_limits_ros.testing import NodeProcess, child_environment, console_script, running_node
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -20,13 +19,8 @@ POSE = {"left_shoulder_z": 0.1, "left_shoulder_x": 0.2, "left_shoulder_y": 0.0, 
 
 
 @pytest.fixture(scope="module")
-def networks(tmp_path_factory):
-    return copy_networks(tmp_path_factory.mktemp("cli") / "networks")
-
-
-@pytest.fixture(scope="module")
-def node(networks) -> Iterator[NodeProcess]:
-    with private_ros_domain() as domain, running_node(domain, networks) as process:
+def node(domain, networks) -> Iterator[NodeProcess]:
+    with running_node(domain, networks) as process:
         yield process
 
 

@@ -9,18 +9,15 @@ retraining that replaces the shipped files mid-run cannot make node and test dis
 
 from __future__ import annotations
 
-import contextlib
 import math
-import shutil
+import os
 import subprocess
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point
@@ -31,23 +28,28 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from human_limits_ros.benchmark import (
-    NodeProcess,
-    child_environment,
-    console_script,
-    default_params_file,
-    private_domain_id,
-    ros_argument,
-)
 from human_limits_ros.cli import LimitsClient
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.limbs import LIMBS
-from human_limits_ros.model import SHIPPED_NETWORKS, load_limb_model
+from human_limits_ros.model import load_limb_model
 from human_limits_ros.node import PARAMETERS, float_array
 from human_limits_ros.projection import project_to_valid
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
+from human_limits_ros.testing import (
+    FIRST_ANSWER_WITHIN,
+    NodeProcess,
+    child_environment,
+    console_script,
+    copy_networks,
+    default_params_file,
+    first_answer,
+    private_domain_id,
+    ros_argument,
+    running_node,
+)
 
 pytestmark = pytest.mark.timeout(90)
+
 
 ARM = LIMBS["left_arm"]
 REMAPPED_ARM = ["l_shoulder_yaw", "l_shoulder_pitch", "l_shoulder_roll", "l_elbow"]
@@ -59,40 +61,6 @@ REMAPPED = {
 }
 
 
-# ---------------------------------------------------------------------------------------------------------
-# Helpers, shared with test_cli.
-
-
-def copy_networks(destination: Path) -> Path:
-    """The networks node and test both load (see the module docstring)."""
-    source = SHIPPED_NETWORKS
-    destination.mkdir(parents=True)
-    for path in [*source.glob("*.npz"), *source.glob("*.json")]:
-        shutil.copy2(path, destination)
-    return destination
-
-
-@contextlib.contextmanager
-def private_ros_domain() -> Iterator[int]:
-    """This process on a private ROS domain, loopback only, until the block ends."""
-    domain = private_domain_id()
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setenv("ROS_DOMAIN_ID", str(domain))
-        patch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        yield domain
-
-
-@contextlib.contextmanager
-def running_node(domain: int, networks: Path, **options) -> Iterator[NodeProcess]:
-    """The node on ``domain`` with ``networks``; asserts on the way out that Ctrl-C stops it cleanly."""
-    parameters = {"network_directory": str(networks), **options.pop("parameters", {})}
-    process = NodeProcess(domain, parameters, **options).start()
-    try:
-        yield process
-    finally:
-        assert process.stop() == 0, process.output()
-
-
 def pose_state(poses: dict[str, np.ndarray], extra: dict[str, float] | None = None) -> JointState:
     """A JointState of the given limbs under their default names, plus extra joints."""
     names = [name for limb in poses for name in LIMBS[limb].dof_names] + list(extra or {})
@@ -102,17 +70,6 @@ def pose_state(poses: dict[str, np.ndarray], extra: dict[str, float] | None = No
 
 # ---------------------------------------------------------------------------------------------------------
 # Fixtures.
-
-
-@pytest.fixture(scope="module")
-def domain() -> Iterator[int]:
-    with private_ros_domain() as domain:
-        yield domain
-
-
-@pytest.fixture(scope="module")
-def networks(tmp_path_factory) -> Path:
-    return copy_networks(tmp_path_factory.mktemp("node") / "networks")
 
 
 @pytest.fixture(scope="module")
@@ -131,12 +88,6 @@ def remapped_node(domain, networks) -> Iterator[NodeProcess]:
     with running_node(domain, networks, parameters=REMAPPED, namespace="/remapped") as process:
         yield process
 
-
-@pytest.fixture(scope="module")
-def ros(domain) -> Iterator[None]:
-    rclpy.init(domain_id=domain)
-    yield
-    rclpy.try_shutdown()
 
 
 @pytest.fixture(scope="module")
@@ -214,6 +165,26 @@ def get_parameter(client: LimitsClient, name: str):
 def assert_still_answering(client: LimitsClient) -> None:
     state = pose_state({"left_arm": np.array(ARM.neutral)})
     assert client.call("check_pose", CheckPose.Request(state=state)).success
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Start.
+
+
+def test_a_start_compiles_nothing_and_answers_within_five_seconds(ros, domain, networks):
+    """scripts/setup.sh compiled the numba kernels (human_limits_ros.precompile): a start loads them all from
+    numba's cache, so the node answers at once (test_colcon checks the same of a fresh colcon install)."""
+    client = LimitsClient("/first_start/human_limits", client_name="test_node_first_start_client")
+    process = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/first_start",
+                          environment=dict(os.environ, NUMBA_DEBUG_CACHE="1"))  # fmt: skip
+    try:
+        answer, seconds = first_answer(process, client)
+        assert answer.success, answer.message
+        assert process.compiled_kernels() == []
+        assert seconds < FIRST_ANSWER_WITHIN, seconds
+    finally:
+        client.close()
+        assert process.stop() == 0, process.output()
 
 
 # ---------------------------------------------------------------------------------------------------------

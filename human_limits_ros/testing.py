@@ -1,0 +1,193 @@
+"""The node in a child process, on a private ROS domain: the harness of the tests and of ``human-limits-bench``.
+
+``NodeProcess`` starts ``human_limits_node`` (the venv's console script, or any installed executable)
+with parameters, collects its log lines as they come and stops it with Ctrl-C. The helpers give each
+run its own ROS_DOMAIN_ID, loopback discovery and a child environment in which the ROS wheels'
+bootstrap runs again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import random
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sensor_msgs.msg import JointState
+
+from human_limits_ros.srv import CheckPose
+
+from .cli import LimitsClient
+from .limbs import LIMBS
+from .model import SHIPPED_NETWORKS
+
+READY_LINE = re.compile(r"human_limits\]: serving ")  # the node's first log line once its services exist
+# With NUMBA_DEBUG_CACHE=1 numba prints this line for every kernel it compiles (and caches) instead of loading.
+KERNEL_COMPILED = re.compile(r"\[cache\] data saved to '([^']+)'")
+FIRST_ANSWER_WITHIN = 5.0  # s from launch to the first answer, on the first start after an install too
+
+
+def default_params_file() -> Path:
+    """The parameter file installed to the package share (config/human_limits.yaml)."""
+    from ament_index_python.packages import get_package_share_directory
+
+    return Path(get_package_share_directory("human_limits_ros")) / "config" / "human_limits.yaml"
+
+
+def console_script(name: str) -> str:
+    """A console script of this package beside this interpreter (the tests and the benchmark run from the venv)."""
+    return str(Path(sys.executable).with_name(name))
+
+
+def child_environment(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """``base`` (default: this environment) on a private ROS domain, loopback only; the wheels' bootstrap
+    runs again in the child."""
+    env = dict(os.environ if base is None else base, ROS_DOMAIN_ID=str(domain_id),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+               RCUTILS_LOGGING_BUFFERED_STREAM="0")  # fmt: skip
+    env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
+    return env
+
+
+def private_domain_id() -> int:
+    """A ROS_DOMAIN_ID for one test module or benchmark run (100-200: clear of the default 0 and of others)."""
+    return random.SystemRandom().randint(100, 200)
+
+
+def ros_argument(value: Any) -> str:
+    """A parameter value in the YAML that ``-p name:=value`` reads (floats always with a decimal point)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return np.format_float_positional(value, trim="0") if np.isfinite(value) else str(value)
+    if isinstance(value, str):
+        return value or "''"
+    if isinstance(value, Sequence):
+        return "[" + ", ".join(ros_argument(item) for item in value) + "]"
+    return str(value)
+
+
+def copy_networks(destination: Path) -> Path:
+    """A private copy of the shipped networks, so that a retraining that replaces the shipped files mid-run
+    cannot make a node and its test disagree."""
+    destination.mkdir(parents=True)
+    for path in [*SHIPPED_NETWORKS.glob("*.npz"), *SHIPPED_NETWORKS.glob("*.json")]:
+        shutil.copy2(path, destination)
+    return destination
+
+
+class NodeProcess:
+    """``human_limits_node`` in a child process on ``domain_id``, its log lines collected as they come."""
+
+    def __init__(self, domain_id: int, parameters: Mapping[str, Any] | None = None,
+                 params_file: Path | None = None, namespace: str = "", executable: str | None = None,
+                 environment: Mapping[str, str] | None = None) -> None:  # fmt: skip
+        """``params_file`` None = the installed default configuration; parameters override it. ``executable``
+        None = the venv's console script; ``environment`` None = this process's (both made private)."""
+        self.domain_id = domain_id
+        params_file = params_file or default_params_file()
+        self.command = [executable or console_script("human_limits_node"), "--ros-args", "--params-file",
+                        str(params_file)]  # fmt: skip
+        if namespace:
+            self.command += ["-r", f"__ns:={namespace}"]
+        for name, value in (parameters or {}).items():
+            self.command += ["-p", f"{name}:={ros_argument(value)}"]
+        self.environment = child_environment(domain_id, environment)
+        self.lines: list[str] = []
+        self._changed = threading.Condition()
+        self._finished = False  # the child closed its output: it has exited
+        self.process: subprocess.Popen | None = None
+        self.launched = math.nan  # time.monotonic() at the launch
+
+    def start(self, timeout: float = 60.0) -> NodeProcess:
+        """Start and wait until the node says it serves; RuntimeError with its output if it does not."""
+        self.launched = time.monotonic()
+        self.process = subprocess.Popen(self.command, env=self.environment, stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
+        threading.Thread(target=self._collect, name="human_limits_node_log", daemon=True).start()
+        if not self.wait_for_line(READY_LINE, timeout):
+            status = self.stop()
+            raise RuntimeError(f"human_limits_node did not start within {timeout:g} s (exit status {status}):\n"
+                               f"{self.output()}")  # fmt: skip
+        return self
+
+    def _collect(self) -> None:
+        for line in self.process.stdout:
+            with self._changed:
+                self.lines.append(line.rstrip("\n"))
+                self._changed.notify_all()
+        with self._changed:
+            self._finished = True
+            self._changed.notify_all()
+
+    def wait_for_line(self, pattern: re.Pattern | str, timeout: float, start: int = 0) -> str | None:
+        """The first log line from index ``start`` on matching ``pattern``, waiting up to ``timeout`` s."""
+        pattern = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while True:
+                match = next((line for line in self.lines[start:] if pattern.search(line)), None)
+                remaining = deadline - time.monotonic()
+                if match is not None or remaining <= 0 or self._finished:
+                    return match
+                start = len(self.lines)
+                self._changed.wait(remaining)
+
+    def output(self) -> str:
+        with self._changed:
+            return "\n".join(self.lines)
+
+    def compiled_kernels(self) -> list[str]:
+        """The numba caches the node wrote, i.e. the kernels it compiled (its environment: NUMBA_DEBUG_CACHE=1)."""
+        with self._changed:
+            return [match[1] for line in self.lines if (match := KERNEL_COMPILED.search(line))]
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """Ctrl-C, then kill if it lingers; the exit status."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        return self.process.returncode
+
+    def __enter__(self) -> NodeProcess:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
+
+
+def first_answer(process: NodeProcess, client: LimitsClient, timeout: float = 60.0) -> tuple[Any, float]:
+    """Start ``process`` and ask its ~/check_pose (``client`` names the same node) about the neutral left arm:
+    the answer and the seconds from launch to it. The caller stops the process."""
+    arm = LIMBS["left_arm"]
+    request = CheckPose.Request(state=JointState(name=list(arm.dof_names), position=arm.neutral.tolist()))
+    process.start(timeout)
+    answer = client.call("check_pose", request, timeout)
+    return answer, time.monotonic() - process.launched
+
+
+@contextlib.contextmanager
+def running_node(domain_id: int, networks: Path, **options: Any) -> Iterator[NodeProcess]:
+    """The node on ``domain_id`` with the networks in ``networks``; asserts on the way out that Ctrl-C stops
+    it cleanly (exit status 0). ``options``: NodeProcess's, ``parameters`` added to network_directory."""
+    parameters = {"network_directory": str(networks), **options.pop("parameters", {})}
+    process = NodeProcess(domain_id, parameters, **options).start()
+    try:
+        yield process
+    finally:
+        assert process.stop() == 0, process.output()
