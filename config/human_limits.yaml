@@ -1,4 +1,4 @@
-# Parameters of the human_limits node (human_limits_ros/node.py), all at their defaults.
+# Parameters of the human_limits node (human_limits_ros/parameters.py), all at their defaults.
 #   human_limits_node --ros-args --params-file config/human_limits.yaml
 # Types are strict: write 1.0, not 1, for a floating-point value. ROS parameter
 # files cannot hold an empty list ([] leaves a parameter unset and the node refuses it).

@@ -30,9 +30,10 @@ from human_limits_ros.srv import CheckBatch, CheckPose
 
 from .cli import LimitsClient
 from .limbs import LIMBS, get_limb
+from .messages import float_array
 from .model import load_limb_model
-from .node import PARAMETERS_BY_NAME, float_array
 from .oracle import PosePrior, default_poseprior_dir, poseprior_available
+from .parameters import PARAMETERS_BY_NAME
 from .sim_experiments import simulator_benchmark
 from .testing import NodeProcess, private_domain_id
 from .timing import timings

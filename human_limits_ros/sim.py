@@ -765,6 +765,13 @@ class LimbSimulator:
                 handle.setRestPosition(float(rest[dof]))
 
 
+# Exploration torques, standard deviation per DOF (N m): strong against gravity on the limb (about 9 N m
+# at the shoulder, 45 N m at the hip with the limb horizontal) so that random torques reach every corner
+# of the box, yet a fraction of human peak torques, so that speeds stay human (tens of rad/s at most).
+EXPLORATION_TORQUE = {"arm": (8.0, 8.0, 3.0, 5.0), "leg": (25.0, 25.0, 8.0, 12.0, 3.0, 3.0)}
+CORRELATION_TIME = 0.2  # s: torques change on the time scale of a limb's swing
+
+
 class RandomTorque:
     """Exploration torques: an Ornstein-Uhlenbeck process per DOF, stationary from the first sample.
 

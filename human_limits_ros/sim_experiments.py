@@ -21,13 +21,8 @@ import numpy as np
 from .kinematics import axis_rotation
 from .limbs import LIMBS
 from .model import LimbModel, load_limb_model
-from .sim import LimbSimulator, RandomTorque, SimulationDiverged
+from .sim import CORRELATION_TIME, EXPLORATION_TORQUE, LimbSimulator, RandomTorque, SimulationDiverged
 
-# Exploration torques, standard deviation per DOF (N m): strong against gravity on the limb (about 9 N m
-# at the shoulder, 45 N m at the hip with the limb horizontal) so that random torques reach every corner
-# of the box, yet a fraction of human peak torques, so that speeds stay human (tens of rad/s at most).
-EXPLORATION_TORQUE = {"arm": (8.0, 8.0, 3.0, 5.0), "leg": (25.0, 25.0, 8.0, 12.0, 3.0, 3.0)}
-CORRELATION_TIME = 0.2  # s: torques change on the time scale of a limb's swing
 START_MARGIN = 0.05  # C that random start poses must clear
 
 FLEXION_DOF = 3  # the elbow or the knee

@@ -78,7 +78,7 @@ def test_the_installed_node_starts_compiles_nothing_and_answers(workspace, ros, 
     try:
         answer, seconds = first_answer(process, client)
         assert answer.success, answer.message
-        assert process.compiled_kernels() == []
+        assert process.compiled_kernels() == [], "compiled at start; after editing the sources: make setup"
         assert seconds < FIRST_ANSWER_WITHIN, seconds
         loaded = [line for line in process.lines if "[cache] data loaded from" in line]
         assert loaded and all(str(workspace / "install") in line for line in loaded), loaded[:3]

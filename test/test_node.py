@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import os
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -31,8 +32,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from human_limits_ros.cli import LimitsClient
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.limbs import LIMBS
+from human_limits_ros.messages import float_array
 from human_limits_ros.model import load_limb_model
-from human_limits_ros.node import PARAMETERS, float_array
+from human_limits_ros.parameters import PARAMETERS
 from human_limits_ros.projection import project_to_valid
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.testing import (
@@ -180,7 +182,7 @@ def test_a_start_compiles_nothing_and_answers_within_five_seconds(ros, domain, n
     try:
         answer, seconds = first_answer(process, client)
         assert answer.success, answer.message
-        assert process.compiled_kernels() == []
+        assert process.compiled_kernels() == [], "compiled at start; after editing the sources: make setup"
         assert seconds < FIRST_ANSWER_WITHIN, seconds
     finally:
         client.close()
@@ -214,6 +216,24 @@ def test_parameters_are_described(client):
     assert {d.name for d in described.descriptors if d.read_only} >= {"limbs", "network_directory", "simulate.dt"}
 
 
+def test_parameter_clients_see_the_ranges(client):
+    """DescribeParameters: each range as the descriptor's closed range, its words as additional_constraints."""
+    request = DescribeParameters.Request(names=[spec.name for spec in PARAMETERS])
+    described = {d.name: d for d in call(client, DescribeParameters, "describe_parameters", request).descriptors}
+    for spec in PARAMETERS:
+        assert described[spec.name].additional_constraints == spec.needs, spec.name
+        assert bool(described[spec.name].floating_point_range or described[spec.name].integer_range) == bool(
+            spec.values
+        ), spec.name
+    margin = described["ik.margin"].floating_point_range[0]
+    assert (margin.from_value, margin.to_value, margin.step) == (0.0, 0.5, 0.0)
+    restarts = described["ik.restarts"].integer_range[0]
+    assert (restarts.from_value, restarts.to_value, restarts.step) == (1, 64, 1)
+    assert described["simulate.dt"].floating_point_range[0].to_value == 0.01
+    assert described["simulate.dt"].read_only and described["simulate.dt"].type == Parameter.Type.DOUBLE.value
+    assert described["ik.tolerance"].floating_point_range[0].to_value == sys.float_info.max
+
+
 @pytest.mark.parametrize(
     ("values", "reason"),
     [
@@ -221,9 +241,13 @@ def test_parameters_are_described(client):
         ({"max_batch_size": 0}, "parameter max_batch_size: must be an integer >= 1"),
         ({"simulate.publish_rate": 0.0}, "parameter simulate.publish_rate: must be in [1, 1000] Hz"),
         ({"joints.left_arm": list(LIMBS["right_arm"].dof_names)}, "used twice: right_shoulder_z"),
-        ({"ik.bone_lengths.left_leg": [0.4, -0.4, 0.2]}, "ik.bone_lengths.left_leg: must be 3 positive numbers"),
+        ({"ik.margin": 0.5}, "parameter ik.margin: must be in [0, 0.5), got 0.5"),  # an open end of the range
+        ({"ik.restarts": 65}, "parameter ik.restarts: must be an integer in [1, 64], got 65"),
+        ({"ik.bone_lengths.left_leg": [0.4, -0.4, 0.2]},
+         "ik.bone_lengths.left_leg: must be 3 numbers, each > 0 and finite"),
         ({"simulate.initial_positions.left_arm": [0.0, 0.0, 2.0, 0.5]}, "outside the training box in left_shoul"),
-        ({"simulate.exploration.amplitude.left_arm": [1.0, -1.0, 1.0, 1.0]}, "must be 4 numbers >= 0"),
+        ({"simulate.exploration.amplitude.left_arm": [1.0, -1.0, 1.0, 1.0]}, "must be 4 numbers, each >= 0 and"),
+        ({"simulate.max_effort": math.inf}, "parameter simulate.max_effort: must be > 0 and finite, got inf"),
         ({"ik.margin": "high"}, "Wrong parameter type"),
         ({"limbs": ["left_arm"]}, "read-only"),
     ],

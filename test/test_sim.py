@@ -12,11 +12,12 @@ from human_limits_ros.kinematics import forward_kinematics
 from human_limits_ros.limbs import LIMBS, get_limb
 from human_limits_ros.model import LimbModel
 from human_limits_ros.sim import (
+    EXPLORATION_TORQUE,
     LimbSimulator,
     RandomTorque,
     SimulationDiverged,
 )
-from human_limits_ros.sim_experiments import EXPLORATION_TORQUE, random_valid_poses
+from human_limits_ros.sim_experiments import random_valid_poses
 
 TOLERANCE = -0.02  # the lowest C the learned constraint may leave (the paper: none invalid)
 NO_GRAVITY = (0.0, 0.0, 0.0)

@@ -1,0 +1,45 @@
+"""ROS messages from library results: float64[] fields filled in one copy, and a limb's check as a LimbCheck.
+
+The one validity rule of the project (docs/conventions.md): a pose is valid when it lies inside the
+training box and C(q) > 0.
+"""
+
+from __future__ import annotations
+
+import array
+from collections.abc import Sequence
+
+import numpy as np
+
+from human_limits_ros.msg import LimbCheck
+
+from .model import LimbModel
+
+
+def float_array(values: np.ndarray) -> array.array:
+    """A float64[] field's own type, filled by one copy (a list would be checked element by element)."""
+    converted = array.array("d")
+    converted.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return converted
+
+
+def limb_check(model: LimbModel, names: Sequence[str], q: np.ndarray, with_gradient: bool) -> LimbCheck:
+    """The LimbCheck of one pose (n_dof,) of a limb."""
+    value, gradient = model.evaluate(q[None], gradient=with_gradient)
+    in_box = bool(model.spec.in_box(q))
+    return LimbCheck(
+        limb=model.name, joint_names=list(names), positions=float_array(q), in_box=in_box,
+        value=float(value[0]), valid=in_box and bool(value[0] > 0.0),
+        gradient=float_array(gradient[0]) if with_gradient else array.array("d"),
+    )  # fmt: skip
+
+
+def check_verdict(check: LimbCheck) -> str:
+    if not check.in_box:
+        return "outside the box"
+    return "valid" if check.valid else "invalid"
+
+
+def describe_checks(checks: Sequence[LimbCheck]) -> str:
+    """One line for people: each limb's verdict and C."""
+    return "; ".join(f"{check.limb} {check_verdict(check)} (C = {check.value:+.4f})" for check in checks)

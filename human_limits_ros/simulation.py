@@ -1,0 +1,254 @@
+"""The node's simulation: the simulated limbs, stepped in real time by a thread of their own.
+
+A bridge between ``sim.LimbSimulator`` and ROS: ``joint_states`` (reliable, depth 10; effort = the
+torque applied in the last step), ``~/markers`` and ``/diagnostics`` out; ``~/effort_command`` (all of a
+limb's joints, by name, applied until the next command naming them, exploration torques added on top),
+``~/reset`` and ``~/set_enforcement`` (std_srvs) in. The simulator's scheme: docs/simulator.md.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA
+from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import Marker, MarkerArray
+
+from .limbs import get_limb
+from .messages import float_array
+from .model import LimbModel
+from .parameters import MARKER_RATE, SimulationSettings
+from .sim import LimbSimulator, RandomTorque, SimulationDiverged
+
+DIAGNOSTICS_PERIOD = 1.0  # s, the diagnostics convention
+MAX_CATCH_UP = 0.1  # s of simulation stepped at most per tick; a longer stall is skipped and counted
+
+
+@dataclass
+class _SimulatedLimb:
+    simulator: LimbSimulator
+    command: np.ndarray  # N m, q order: applied until the next effort_command naming this limb
+    exploration: RandomTorque | None = None  # made by Simulation.configure
+    divergences: int = 0
+
+
+class Simulation:
+    """The simulated limbs, stepped in real time by their own thread; commands and services come from the executor.
+
+    The thread wakes at the publish rate, steps as many dt as wall-clock time has advanced since the
+    last wake-up (at most MAX_CATCH_UP; a longer stall is skipped and counted as lag), then publishes
+    joint_states, and at their lower rates markers and diagnostics.
+    """
+
+    def __init__(self, node: Node, settings: SimulationSettings, models: Mapping[str, LimbModel]) -> None:
+        self._node = node
+        self._lock = threading.Lock()  # one tick's steps against reset, commands and reconfiguration
+        self.settings = settings
+        self.limbs = {
+            limb: _SimulatedLimb(
+                simulator=LimbSimulator(limb, dt=settings.dt, model=models[limb], gravity=settings.gravity,
+                                            enforce_learned_limits=settings.enforce_learned_limits),
+                command=np.zeros(get_limb(limb).n_dof),
+            )
+            for limb in settings.limbs
+        }  # fmt: skip
+        self.lagged_steps = 0
+        self.configure(settings)
+        self._reset_all()
+        control = MutuallyExclusiveCallbackGroup()  # these change the simulation: one at a time
+        self._joint_states = node.create_publisher(JointState, "joint_states", 10)
+        self._markers = node.create_publisher(MarkerArray, "~/markers", 10)
+        self._diagnostics = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        node.create_subscription(JointState, "~/effort_command", self._on_effort_command, 10, callback_group=control)
+        node.create_service(Trigger, "~/reset", self._on_reset, callback_group=control)
+        node.create_service(SetBool, "~/set_enforcement", self._on_set_enforcement, callback_group=control)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="human_limits_simulation", daemon=True)
+        self._thread.start()
+
+    def configure(self, settings: SimulationSettings) -> None:
+        """Apply runtime-changeable settings (enforcement, exploration, rates)."""
+        with self._lock:
+            previous, self.settings = self.settings, settings
+            for index, (limb, simulated) in enumerate(self.limbs.items()):
+                simulated.simulator.enforce_learned_limits = settings.enforce_learned_limits
+                changed = previous.correlation_time != settings.correlation_time or not np.array_equal(
+                    previous.amplitudes[limb], settings.amplitudes[limb]
+                )
+                if simulated.exploration is None or changed:
+                    simulated.exploration = RandomTorque(
+                        get_limb(limb), settings.amplitudes[limb], settings.correlation_time, seed=settings.seed + index
+                    )
+
+    def _reset_all(self) -> None:
+        with self._lock:
+            for limb, simulated in self.limbs.items():
+                simulated.simulator.reset(self.settings.initial_positions[limb])
+                simulated.command = np.zeros_like(simulated.command)
+                simulated.divergences = 0
+            self.lagged_steps = 0
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    # -- the real-time loop ---------------------------------------------------------------------------
+    def _run(self) -> None:
+        epoch = deadline = next_diagnostics = time.monotonic()
+        stepped = tick = 0
+        while not self._stop.is_set():
+            settings = self.settings
+            now = time.monotonic()
+            due = int((now - epoch) / settings.dt) - stepped
+            limit = max(1, int(MAX_CATCH_UP / settings.dt))
+            if due > limit:
+                self.lagged_steps += due - limit
+                stepped += due - limit
+                due = limit
+            try:
+                self._step(due)
+                self._publish_joint_states()
+                if tick % math.ceil(settings.publish_rate / MARKER_RATE) == 0:
+                    self._publish_markers()
+                if now >= next_diagnostics:
+                    self._publish_diagnostics()
+                    next_diagnostics = now + DIAGNOSTICS_PERIOD
+            except Exception:  # the loop must outlive a bad tick (a DART error, a shutdown race)
+                if self._stop.is_set() or not self._node.context.ok():
+                    return
+                self._node.get_logger().error("simulation tick failed", exc_info=True, throttle_duration_sec=5.0)
+            stepped += due
+            tick += 1
+            deadline = max(deadline + 1.0 / settings.publish_rate, time.monotonic())
+            self._stop.wait(deadline - time.monotonic())
+
+    def _step(self, count: int) -> None:
+        with self._lock:
+            dt = self.settings.dt
+            explore = self.settings.exploration
+            for limb, simulated in self.limbs.items():
+                for _ in range(count):
+                    torque = simulated.command + simulated.exploration.sample(dt) if explore else simulated.command
+                    try:
+                        simulated.simulator.step(torque)
+                    except SimulationDiverged as error:
+                        simulated.divergences += 1
+                        simulated.simulator.reset(self.settings.initial_positions[limb])
+                        self._node.get_logger().error(f"{error}: reset to the initial pose")
+                        break
+
+    def _publish_joint_states(self) -> None:
+        """Positions, velocities and the torque applied in the last step (command + exploration)."""
+        states = {limb: simulated.simulator.state for limb, simulated in self.limbs.items()}
+        joint_map = self.settings.joint_map
+        names, positions = joint_map.join({limb: state.positions for limb, state in states.items()})
+        _, velocities = joint_map.join({limb: state.velocities for limb, state in states.items()})
+        _, efforts = joint_map.join({limb: state.torque for limb, state in states.items()})
+        message = JointState(name=names, position=float_array(positions), velocity=float_array(velocities),
+                             effort=float_array(efforts))  # fmt: skip
+        message.header.stamp = self._node.get_clock().now().to_msg()
+        self._joint_states.publish(message)
+
+    @staticmethod
+    def _verdict(simulated: _SimulatedLimb) -> tuple[float, bool]:
+        """C at the current pose and whether it is valid.
+
+        C alone decides: the simulator holds the box itself (its joint limits), and a limb resting
+        at a box face sits a rounding error outside it, which spec.in_box would call invalid."""
+        value = float(simulated.simulator.value)
+        return value, value > 0.0
+
+    def _publish_markers(self) -> None:
+        stamp = self._node.get_clock().now().to_msg()
+        markers = MarkerArray()
+        with self._lock:
+            for index, (limb, simulated) in enumerate(self.limbs.items()):
+                value, valid = self._verdict(simulated)
+                points = [Point(x=x, y=y, z=z) for x, y, z in simulated.simulator.joint_positions().tolist()]
+                colour = ColorRGBA(r=0.1, g=0.8, b=0.2, a=1.0) if valid else ColorRGBA(r=0.9, g=0.1, b=0.1, a=1.0)
+                for kind, scale, offset in ((Marker.LINE_STRIP, 0.04, 0), (Marker.SPHERE_LIST, 0.07, 1)):
+                    marker = Marker(type=kind, action=Marker.ADD, ns=limb, id=2 * index + offset, points=points,
+                                    color=colour, lifetime=Duration(sec=1))  # fmt: skip
+                    marker.header.frame_id, marker.header.stamp = self.settings.frame_id, stamp
+                    marker.scale.x = marker.scale.y = marker.scale.z = scale
+                    marker.pose.orientation.w = 1.0
+                    markers.markers.append(marker)
+                label = Marker(type=Marker.TEXT_VIEW_FACING, action=Marker.ADD, ns=limb, id=2 * len(self.limbs) + index,
+                               text=f"{limb} C = {value:+.3f}", color=colour, lifetime=Duration(sec=1))  # fmt: skip
+                label.header.frame_id, label.header.stamp = self.settings.frame_id, stamp
+                label.pose.position = points[-1]
+                label.pose.orientation.w = 1.0
+                label.scale.z = 0.05
+                markers.markers.append(label)
+        self._markers.publish(markers)
+
+    def _publish_diagnostics(self) -> None:
+        message = DiagnosticArray()
+        message.header.stamp = self._node.get_clock().now().to_msg()
+        with self._lock:
+            for limb, simulated in self.limbs.items():
+                value, valid = self._verdict(simulated)
+                simulator = simulated.simulator
+                fields = {
+                    "C": f"{value:.6f}",
+                    "valid": str(valid),
+                    "violations": str(simulator.violations),
+                    "activations": str(simulator.activations),
+                    "steps": str(simulator.steps),
+                    "sim_time": f"{simulator.time:.3f}",
+                    "enforce_learned_limits": str(simulator.enforce_learned_limits),
+                    "divergences": str(simulated.divergences),
+                    "lagged_steps": str(self.lagged_steps),
+                }
+                message.status.append(DiagnosticStatus(
+                    level=DiagnosticStatus.OK if valid else DiagnosticStatus.WARN,
+                    name=f"{self._node.get_name()}: {limb}", hardware_id=limb,
+                    message=f"{'valid' if valid else 'outside the learned limits'} (C = {value:+.3f})",
+                    values=[KeyValue(key=key, value=text) for key, text in fields.items()],
+                ))  # fmt: skip
+        self._diagnostics.publish(message)
+
+    # -- commands and services ------------------------------------------------------------------------
+    def _on_effort_command(self, message: JointState) -> None:
+        try:
+            efforts = self.settings.joint_map.split(message.name, message.effort, what="efforts")
+            limit = self.settings.max_effort
+            too_large = [f"{limb} {np.abs(torque).max():g}" for limb, torque in efforts.items()
+                         if np.abs(torque).max() > limit]  # fmt: skip
+            if too_large:
+                raise ValueError(f"efforts beyond simulate.max_effort = {limit:g} N m: {', '.join(too_large)}")
+        except ValueError as error:
+            self._node.get_logger().warning(f"effort_command rejected: {error}", throttle_duration_sec=1.0)
+            return
+        with self._lock:
+            for limb, torque in efforts.items():
+                self.limbs[limb].command = torque
+
+    def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._reset_all()
+        response.success = True
+        response.message = "reset " + ", ".join(
+            f"{limb} to {np.round(self.settings.initial_positions[limb], 3).tolist()}" for limb in self.limbs
+        )
+        return response
+
+    def _on_set_enforcement(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        """Goes through the parameter, so simulate.enforce_learned_limits always tells the truth."""
+        result = self._node.set_parameters([Parameter("simulate.enforce_learned_limits", value=bool(request.data))])[0]
+        response.success, response.message = (
+            result.successful,
+            result.reason or ("learned limits enforced" if request.data else "box limits only"),
+        )
+        return response
