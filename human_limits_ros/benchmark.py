@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState
 from human_limits_ros.srv import CheckBatch, CheckPose
 
 from .cli import LimitsClient
-from .limbs import LIMBS, get_limb
+from .limbs import LIMBS, LimbSpec, get_limb
 from .messages import float_array
 from .model import load_limb_model
 from .oracle import PosePrior, default_poseprior_dir, poseprior_available
@@ -70,8 +70,8 @@ def progress(text: str) -> None:
     print(f"... {text}", file=sys.stderr, flush=True)
 
 
-def random_poses(spec, count: int, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).uniform(spec.lower, spec.upper, (count, spec.n_dof))
+def random_poses(spec: LimbSpec, count: int, seed: int = 0) -> np.ndarray:
+    return spec.sample_box(count, np.random.default_rng(seed))
 
 
 def bench_in_process(network_directory: str | None, quick: bool) -> dict[str, list[Figure]]:

@@ -276,6 +276,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_UNAVAILABLE
     except KeyboardInterrupt:
         return 0
+    except BrokenPipeError:  # the reader left (``human-limits watch | head``): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that no exit-time flush complains
+        return 0
     finally:
         if client is not None:
             client.close()

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kinematics import check_poses, forward_kinematics
-from .model import LimbModel
+from .model import LimbModel, valid
 from .projection import margin_logit, project_to_valid, valid_anchors
 
 PAPER_MARGIN = 0.02  # the paper's tightened constraint C > 0.02
@@ -137,5 +137,5 @@ def solve_ik(
         positions=positions,
         reach_error=np.linalg.norm(targets - point, axis=1),
         value=value,
-        valid=spec.in_box(positions) & (value > 0.0),
+        valid=valid(spec.in_box(positions), value),
     )

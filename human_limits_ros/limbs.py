@@ -63,6 +63,10 @@ class LimbSpec:
         inside = (q >= self.lower - BOX_TOLERANCE) & (q <= self.upper + BOX_TOLERANCE)
         return np.all(inside | self.periodic, axis=-1)
 
+    def sample_box(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        """(count, n_dof) poses drawn uniformly from the training box (periodic DOFs over [0, 2π))."""
+        return rng.uniform(self.lower, self.upper, size=(count, self.n_dof))
+
     def clip_to_box(self, q: np.ndarray) -> np.ndarray:
         """The nearest point of the box: bounded DOFs clipped, periodic ones untouched.
 

@@ -1,7 +1,6 @@
 """ROS messages from library results: float64[] fields filled in one copy, and a limb's check as a LimbCheck.
 
-The one validity rule of the project (docs/conventions.md): a pose is valid when it lies inside the
-training box and C(q) > 0.
+A pose is valid by the project's one rule (``model.valid``): inside the training box and C(q) > 0.
 """
 
 from __future__ import annotations
@@ -13,7 +12,7 @@ import numpy as np
 
 from human_limits_ros.msg import LimbCheck
 
-from .model import LimbModel
+from .model import LimbModel, valid
 
 
 def float_array(values: np.ndarray) -> array.array:
@@ -29,7 +28,7 @@ def limb_check(model: LimbModel, names: Sequence[str], q: np.ndarray, with_gradi
     in_box = bool(model.spec.in_box(q))
     return LimbCheck(
         limb=model.name, joint_names=list(names), positions=float_array(q), in_box=in_box,
-        value=float(value[0]), valid=in_box and bool(value[0] > 0.0),
+        value=float(value[0]), valid=bool(valid(in_box, value[0])),
         gradient=float_array(gradient[0]) if with_gradient else array.array("d"),
     )  # fmt: skip
 

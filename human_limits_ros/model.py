@@ -38,6 +38,11 @@ class ModelError(RuntimeError):
 ACTIVATIONS = ("tanh",)  # smooth and bounded: what the simulator's constraint impulse needs
 
 
+def valid(in_box: np.ndarray | bool, value: np.ndarray | float) -> np.ndarray:
+    """The project's one validity rule: inside the training box and C > 0 (docs/conventions.md)."""
+    return np.logical_and(in_box, np.asarray(value) > 0.0)
+
+
 @njit(cache=True, fastmath=True)
 def _one_pose_logit(
     q,
@@ -133,7 +138,7 @@ def _one_pose_logit(
 
 @dataclass(frozen=True, eq=False)  # compared and hashed by identity: caches key on a loaded network
 class LimbModel:
-    """C(q) for one limb: C >= 0 valid, in [-0.5, 0.5], and a pose is valid only inside the box too."""
+    """C(q) for one limb, in [-0.5, 0.5]: a pose is valid when it lies inside the box and C > 0 (``valid``)."""
 
     spec: LimbSpec
     feature_set: str
@@ -238,7 +243,7 @@ class LimbModel:
 
     def is_valid(self, q: np.ndarray) -> np.ndarray:
         """(N,) bool: inside the box and C > 0."""
-        return self.in_box(q) & (self.value(q) > 0.0)
+        return valid(self.in_box(q), self.value(q))
 
 
 def sha256_file(path: Path) -> str:

@@ -35,7 +35,7 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from .ik import solve_ik
 from .limbs import get_limb
 from .messages import describe_checks, float_array, limb_check
-from .model import LimbModel, ModelError, load_limb_model
+from .model import LimbModel, ModelError, load_limb_model, valid
 from .parameters import PARAMETERS, PARAMETERS_BY_NAME, Settings
 from .projection import project_to_valid
 from .simulation import Simulation
@@ -157,15 +157,15 @@ class HumanLimitsNode(Node):
         poses = positions.reshape(count, n_dof)
         values, gradients = model.evaluate(poses, gradient=request.with_gradient)
         in_box = model.spec.in_box(poses)
-        valid = in_box & (values > 0.0)
+        valid_poses = valid(in_box, values)
         response.joint_names = list(settings.joint_map.names(model.name))
         response.values = float_array(values)
         response.in_box = in_box.tolist()
-        response.valid = valid.tolist()
+        response.valid = valid_poses.tolist()
         if request.with_gradient:
             response.gradients = float_array(gradients)
         response.success = True
-        response.message = f"{count} poses: {int(valid.sum())} valid, {int((~in_box).sum())} outside the box"
+        response.message = f"{count} poses: {int(valid_poses.sum())} valid, {int((~in_box).sum())} outside the box"
 
     @answers_bad_input
     def _project_pose(self, settings: Settings, request: ProjectPose.Request, response: ProjectPose.Response) -> None:

@@ -27,7 +27,7 @@ def exercise(limb: str) -> None:
     """Every compiled path of one limb's network and simulator, once."""
     model = load_limb_model(limb)
     spec = model.spec
-    poses = np.random.default_rng(0).uniform(spec.lower, spec.upper, (64, spec.n_dof))
+    poses = spec.sample_box(64, np.random.default_rng(0))
     for q in (poses[:1], poses):
         for gradient in (True, False):
             model.evaluate(q, gradient=gradient)

@@ -45,7 +45,7 @@ class Projection:
 def valid_anchors(model: LimbModel, margin: float, count: int = 4096, seed: int = 0) -> np.ndarray:
     """Poses (<= count, n_dof) comfortably inside the valid set, spread over the box (drawn once per model)."""
     spec = model.spec
-    q = np.random.default_rng(seed).uniform(spec.lower, spec.upper, size=(20 * count, spec.n_dof))
+    q = spec.sample_box(20 * count, np.random.default_rng(seed))
     return q[model.value(q) >= margin + 0.05][:count]
 
 

@@ -18,11 +18,6 @@ from .oracle import PosePrior, categories
 CHUNK = 100_000  # poses labelled per oracle call: bounded memory, full-speed batches
 
 
-def uniform_poses(spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
-    """(count, n_dof) poses uniform in the training box."""
-    return rng.uniform(spec.lower, spec.upper, size=(count, spec.n_dof))
-
-
 def oracle_categories(oracle: PosePrior, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
     """(N,) Algorithm 1 categories of poses q, labelled in chunks."""
     return np.concatenate([categories(oracle.limb_validity(spec, q[i : i + CHUNK])) for i in range(0, len(q), CHUNK)])
@@ -47,7 +42,7 @@ def balanced_poses(
     kept: list[list[np.ndarray]] = [[] for _ in range(n_categories)]
     counts = np.zeros(n_categories, dtype=int)
     while counts.min() < per_category:
-        q = uniform_poses(spec, CHUNK, rng)
+        q = spec.sample_box(CHUNK, rng)
         labels = oracle_categories(oracle, spec, q)
         for category in range(n_categories):
             take = q[labels == category][: per_category - counts[category]]
@@ -85,5 +80,5 @@ def boundary_poses(
 
 def uniform_labelled(oracle: PosePrior, spec: LimbSpec, count: int, rng: np.random.Generator) -> LabelledPoses:
     """Uniform samples of the box with their categories (the unbalanced view)."""
-    q = uniform_poses(spec, count, rng)
+    q = spec.sample_box(count, rng)
     return LabelledPoses(q, oracle_categories(oracle, spec, q))

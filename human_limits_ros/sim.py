@@ -491,7 +491,7 @@ class LimbSimulator:
 
     @property
     def enforce_learned_limits(self) -> bool:
-        """Whether C(q) >= 0 is enforced; settable at run time (takes effect at the next step)."""
+        """Whether the learned limit is enforced; settable at run time (takes effect at the next step)."""
         return self._enforce
 
     @enforce_learned_limits.setter
@@ -510,7 +510,7 @@ class LimbSimulator:
         spec = self.spec
         if self.model.value(spec.neutral[None])[0] > NEUTRAL_MARGIN:
             return np.array(spec.neutral)
-        samples = np.random.default_rng(0).uniform(spec.lower, spec.upper, (8192, spec.n_dof))
+        samples = spec.sample_box(8192, np.random.default_rng(0))
         valid = samples[self.model.value(samples) > NEUTRAL_MARGIN]
         if len(valid) == 0:
             raise RuntimeError(f"{spec.name}: the network finds no clearly valid pose")
@@ -539,7 +539,7 @@ class LimbSimulator:
             _to_project(self._q, self._v, self._signs, self._periodic, self._positions, self._velocities)
             self.steps = 0
             self.activations = 0  # steps in which the learned row pushed (lam_0 > 0)
-            self.violations = 0  # enforced steps that began with C < 0
+            self.violations = 0  # enforced steps that began invalid (C <= 0)
             self.evaluations = 0  # network evaluations by step(): one per enforced step, more at impacts
             self.split_steps = 0  # steps redone in SUBSTEPS substeps (an impact the Newton steps left short)
             self._diverged = False
@@ -640,7 +640,7 @@ class LimbSimulator:
         if self._z is None:
             self._z = self._logit(self._positions)
             self.evaluations += 1
-        self.violations += self._z < 0.0
+        self.violations += self._z <= 0.0
         goal = self._goal(self._z, dt)
         skeleton.computeForwardDynamics()
         change = _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt,
@@ -697,7 +697,7 @@ class LimbSimulator:
 
     @staticmethod
     def _floor(goal: float) -> float:
-        """The lowest z a checked step may end at: valid (z >= 0) while the goal is, else the goal itself, so
+        """The lowest z a checked step may end at: the boundary z = 0 while the goal is valid, else the goal, so
         that steps accepted short of their goal cannot walk a violation deeper."""
         return max(goal - TARGET_LOGIT, min(goal, 0.0))
 

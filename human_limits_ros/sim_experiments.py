@@ -59,7 +59,7 @@ def random_valid_poses(model: LimbModel, count: int, rng: np.random.Generator, m
     """(count, n_dof) uniform samples of the box with C > margin (rejection sampling)."""
     spec, found = model.spec, []
     while sum(len(batch) for batch in found) < count:
-        batch = rng.uniform(spec.lower, spec.upper, (4 * count + 64, spec.n_dof))
+        batch = spec.sample_box(4 * count + 64, rng)
         found.append(batch[model.value(batch) > margin])
     return np.concatenate(found)[:count]
 
@@ -77,11 +77,11 @@ class Satisfaction:
 
     @property
     def fraction_invalid_learned(self) -> float:
-        return float(np.mean(self.learned < 0.0))
+        return float(np.mean(self.learned <= 0.0))
 
     @property
     def fraction_invalid_box_only(self) -> float:
-        return float(np.mean(self.box_only < 0.0))
+        return float(np.mean(self.box_only <= 0.0))
 
     @property
     def min_learned(self) -> float:
@@ -354,7 +354,7 @@ def simulator_benchmark(
             row[f"us_per_step_{mode}"] = 1e6 * wall / steps
             if enforce:
                 row["evaluations_per_step_on"] = sim.evaluations / steps
-        poses = np.random.default_rng(seed).uniform(spec.lower, spec.upper, (min(steps, 5000), spec.n_dof))
+        poses = spec.sample_box(min(steps, 5000), np.random.default_rng(seed))
         wall = time.perf_counter()
         for q in poses:
             model.logit_one(q)

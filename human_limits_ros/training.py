@@ -90,8 +90,9 @@ RATIONALE = (
 
 
 def classification_metrics(model: LimbModel, data: LabelledPoses) -> dict:
-    """Accuracy, per-class recall and confusion matrix of C >= 0 against the oracle's labels."""
-    predicted = model.value(data.poses) >= 0.0
+    """Accuracy, per-class recall and confusion matrix of the model's verdict (valid: in the box, C > 0)
+    against the oracle's labels."""
+    predicted = model.is_valid(data.poses)
     truth = data.valid
     confusion = [
         [int(np.sum(~truth & ~predicted)), int(np.sum(~truth & predicted))],
@@ -124,7 +125,7 @@ def calibrated_bias_shift(model: LimbModel, validation: LabelledPoses, min_recal
     valid = validation.valid
     best, best_accuracy = 0.0, -1.0
     for shift in CALIBRATION_SHIFTS:
-        predicted = logit + shift >= 0.0
+        predicted = logit + shift > 0.0  # z > 0: C > 0
         recalls = (np.mean(predicted[valid]), np.mean(~predicted[~valid]))
         accuracy = float(np.mean(predicted == valid))
         if min(recalls) >= min_recall and accuracy > best_accuracy + 1e-12:
@@ -251,7 +252,7 @@ def _fit(
         with torch.no_grad():
             logits = forward(x_test, bone_test)
             test_loss = float(loss_fn(logits, y_test))
-            test_accuracy = float(((logits >= 0) == (y_test > 0.5)).float().mean())
+            test_accuracy = float(((logits > 0) == (y_test > 0.5)).float().mean())
         curve.append(
             {
                 "epoch": epoch,

@@ -8,7 +8,7 @@ string[] joint_names
 float64[] positions
 # True if positions lie inside the limb's training box (the box constraint).
 bool in_box
-# Constraint value C(q), in [-0.5, 0.5]; C >= 0 means valid.
+# Constraint value C(q), in [-0.5, 0.5]; positive inside the learned limits.
 float64 value
 # True if the pose is valid: in_box and value > 0.
 bool valid

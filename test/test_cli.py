@@ -58,7 +58,7 @@ def test_check_json_with_gradient(node, arm):
 
 
 def test_ik_answers_with_a_valid_pose(node, arm, rng):
-    candidates = rng.uniform(arm.spec.lower, arm.spec.upper, (500, 4))
+    candidates = arm.spec.sample_box(500, rng)
     reachable = candidates[arm.value(candidates) > 0.1][:1]
     target = end_point(arm, reachable, None, jacobian=False)[0][0]
     done = human_limits(node, "ik", "--json", "left_arm", *map(str, target))
@@ -70,7 +70,7 @@ def test_ik_answers_with_a_valid_pose(node, arm, rng):
 
 
 def test_project_moves_an_invalid_pose_to_a_valid_one(node, arm, rng):
-    candidates = rng.uniform(arm.spec.lower, arm.spec.upper, (500, 4))
+    candidates = arm.spec.sample_box(500, rng)
     invalid = candidates[arm.value(candidates) < -0.1][0]
     done = human_limits(node, "project", "--json", "--margin", "0.05", *pairs(dict(zip(POSE, invalid, strict=True))))
     answer = json.loads(done.stdout)
@@ -89,6 +89,15 @@ def test_watch_echoes_joint_states_with_c(node):
     assert as_json.returncode == 0, as_json.stderr
     record = json.loads(as_json.stdout)
     assert record["state"]["name"] == list(POSE) and record["check"]["success"]
+
+
+def test_watch_into_a_pipe_that_closes_exits_quietly(node):
+    """``human-limits watch | head -3``: no traceback when head has read its lines and left."""
+    pipeline = f"{console_script('human-limits')} watch | head -3; exit ${{PIPESTATUS[0]}}"
+    done = subprocess.run(["bash", "-c", pipeline], env=child_environment(node.domain_id), capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    assert len(done.stdout.splitlines()) == 3 and done.stdout.startswith("--- /joint_states stamp ")
 
 
 def test_refused_request_prints_the_reason(node):

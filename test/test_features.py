@@ -22,7 +22,7 @@ def test_pullback_matches_finite_differences(name, feature_set, rng):
     """The pullback of a random dC/dF equals the finite-difference gradient of dC/dF . F(q)."""
     features = feature_map(name, feature_set, rng)
     spec = features.spec
-    q = rng.uniform(spec.lower, spec.upper, (100, spec.n_dof))
+    q = spec.sample_box(100, rng)
     values, pullback = features(q, pullback=True)
     assert values.shape == (100, features.size)
     weights = rng.normal(size=values.shape)
@@ -37,7 +37,7 @@ def test_pullback_matches_finite_differences(name, feature_set, rng):
 
 def test_paper_angle_encoding_of_the_arm(rng):
     spec = LIMBS["left_arm"]
-    q = rng.uniform(spec.lower, spec.upper, (50, 4))
+    q = spec.sample_box(50, rng)
     expected = np.stack(
         [
             np.cos(q[:, 0]),
@@ -56,7 +56,7 @@ def test_paper_angle_encoding_of_the_arm(rng):
 def test_right_limb_features_are_its_mirror_images(kind, rng):
     left, right = LIMBS[f"left_{kind}"], LIMBS[f"right_{kind}"]
     projection = fourier_projection(left, 8, 3.0, rng)
-    q = rng.uniform(right.lower, right.upper, (50, right.n_dof))
+    q = right.sample_box(50, rng)
     np.testing.assert_allclose(
         FeatureMap(right, "angles+directions+fourier", projection)(q)[0],
         FeatureMap(left, "angles+directions+fourier", projection)(right.to_canonical(q))[0],
@@ -88,7 +88,7 @@ def test_frames_are_the_second_bone_in_the_oracles_local_frame(name, oracle, rng
     """Softened only a little, the features are the oracle's local direction of the second bone, away from
     where its frame turns over; on a right limb, mirrored (the frame's second axis flips)."""
     spec = LIMBS[name]
-    q = rng.uniform(spec.lower, spec.upper, (4000, spec.n_dof))
+    q = spec.sample_box(4000, rng)
     first, second = spec.oracle_bones[:2]
     frames, local = oracle.local_bones(oracle.place_limb(spec, q), spec.oracle_bones)
     sharp = np.linalg.norm(np.cross(frames[first] @ oracle.fixed_vector, frames[second][:, :, 0]), axis=1) > 0.1
@@ -116,7 +116,7 @@ def test_bins_read_the_oracles_bin_of_the_first_bone(name, oracle, rng):
     """Quadratic B-splines reproduce linear functions, so a table holding each knot's column and row index
     reads back the bone's position on the oracle's grid: rounded, the oracle's own bin (ISVALID.md step 3)."""
     spec = LIMBS[name]
-    q = rng.uniform(spec.lower, spec.upper, (4000, spec.n_dof))
+    q = spec.sample_box(4000, rng)
     rows = round(180.0 / oracle.bin_deg)
     table = np.stack(np.meshgrid(np.arange(2 * rows), np.arange(rows)), axis=-1).astype(float)
     values = FeatureMap(spec, "angles+directions+fourier+bins", np.zeros((3 * len(spec.segment_directions), 1)),

@@ -13,7 +13,7 @@ def model(request):
 def reachable_targets(model, count, rng):
     """End points of valid poses: targets a human limb can reach."""
     spec = model.spec
-    q = rng.uniform(spec.lower, spec.upper, (50 * count, spec.n_dof))
+    q = spec.sample_box(50 * count, rng)
     q = q[model.value(q) > 0.1][:count]
     return end_point(model, q, None, jacobian=False)[0]
 

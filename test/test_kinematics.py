@@ -23,7 +23,7 @@ def conventions_points(kind: str, q: np.ndarray, lengths) -> list[np.ndarray]:
 @pytest.mark.parametrize("name", list(LIMBS))
 def test_points_follow_the_conventions(name, rng):
     spec = LIMBS[name]
-    q = rng.uniform(spec.lower, spec.upper, (500, spec.n_dof))
+    q = spec.sample_box(500, rng)
     points, _ = forward_kinematics(spec, q)
     assert points.shape == (500, len(spec.point_names), 3)
     np.testing.assert_allclose(points[:, 0], 0.0)
@@ -34,7 +34,7 @@ def test_points_follow_the_conventions(name, rng):
 @pytest.mark.parametrize("kind", ["arm", "leg"])
 def test_right_limb_is_the_mirror_of_the_left(kind, rng):
     left, right = LIMBS[f"left_{kind}"], LIMBS[f"right_{kind}"]
-    q = rng.uniform(right.lower, right.upper, (500, right.n_dof))
+    q = right.sample_box(500, rng)
     right_points, _ = forward_kinematics(right, q)
     left_points, _ = forward_kinematics(left, right.to_canonical(q))
     np.testing.assert_allclose(right_points @ MIRROR, left_points, atol=1e-12)
@@ -44,7 +44,7 @@ def test_right_limb_is_the_mirror_of_the_left(kind, rng):
 @pytest.mark.parametrize("name", list(LIMBS))
 def test_jacobian_matches_finite_differences(name, rng):
     spec = LIMBS[name]
-    q = rng.uniform(spec.lower, spec.upper, (200, spec.n_dof))
+    q = spec.sample_box(200, rng)
     _, jac = forward_kinematics(spec, q, jacobian=True)
     step = 1e-6
     for dof in range(spec.n_dof):

@@ -33,7 +33,7 @@ def test_shipped_model_describes_its_limb(model):
 
 def test_values_lie_in_range_and_gradient_is_exact(model, rng):
     spec = model.spec
-    q = rng.uniform(spec.lower, spec.upper, (300, spec.n_dof))
+    q = spec.sample_box(300, rng)
     value, grad = model.evaluate(q)
     assert value.shape == (300,) and grad.shape == (300, spec.n_dof)
     assert np.all(np.abs(value) <= 0.5) and np.all(np.isfinite(grad))
@@ -49,7 +49,7 @@ def test_values_lie_in_range_and_gradient_is_exact(model, rng):
 
 def test_is_valid_needs_the_box_and_positive_c(model, rng):
     spec = model.spec
-    q = rng.uniform(spec.lower, spec.upper, (2000, spec.n_dof))
+    q = spec.sample_box(2000, rng)
     np.testing.assert_array_equal(model.is_valid(q), model.value(q) > 0)
     bounded = int(np.flatnonzero(~spec.periodic)[0])
     outside = q.copy()
@@ -60,7 +60,7 @@ def test_is_valid_needs_the_box_and_positive_c(model, rng):
 def test_single_pose_path_equals_the_batch_path(model, rng):
     """One pose runs as compiled loops, batches as matrix products: the same float32 network."""
     spec = model.spec
-    q = rng.uniform(spec.lower, spec.upper, (20, spec.n_dof))
+    q = spec.sample_box(20, rng)
     value, grad = model.evaluate(q)
     for i in range(len(q)):
         single_value, single_grad = model.evaluate(q[i : i + 1])

@@ -304,12 +304,8 @@ def test_bad_start_exits_with_one_clear_line(networks, tmp_path, parameters, mes
 # Services against the library.
 
 
-def random_poses(spec, count: int, rng: np.random.Generator) -> np.ndarray:
-    return rng.uniform(spec.lower, spec.upper, (count, spec.n_dof))
-
-
 def test_check_pose_matches_the_library(client, models, rng):
-    poses = {limb: random_poses(LIMBS[limb], 1, rng)[0] for limb in ("right_leg", "left_arm", "left_leg", "right_arm")}
+    poses = {limb: LIMBS[limb].sample_box(1, rng)[0] for limb in ("right_leg", "left_arm", "left_leg", "right_arm")}
     state = pose_state(poses, extra={"head_pan": 0.3, "gripper": math.nan})
     order = rng.permutation(len(state.name))
     state = JointState(name=[state.name[i] for i in order], position=[state.position[i] for i in order])
@@ -340,7 +336,7 @@ def test_check_pose_outside_the_box_is_an_answer_not_an_error(client, models):
 @pytest.mark.parametrize("with_gradient", [True, False])
 def test_check_batch_matches_the_library(client, models, rng, with_gradient):
     spec = LIMBS["left_leg"]
-    poses = random_poses(spec, 300, rng)
+    poses = spec.sample_box(300, rng)
     poses[::7, 2] = spec.upper[2] + 0.1  # some outside the box
     answer = client.call("check_batch", CheckBatch.Request(limb="left_leg", positions=float_array(poses),
                                                            with_gradient=with_gradient))  # fmt: skip
@@ -358,9 +354,9 @@ def test_check_batch_matches_the_library(client, models, rng, with_gradient):
 
 def test_project_pose_matches_the_library_and_keeps_the_rest(client, models, rng):
     arm, leg = models["left_arm"], models["right_leg"]
-    candidates = random_poses(arm.spec, 500, rng)
+    candidates = arm.spec.sample_box(500, rng)
     invalid = candidates[arm.value(candidates) < -0.1][0]
-    candidates = random_poses(leg.spec, 500, rng)
+    candidates = leg.spec.sample_box(500, rng)
     valid = candidates[leg.value(candidates) > 0.1][0]
     state = pose_state({"left_arm": invalid, "right_leg": valid}, extra={"head_pan": 0.3})
     state.velocity = [0.5] * len(state.name)
@@ -377,7 +373,7 @@ def test_project_pose_matches_the_library_and_keeps_the_rest(client, models, rng
 
 def test_solve_ik_matches_the_library(client, models, rng):
     model = models["left_arm"]
-    candidates = random_poses(model.spec, 500, rng)
+    candidates = model.spec.sample_box(500, rng)
     reachable = candidates[model.value(candidates) > 0.1][:1]
     target = end_point(model, reachable, None, jacobian=False)[0][0]
     request = SolveIK.Request(limb="left_arm", target=Point(x=target[0], y=target[1], z=target[2]), enforce_limits=True)
@@ -459,7 +455,7 @@ def test_bad_input_is_refused_by_name_and_the_node_keeps_serving(client, case):
 
 
 def test_remapped_names_are_used_in_and_out(remapped_client, models, rng):
-    q = random_poses(ARM, 1, rng)[0]
+    q = ARM.sample_box(1, rng)[0]
     state = JointState(name=REMAPPED_ARM, position=q.tolist())
     answer = remapped_client.call("check_pose", CheckPose.Request(state=state, with_gradient=True))
     assert answer.success, answer.message
@@ -500,7 +496,7 @@ def test_joint_states_arrive_at_the_publish_rate(joint_states):
 
 def test_services_answer_while_the_simulation_steps(client, joint_states, rng):
     """A long batch holds up neither joint_states nor a CheckPose: callback groups, threads."""
-    poses = random_poses(LIMBS["left_leg"], 50_000, rng)
+    poses = LIMBS["left_leg"].sample_box(50_000, rng)
     batch = CheckBatch.Request(limb="left_leg", positions=float_array(poses), with_gradient=True)
     answers = []
     worker = threading.Thread(target=lambda: answers.append(client.call("check_batch", batch, timeout=60.0)))

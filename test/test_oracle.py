@@ -6,7 +6,7 @@ from scipy.io import loadmat, savemat
 
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.oracle import NEUTRAL_BODY, PosePrior, PosePriorError, categories
-from human_limits_ros.sampling import oracle_categories, uniform_poses
+from human_limits_ros.sampling import oracle_categories
 
 
 def test_test_pose_is_valid_everywhere(oracle):
@@ -17,7 +17,7 @@ def test_test_pose_is_valid_everywhere(oracle):
 def test_left_leg_categories_match_the_paper(oracle):
     """ISVALID.md: uniform left-leg samples split 3 / 9 / 35 / 53 % into D0..D3."""
     spec = LIMBS["left_leg"]
-    labels = oracle_categories(oracle, spec, uniform_poses(spec, 200_000, np.random.default_rng(0)))
+    labels = oracle_categories(oracle, spec, spec.sample_box(200_000, np.random.default_rng(0)))
     shares = np.bincount(labels, minlength=4) / len(labels) * 100
     np.testing.assert_allclose(shares, [3, 9, 35, 53], atol=1.5)
 
@@ -25,7 +25,7 @@ def test_left_leg_categories_match_the_paper(oracle):
 def test_the_two_sides_are_not_symmetric(oracle, rng):
     """A mirrored left arm agrees with the right-side oracle on only about 96 % of uniform samples."""
     left, right = LIMBS["left_arm"], LIMBS["right_arm"]
-    q = uniform_poses(right, 100_000, rng)
+    q = right.sample_box(100_000, rng)
     right_valid = categories(oracle.limb_validity(right, q)) == 0
     mirrored_valid = categories(oracle.limb_validity(left, right.to_canonical(q))) == 0
     assert 0.94 < np.mean(right_valid == mirrored_valid) < 0.98
@@ -33,7 +33,7 @@ def test_the_two_sides_are_not_symmetric(oracle, rng):
 
 def test_batches_equal_single_poses(oracle, rng):
     spec = LIMBS["left_leg"]
-    q = uniform_poses(spec, 300, rng)
+    q = spec.sample_box(300, rng)
     batch = oracle.limb_validity(spec, q)
     single = np.concatenate([oracle.limb_validity(spec, q[i : i + 1]) for i in range(len(q))])
     np.testing.assert_array_equal(batch, single)

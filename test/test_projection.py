@@ -12,7 +12,7 @@ def model(request):
 
 def test_invalid_poses_move_to_valid_ones(model, rng):
     spec = model.spec
-    q = rng.uniform(spec.lower, spec.upper, (200, spec.n_dof))
+    q = spec.sample_box(200, rng)
     invalid = q[model.value(q) < 0][:60]
     result = project_to_valid(model, invalid, margin=0.05)
     assert result.success.mean() > 0.9
@@ -24,7 +24,7 @@ def test_invalid_poses_move_to_valid_ones(model, rng):
 
 def test_valid_poses_come_back_unchanged(model, rng):
     spec = model.spec
-    q = rng.uniform(spec.lower, spec.upper, (500, spec.n_dof))
+    q = spec.sample_box(500, rng)
     valid = q[model.value(q) >= 0.1][:50]
     result = project_to_valid(model, valid, margin=0.1)
     np.testing.assert_array_equal(result.positions, valid)
@@ -34,7 +34,7 @@ def test_valid_poses_come_back_unchanged(model, rng):
 def test_projection_is_local(model, rng):
     """A pose just outside the boundary lands near it, not at some far valid pose."""
     spec = model.spec
-    q = rng.uniform(spec.lower, spec.upper, (4000, spec.n_dof))
+    q = spec.sample_box(4000, rng)
     value = model.value(q)
     near = q[(value < 0) & (value > -0.1)][:40]
     result = project_to_valid(model, near)

@@ -36,7 +36,7 @@ def test_card_matches_the_tables_here(name, oracle):
 def test_gradients_are_finite_everywhere(name):
     model = load_limb_model(name)
     spec = model.spec
-    q = np.random.default_rng(3).uniform(spec.lower, spec.upper, (50_000, spec.n_dof))
+    q = spec.sample_box(50_000, np.random.default_rng(3))
     edges = np.array(np.meshgrid(*[[lo, hi] for lo, hi in zip(spec.lower, spec.upper, strict=True)])).reshape(
         spec.n_dof, -1
     )

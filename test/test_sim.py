@@ -39,7 +39,7 @@ def mid_pose(limb: str) -> np.ndarray:
 def test_dart_joint_positions_equal_the_library_forward_kinematics(models, limb, rng):
     sim = LimbSimulator(limb, model=models(limb))
     spec = sim.spec
-    poses = rng.uniform(spec.lower, spec.upper, (100, spec.n_dof))
+    poses = spec.sample_box(100, rng)
     expected = forward_kinematics(spec, poses)[0] + spec.root
     for q, points in zip(poses, expected, strict=True):
         sim.reset(q)
@@ -50,7 +50,7 @@ def test_dart_joint_positions_equal_the_library_forward_kinematics(models, limb,
 def test_custom_segment_lengths_reach_the_same_points_as_forward_kinematics(models, rng):
     lengths = (0.5, 0.45, 0.25)
     sim = LimbSimulator("right_leg", model=models("right_leg"), lengths=lengths)
-    q = rng.uniform(sim.spec.lower, sim.spec.upper, (20, sim.spec.n_dof))
+    q = sim.spec.sample_box(20, rng)
     expected = forward_kinematics(sim.spec, q, lengths=lengths)[0] + sim.spec.root
     for pose, points in zip(q, expected, strict=True):
         sim.reset(pose)
@@ -168,7 +168,7 @@ def find_corner(model: LimbModel, rng: np.random.Generator) -> tuple[np.ndarray,
     spec = model.spec
     bounded = np.flatnonzero(~spec.periodic)
     for _ in range(200):
-        q = rng.uniform(spec.lower, spec.upper, (2000, spec.n_dof))
+        q = spec.sample_box(2000, rng)
         dof = rng.choice(bounded)
         side = rng.choice([-1.0, 1.0])
         q[:, dof] = spec.upper[dof] if side > 0 else spec.lower[dof]
@@ -219,7 +219,7 @@ def _step_positions(sim: LimbSimulator, torque: np.ndarray) -> np.ndarray:
 def test_an_invalid_start_is_pushed_back_gently(models, rng):
     """Error reduction: from C = -0.1 the limb is valid again within half a second, without a kick."""
     model = models("left_leg")
-    poses = rng.uniform(model.lower, model.upper, (4000, model.spec.n_dof))
+    poses = model.spec.sample_box(4000, rng)
     start = poses[np.argmin(np.abs(model.value(poses) + 0.1))]
     sim = LimbSimulator("left_leg", model=model)
     sim.reset(start)
@@ -236,7 +236,7 @@ def test_an_invalid_start_is_pushed_back_gently(models, rng):
 
 def test_enforcement_can_be_switched_at_run_time(models, rng):
     model = models("right_arm")
-    poses = rng.uniform(model.lower, model.upper, (4000, model.spec.n_dof))
+    poses = model.spec.sample_box(4000, rng)
     start = poses[np.argmin(np.abs(model.value(poses) + 0.2))]  # C about -0.2
     sim = LimbSimulator("right_arm", model=model, enforce_learned_limits=False, gravity=NO_GRAVITY)
     sim.reset(start)

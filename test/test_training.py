@@ -103,7 +103,7 @@ def test_the_trained_bin_table_computes_what_the_shipped_features_compute(name, 
     bin_frame = oracle.bin_frame(spec)
     module = _bin_table_module(60, BIN_CHANNELS)
     module.table.data = torch.from_numpy(rng.normal(size=(60, 120, BIN_CHANNELS)))
-    q = rng.uniform(spec.lower, spec.upper, (2000, spec.n_dof))
+    q = spec.sample_box(2000, rng)
     bone = FeatureMap(spec, "directions")(q)[0][:, :3] @ bin_frame.T
     with torch.no_grad():
         trained = module(torch.from_numpy(bone)).numpy()

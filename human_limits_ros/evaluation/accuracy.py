@@ -229,7 +229,7 @@ def measure_boundary(ctx: EvalContext, model: LimbModel) -> dict:
     test = ctx.balanced(spec)
     pick = rng.choice(len(test.poses), size=min(ctx.sizes.boundary_poses, len(test.poses)), replace=False)
     poses, valid = test.poses[pick], test.valid[pick]
-    wrong = (model.value(poses) >= 0.0) != valid
+    wrong = model.is_valid(poses) != valid
     distance = boundary_distance(ctx, spec, poses, valid, rng)
     edges = (0.0, *RADII_DEG)
     bins = [
@@ -355,7 +355,7 @@ def measure_mirroring(ctx: EvalContext, model: LimbModel) -> dict:
         }
         for name, network in networks.items()
     }
-    verdicts = [network.value(uniform.poses) >= 0.0 for network in networks.values()]
+    verdicts = [network.is_valid(uniform.poses) for network in networks.values()]
     numbers["agreement_uniform"] = float(np.mean(verdicts[0] == verdicts[1]))
     return numbers
 

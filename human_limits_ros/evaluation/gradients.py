@@ -42,7 +42,7 @@ def finite_difference_mismatch(model: LimbModel, q: np.ndarray) -> tuple[np.ndar
 def measure_smoothness(ctx: EvalContext, model: LimbModel) -> dict:
     spec = model.spec
     rng = ctx.rng("smoothness", spec.name)
-    q = rng.uniform(spec.lower, spec.upper, (ctx.sizes.gradient_samples, spec.n_dof))
+    q = spec.sample_box(ctx.sizes.gradient_samples, rng)
     value, gradient = model.evaluate(q)
     norms = np.linalg.norm(gradient, axis=1)
     mismatch, exact = finite_difference_mismatch(model, q[: ctx.sizes.finite_difference_samples])

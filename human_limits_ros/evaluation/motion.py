@@ -31,7 +31,7 @@ MODE_LABELS = {"learned": "learned constraint", "box_only": "box limits only"}
 def value_summary(values: np.ndarray) -> dict:
     """The distribution of C: share below 0, extremes, percentiles and the histogram counts on C_BIN_EDGES."""
     return {
-        "fraction_invalid": float(np.mean(values < 0.0)),
+        "fraction_invalid": float(np.mean(values <= 0.0)),
         "min": float(values.min()),
         "percentile_1": float(np.percentile(values, 1)),
         "median": float(np.median(values)),

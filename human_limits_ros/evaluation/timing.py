@@ -24,8 +24,8 @@ def median_seconds(work: Callable[[], object], repetitions: int) -> float:
 def measure_timing(ctx: EvalContext, model: LimbModel) -> dict:
     spec, sizes = model.spec, ctx.sizes
     rng = ctx.rng("timing", spec.name)
-    one = rng.uniform(spec.lower, spec.upper, (1, spec.n_dof))
-    batch = rng.uniform(spec.lower, spec.upper, (sizes.timing_batch, spec.n_dof))
+    one = spec.sample_box(1, rng)
+    batch = spec.sample_box(sizes.timing_batch, rng)
     single = {
         "network_us": 1e6 * median_seconds(lambda: model.evaluate(one), sizes.timing_repetitions),
         "oracle_us": 1e6 * median_seconds(lambda: ctx.oracle.limb_validity(spec, one), sizes.timing_repetitions),
