@@ -46,6 +46,7 @@ bins come last, after the fixed features.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -189,32 +190,18 @@ def _bin_features(direction, direction_jac, bin_frame, table, out, out_jac, pull
 
 
 @njit(cache=True, nogil=True)
-def feature_kernel(
-    qc,
-    dofs,
-    phases,
-    use_angles,
-    use_directions,
-    use_frames,
-    reference,
-    softening,
-    projection,
-    axes,
-    signs,
-    joint_points,
-    offsets,
-    bin_frame,
-    bin_table,
-    pull,
-):
-    """Compiled features of canonical poses, and what their pullback needs (empty when not asked)."""
+def feature_kernel(qc, layout, pull):
+    """Compiled features of canonical poses (N, n_dof) and, as a tuple, what their pullback needs (empty when
+    not asked)."""
+    dofs, phases, projection, bin_table = layout.dofs, layout.phases, layout.projection, layout.bin_table
+    offsets = layout.offsets
     n, n_dof = qc.shape
-    points, point_jac = chain_kinematics(qc, axes, signs, joint_points, offsets, pull)
+    points, point_jac = chain_kinematics(qc, layout.axes, layout.signs, layout.joint_points, offsets, pull)
     n_dir, n_fourier = 3 * offsets.shape[0], projection.shape[1]
-    n_angles = dofs.shape[0] if use_angles else 0
-    n_frames = 3 if use_frames else 0
+    n_angles = dofs.shape[0] if layout.use_angles else 0
+    n_frames = 3 if layout.use_frames else 0
     n_bins = bin_table.shape[2]
-    size = n_angles + (n_dir if use_directions else 0) + n_frames + 2 * n_fourier + n_bins
+    size = n_angles + (n_dir if layout.use_directions else 0) + n_frames + 2 * n_fourier + n_bins
     values = np.empty((n, size))
     keep = n if pull else 0
     angle_sin, fourier_cos = np.empty((keep, n_angles)), np.empty((keep, n_fourier))
@@ -240,11 +227,12 @@ def feature_kernel(
                     one_direction_jac[k, dof] = point_jac[i, segment + 1, axis, dof] - point_jac[i, segment, axis, dof]
         if pull:
             direction_jac[i] = one_direction_jac
-        if use_directions:
+        if layout.use_directions:
             values[i, column : column + n_dir] = direction
             column += n_dir
-        if use_frames:
-            _oracle_frame(direction, one_direction_jac, reference, softening, frames, one_frame_jac, pull)
+        if layout.use_frames:
+            _oracle_frame(direction, one_direction_jac, layout.reference, layout.softening, frames, one_frame_jac,
+                          pull)  # fmt: skip
             values[i, column : column + n_frames] = frames
             if pull:
                 frame_jac[i] = one_frame_jac
@@ -258,18 +246,18 @@ def feature_kernel(
             if pull:
                 fourier_cos[i, f], fourier_sin[i, f] = c, s
         if n_bins:
-            _bin_features(direction, one_direction_jac, bin_frame, bin_table, bins, one_bin_jac, pull)
+            _bin_features(direction, one_direction_jac, layout.bin_frame, bin_table, bins, one_bin_jac, pull)
             values[i, column + 2 * n_fourier :] = bins
             if pull:
                 bin_jac[i] = one_bin_jac
-    return values, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac
+    return values, (angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac)
 
 
 @njit(cache=True, nogil=True)
-def pullback_kernel(
-    grad, dofs, use_directions, projection, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac
-):
-    """dC/dq_canonical from dC/dF, through the stored feature derivatives."""
+def pullback_kernel(grad, layout, stored):
+    """dC/dq_canonical from dC/dF (N, k), through the feature derivatives ``stored`` by feature_kernel."""
+    angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac = stored
+    dofs, use_directions, projection = layout.dofs, layout.use_directions, layout.projection
     n, n_dir, n_dof = direction_jac.shape
     n_frames, n_bins = frame_jac.shape[1], bin_jac.shape[1]
     n_angles, n_fourier = angle_sin.shape[1], projection.shape[1]
@@ -302,6 +290,26 @@ def pullback_kernel(
 
 
 Pullback = Callable[[np.ndarray], np.ndarray]
+
+
+class FeatureLayout(NamedTuple):
+    """What the compiled kernels read of a feature map besides the poses: one tuple instead of fourteen
+    arguments (a NamedTuple of arrays, which numba reads by field)."""
+
+    dofs: np.ndarray  # angle features: the DOF each reads
+    phases: np.ndarray  # ... and its phase, cos(q[dof] - phase)
+    use_angles: bool
+    use_directions: bool
+    use_frames: bool
+    reference: np.ndarray  # frames: the oracle's reference vector
+    softening: float  # frames: the soft normalisation
+    projection: np.ndarray  # fourier: (3 * n_segments, count), no columns without
+    axes: np.ndarray  # the chain (kinematics.ChainArrays) of the canonical limb
+    signs: np.ndarray
+    joint_points: np.ndarray
+    offsets: np.ndarray  # unit segment directions
+    bin_frame: np.ndarray  # bins: the rotation into the oracle's torso frame
+    bin_table: np.ndarray  # bins: (rows, 2 rows, channels), no channels without
 
 
 class FeatureMap:
@@ -359,6 +367,10 @@ class FeatureMap:
         if not (rows >= 1 and columns == 2 * rows):
             raise ValueError(f"a bin table must have shape (rows, 2 * rows, channels), got {self.bin_table.shape}")
         n_frames = 3 * self.use_frames
+        chain = self.chain
+        self.layout = FeatureLayout(self.dofs, self.phases, self.use_angles, self.use_directions, self.use_frames,
+                                    self.reference, self.softening, self.projection, chain.axes, chain.signs,
+                                    chain.points, chain.directions, self.bin_frame, self.bin_table)  # fmt: skip
         self.size = (
             len(self.dofs) * self.use_angles
             + n_directions * self.use_directions
@@ -367,36 +379,15 @@ class FeatureMap:
             + self.bin_table.shape[2]
         )
 
-    @property
-    def layout(self) -> tuple:
-        """The arrays and flags the compiled kernels read, after the canonical poses."""
-        chain = self.chain
-        return (
-            self.dofs,
-            self.phases,
-            self.use_angles,
-            self.use_directions,
-            self.use_frames,
-            self.reference,
-            self.softening,
-            self.projection,
-            chain.axes,
-            chain.signs,
-            chain.points,
-            chain.directions,
-            self.bin_frame,
-            self.bin_table,
-        )
-
     def __call__(self, q: np.ndarray, pullback: bool = False) -> tuple[np.ndarray, Pullback | None]:
         """Features (N, k) of poses q (N, n_dof) in the limb's own coordinates, and optionally the pullback."""
-        values, *stored = feature_kernel(np.ascontiguousarray(q * self.spec.mirror_signs), *self.layout, pullback)
+        values, stored = feature_kernel(np.ascontiguousarray(q * self.spec.mirror_signs), self.layout, pullback)
         if not pullback:
             return values, None
 
         def pull(grad: np.ndarray) -> np.ndarray:
             grad = np.ascontiguousarray(grad, dtype=float)
-            grad_q = pullback_kernel(grad, self.dofs, self.use_directions, self.projection, *stored)
+            grad_q = pullback_kernel(grad, self.layout, stored)
             return grad_q * self.spec.mirror_signs  # the mirror is diagonal
 
         return values, pull

@@ -44,45 +44,9 @@ def valid(in_box: np.ndarray | bool, value: np.ndarray | float) -> np.ndarray:
 
 
 @njit(cache=True, fastmath=True)
-def _one_pose_logit(
-    q,
-    mirror,
-    dofs,
-    phases,
-    use_angles,
-    use_directions,
-    use_frames,
-    reference,
-    softening,
-    projection,
-    axes,
-    signs,
-    points,
-    directions,
-    bin_frame,
-    bin_table,
-    weights,
-    biases,
-):  # pragma: no cover - compiled
+def _one_pose_logit(q, mirror, layout, weights, biases):  # pragma: no cover - compiled
     """z and dz/dq of one pose, the layers as compiled loops: no per-layer call overhead."""
-    features, angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac = feature_kernel(
-        (q * mirror).reshape(1, -1),
-        dofs,
-        phases,
-        use_angles,
-        use_directions,
-        use_frames,
-        reference,
-        softening,
-        projection,
-        axes,
-        signs,
-        points,
-        directions,
-        bin_frame,
-        bin_table,
-        True,
-    )
+    features, stored = feature_kernel((q * mirror).reshape(1, -1), layout, True)
     n_hidden = len(weights) - 1
     width = 0
     for layer in range(n_hidden):
@@ -119,18 +83,7 @@ def _one_pose_logit(
                 total += weight[i, j] * back[j]
             upstream[i] = total
         back = upstream
-    grad = pullback_kernel(
-        back.astype(np.float64).reshape(1, -1),
-        dofs,
-        use_directions,
-        projection,
-        angle_sin,
-        fourier_cos,
-        fourier_sin,
-        direction_jac,
-        frame_jac,
-        bin_jac,
-    )[0]
+    grad = pullback_kernel(back.astype(np.float64).reshape(1, -1), layout, stored)[0]
     for j in range(grad.shape[0]):
         grad[j] *= mirror[j]
     return float(z), grad
@@ -180,7 +133,7 @@ class LimbModel:
         object.__setattr__(self, "_layers", layers)
         compiled_layers = (tuple(w for w, _ in layers), tuple(b for _, b in layers))
         # Everything logit_one passes besides q, built once: it is the simulator's per-step call.
-        arguments = (self.spec.mirror_signs, *self.features.layout, *compiled_layers)
+        arguments = (self.spec.mirror_signs, self.features.layout, *compiled_layers)
         object.__setattr__(self, "_one_pose_arguments", arguments)
 
     def logit_one(self, q: np.ndarray) -> tuple[float, np.ndarray]:

@@ -251,29 +251,36 @@ def _free_motion(v, acceleration, positions, signs, dt, gradient, v_free, end_po
     return change
 
 
+class _Box(NamedTuple):
+    """The training box in DART's coordinates (q_dart = signs * q), as the compiled row builders read it."""
+
+    signs: np.ndarray
+    bounded_dofs: np.ndarray  # the DOFs with box rows, in row order
+    lower: np.ndarray
+    upper: np.ndarray
+
+
 @njit(cache=True)
-def _build_rows(  # pragma: no cover - compiled
-    q, goal, z_at, gradient_at, v_at, signs, bounded_dofs, lower, upper, v_free, dt, rows, targets
-):
+def _build_rows(q, goal, z_at, gradient_at, v_at, v_free, dt, box, rows, targets):  # pragma: no cover - compiled
     """The learned row linearised where v_at ends, G v+ >= G v_at + (goal - z(q + dt v_at)) / dt, and the
     box rows' targets (their G is fixed). Returns whether v_free violates any row: if not, lam = 0."""
     at, free = 0.0, 0.0
     for j in range(q.shape[0]):
-        rows[0, j] = gradient_at[j] * signs[j]
+        rows[0, j] = gradient_at[j] * box.signs[j]
         at += rows[0, j] * v_at[j]
         free += rows[0, j] * v_free[j]
     targets[0] = at + (goal - z_at) / dt
-    box_violated = _box_violated(q, bounded_dofs, lower, upper, v_free, dt, targets[1:])  # fills the targets
+    box_violated = _box_violated(q, box, v_free, dt, targets[1:])  # fills the targets
     return box_violated or free < targets[0]
 
 
 @njit(cache=True)
-def _box_violated(q, bounded_dofs, lower, upper, v_free, dt, targets):  # pragma: no cover - compiled
+def _box_violated(q, box, v_free, dt, targets):  # pragma: no cover - compiled
     """The box rows' targets alone (the learned constraint off); returns whether v_free violates one."""
     violated, row = False, 0
-    for j in bounded_dofs:
-        targets[row] = (lower[j] - q[j]) / dt
-        targets[row + 1] = (q[j] - upper[j]) / dt
+    for j in box.bounded_dofs:
+        targets[row] = (box.lower[j] - q[j]) / dt
+        targets[row + 1] = (q[j] - box.upper[j]) / dt
         violated |= v_free[j] < targets[row] or -v_free[j] < targets[row + 1]
         row += 2
     return violated
@@ -473,10 +480,11 @@ class LimbSimulator:
         self._world.addSkeleton(self._skeleton)
         self._gradient = np.zeros(n)  # dz/dq of the last evaluation, this limb's coordinates
         self._periodic = np.array(spec.periodic, dtype=bool)
-        self._bounded_dofs = np.flatnonzero(~self._periodic)
-        self._lower, self._upper = np.sort([self._signs * spec.lower, self._signs * spec.upper], axis=0)
-        self._rows = np.zeros((1 + 2 * len(self._bounded_dofs), n))
-        for k, dof in enumerate(self._bounded_dofs):
+        bounded_dofs = np.flatnonzero(~self._periodic)
+        lower, upper = np.sort([self._signs * spec.lower, self._signs * spec.upper], axis=0)
+        self._box = _Box(self._signs, bounded_dofs, lower, upper)
+        self._rows = np.zeros((1 + 2 * len(bounded_dofs), n))
+        for k, dof in enumerate(bounded_dofs):
             self._rows[1 + 2 * k, dof], self._rows[2 + 2 * k, dof] = 1.0, -1.0
         self._targets, self._impulses = np.zeros(len(self._rows)), np.zeros(len(self._rows))
         self._box_rows = np.ascontiguousarray(self._rows[1:])  # the box rows alone, for the learned limit off
@@ -596,7 +604,7 @@ class LimbSimulator:
         _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt, self._gradient,
                      self._v_free, self._end_pose)  # fmt: skip
         force = None
-        if _box_violated(self._q, self._bounded_dofs, self._lower, self._upper, self._v_free, dt, self._box_targets):
+        if _box_violated(self._q, self._box, self._v_free, dt, self._box_targets):
             force = np.empty(self.spec.n_dof)
             _solve_rows(self._box_rows, self._box_targets, self._v_free, skeleton.getAugMassMatrix(), dt,
                         self._box_impulses, force, self._v_plus, self._v_free)  # fmt: skip
@@ -651,9 +659,8 @@ class LimbSimulator:
         z_free = self._logit(self._end_pose)
         self.evaluations += 1
         curved = abs(z_free - predicted) > CURVATURE_TOLERANCE
-        violated = _build_rows(self._q, goal, z_free, self._gradient, self._v_free, self._signs,
-                               self._bounded_dofs, self._lower, self._upper, self._v_free, dt, self._rows,
-                               self._targets)  # fmt: skip
+        violated = _build_rows(self._q, goal, z_free, self._gradient, self._v_free, self._v_free, dt, self._box,
+                               self._rows, self._targets)  # fmt: skip
         if not violated:
             self._z = z_free  # the free motion is the step's motion
             return None, True
@@ -686,8 +693,8 @@ class LimbSimulator:
                 trial = trial + (0.5 if relinearisations else 1.0) * (self._v_plus - trial)
                 z_trial = self._logit(self._positions + dt * self._signs * trial)
                 self.evaluations += 1
-            _build_rows(self._q, goal, z_trial, self._gradient, trial, self._signs, self._bounded_dofs,
-                        self._lower, self._upper, self._v_free, dt, self._rows, self._targets)  # fmt: skip
+            _build_rows(self._q, goal, z_trial, self._gradient, trial, self._v_free, dt, self._box, self._rows,
+                        self._targets)  # fmt: skip
         return force, settled
 
     def _logit(self, q: np.ndarray) -> float:
