@@ -7,9 +7,8 @@
 
 Joint names are the node's (its joints.<limb> mapping). ``--json`` prints the
 answer as JSON instead. ``watch`` echoes the simulated joint_states with C per
-limb; it asks the node's ~/check_pose for C rather than loading the networks
-here, so the numbers are the node's own (its networks, its joint mapping) and
-the CLI starts without numba or the models.
+limb, asked of the node's ~/check_pose: the node's own numbers, and a CLI that
+starts without numba or the models.
 
 Exit status: 0 success, 1 the node answered success: false (a refused
 request, its reason on stderr; or an IK or projection that fell short, its

@@ -1,46 +1,11 @@
-"""Network inputs computed from joint angles, with their exact Jacobians.
+"""Network inputs computed from joint angles, with their exact Jacobians, as compiled loops over poses.
 
-Features are taken in canonical (left-limb) coordinates, so a right limb's
-pose and its mirror image on the left give the same features: one network
-input layout per limb kind, and a left network can be evaluated on a right
-limb as its mirror image.
-
-Feature sets:
-- ``angles``: the paper's encoding. Full-circle DOFs as (cos q, sin q);
-  bounded DOFs, whose box spans at most pi, as cos(q - lower), one-to-one there.
-- ``directions``: the unit segment directions in the body frame. The oracle
-  judges joint positions only, so its labels are a function of these vectors.
-- ``frames``: the limb's second bone (forearm, shank) in the local frame the
-  oracle judges it in, built from the first bone as the oracle builds it
-  (ISVALID.md step 2): there the oracle's verdict on the bone is a plane and a
-  box chosen by the first bone's direction, nearly linear in these
-  coordinates (measured on the leg at equal data: +0.4 points of accuracy).
-  The oracle's frame turns over where the first bone passes its reference
-  vector, so the cross product is normalised softly, by
-  sqrt(|.|^2 + softening^2). The foot is left out: its oracle frame turns over
-  at a straight knee, and a network that sees it learns the turnover (+0.3
-  points, but |dz/dq| six times steeper at a straight knee, where a simulated
-  leg often rests against its box). The reference vector
-  (``PosePrior.frame_reference``) and the softening ship with the weights.
-- ``fourier``: cos and sin of a fixed random Gaussian projection of the
-  directions (random Fourier features; the projection ships with the weights).
-  They let a small network place the oracle's sharp, 3-degree-binned boundary
-  closer than the directions alone (measured: +0.6 points of accuracy at equal
-  data), while C stays infinitely differentiable.
-- ``bins``: a learned table over the first bone's spherical bin in the oracle's
-  torso frame (ISVALID.md step 3), interpolated by quadratic B-splines on the
-  oracle's own 3-degree grid. The oracle judges the second bone by a plane and
-  a box looked up in that bin, and neighbouring bins' planes and boxes differ:
-  89 % of the arm network's errors without it lay where a neighbouring bin's
-  table would have judged the forearm otherwise (measured on 60k balanced
-  poses), structure a smooth function of the directions follows only coarsely.
-  The table's values are trained weights (they ship in the npz, with the
-  fixed rotation ``PosePrior.bin_frame`` into the oracle's torso frame); the
-  interpolation is continuously differentiable, and the features are weighted
-  by cos^2 of the elevation so that they and their gradient stay bounded where
-  the azimuth is undefined (the bone along the torso's forward axis).
-Names join with "+" to concatenate, e.g. ``angles+directions+fourier``; the
-bins come last, after the fixed features.
+Features are taken in canonical (left-limb) coordinates, so a right pose and its mirror image on the
+left give the same features. Feature sets, joined by "+" (e.g. ``angles+directions+fourier+bins``):
+``angles`` (the paper's encoding), ``directions`` (the unit segment directions, which the oracle's
+labels are a function of), ``frames`` (the second bone in the oracle's local frame), ``fourier``
+(random Fourier features of the directions) and ``bins`` (a learned B-spline table over the first
+bone's oracle bin, last). What each is, and why: docs/features.md.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The one table of limb definitions that every layer reads.
 
 Joint coordinates follow the training code of Jiang & Liu (ICRA 2018); see
-README "Joint conventions". Right limbs use the same formulas and the same
+docs/conventions.md. Right limbs use the same formulas and the same
 body-frame axes as the left ones, rooted at the right shoulder/hip, so their
 default joint names name axes, not anatomy. A right pose maps to the left
 limb's coordinates ("canonical" coordinates, which the networks' features

@@ -2,8 +2,8 @@
 
 It labels the training data. The tables are the authors' research data and are
 read at run time from a folder (argument, or the environment variable
-``HUMAN_LIMITS_POSEPRIOR``); the project never ships them. The procedure is
-``../shared/docs/ISVALID.md`` step by step, batched over poses: every bone of a
+``HUMAN_LIMITS_POSEPRIOR``); the project never ships them. The procedure
+(docs/oracle.md) is followed step by step, batched over poses: every bone of a
 chain is judged in a local frame built from its parent bone, by a table
 look-up on a 3-degree spherical bin (torso children) or by a plane and a box
 chosen by the parent's bin (the others).
@@ -29,7 +29,7 @@ SHOULDER_LINE_CHILDREN = (3, 6, 8)  # the others hang from the hip line
 N_AZIMUTH, N_ELEVATION = 121, 61
 MIRROR = np.array([-1.0, 1.0, 1.0])  # a right limb's points are the left's seen through x -> -x
 
-# The fixed neutral body (CONVENTIONS.md) a limb pose is placed into: joints 1..17.
+# The fixed neutral body a limb pose is placed into (docs/oracle.md): joints 1..17.
 NEUTRAL_BODY = np.array(
     [
         (0, -0.4, 0),

@@ -1,82 +1,11 @@
-"""One human limb in DART, held inside its learned joint limits C(q) >= 0 (Jiang & Liu, ICRA 2018).
+"""One human limb in DART, held inside its learned joint limits, C(q) > 0 (Jiang & Liu, ICRA 2018).
 
-The limb hangs from a torso welded to the world; its joints reproduce the
-project's coordinates exactly (``kinematics.forward_kinematics``): the
-shoulder/hip is DART's XYZ ``EulerJoint`` seen through the frame permutation
-P (DART's x, y, z angles become the z, x, y angles of R = Rz(q1) Rx(-q2)
-Ry(q3), so DART holds -q2), the elbow/knee a ``RevoluteJoint`` about +x/-x
-(DART holds q4 itself), the ankle a ``UniversalJoint`` (x then y). Masses,
-centres of mass and radii of gyration come from de Leva (1996), "Adjustments
-to Zatsiorsky-Seluyanov's segment inertia parameters", J. Biomech.
-29(9):1223-1230, Table 4 (males, 73 kg), scaled to the segment lengths; the
-hand rides on the forearm. No shapes are attached: collision detection costs
-nothing.
-
-Enforcement (DART cannot take a general row C(q) >= 0 in its own solver, see
-docs/DARTPY.md): the paper's LCP, solved outside DART each step as one small
-LCP over all unilateral rows with the same mass matrix,
-    G v+ >= b,  lam >= 0,  (G v+ - b) . lam = 0,
-    v+ = v_free + W G^T lam,   W = (M + dt D + dt^2 K)^-1 (DART's implicit step),
-v_free being DART's own next velocity under the commanded torque, and the
-impulse applied as the generalised force tau + G^T lam / dt for the step.
-Rows:
-- the learned row, on the network's logit z (C = sigmoid(z) - 1/2: the same
-  set z >= 0 and the same impulse direction, but a gradient that does not
-  vanish deep in the invalid region, so error reduction stays finite). It is
-  linearised where the free motion ends, q_f = q + dt v_free: the one network
-  evaluation of a step (LimbModel.logit_one) is z(q_f) and its gradient G,
-  and the row asks
-  z(q_f) + dt G (v+ - v_free) >= goal. Linearising at the end of the step
-  rather than at its start makes the row exact along the free motion, so a
-  limb sliding fast along a curved boundary does not leak the curvature term
-  every step (measured: a limb pushed along the boundary drifted to C = -0.06
-  when linearised at q). The goal is TARGET_LOGIT (a hair inside the
-  boundary) while valid: speculative, the step may reach the boundary but not
-  cross it; once violated it is the current z plus an error-reduction step
-  (ERP of the violation, at most ERV dt), so a violation is pushed back
-  without a kick. The current z is the previous step's row evaluated at the
-  velocity taken, exact up to the (small) impulse's second-order term.
-  At an impact, where the impulse moves the end pose by more than
-  RELINEARISATION_TOLERANCE from where the row was linearised, the row is
-  linearised again there and the LCP solved again (Newton steps, damped by
-  half after the first; at most MAX_RELINEARISATIONS). An impact's final
-  solution is not trusted to the linearisation: z is evaluated where the step
-  ends (that evaluation is also the next Newton step's linearisation, should
-  it fall short). The sharper networks' boundaries reach |dz/dq| ~ 200/rad
-  with the gradient turning by a third within 0.01 rad, so even a
-  sub-tolerance last move left a second-order remainder of ~0.1 in logit
-  (measured: an arm at 17 rad/s against the learned boundary and a shoulder
-  box face ended at C = -0.027 while the row claimed the target). An impact
-  still short of the goal then is done again in SUBSTEPS substeps, each
-  moving the pose that much less (a substep still short is split once more,
-  SPLIT_DEPTH), starting from z evaluated at the pose: a light foot driven
-  into a corner of the box and the learned boundary otherwise leaks C down
-  to -0.2.
-  A step that is no impact is checked the same way where the boundary is
-  curved on the scale of a step: where z at the free motion's end misses the
-  previous step's first-order prediction by more than CURVATURE_TOLERANCE
-  (measured: a right arm pressed along a ridge of its network otherwise
-  ended steps at C = -0.07 while the row claimed the target, 7 steps of
-  200,000), and a push is checked where it ends when it moves z by more than
-  PUSH_TOLERANCE to first order (the arms' networks, which read the oracle's
-  3-degree bins, have ridges on which such a push of 1-2 mrad ended 0.1-0.2
-  lower in logit). With both checks none of any limb ends a step below
-  C = -0.02 in 10 x 20,000 steps of exploration, at 1.3-1.6 network
-  evaluations per step.
-- a lower and an upper row per bounded DOF of the training box,
-  b = (limit - q)/dt, exact since DART integrates q+ = q + dt v+.
-The LCP is solved exactly by active-set pivoting (at most 1 + 2 x 4 rows;
-projected Gauss-Seidel only if pivoting fails), so the learned limit and the
-box cannot push each other's solutions out.
-When no row is violated by v_free, lam = 0 solves it and the mass matrix is
-not even fetched. With the learned constraint off the same LCP runs over the
-box rows alone (no network evaluation; ~6 us a step for DART's extra forward
-dynamics). The box is set as DART position limits for reference only, their
-enforcement off: DART's joint-limit constraint acts only once a DOF is past
-its limit, so it overshoots by v dt, and near the shoulder/hip Euler
-singularity (q2 -> 3 pi/2) the Euler rates reach ~100 rad/s (measured: 0.045
-rad past the shoulder's bound with 300 N m on the elbow at its limit), while
-the speculative box rows above stop the step at the bound exactly.
+The limb hangs from a torso welded to the world, with joints that reproduce ``kinematics`` exactly and
+segment inertias after de Leva (1996). Each step solves one small LCP outside DART over the learned row
+(on the network's logit, linearised where the free motion ends, speculative) and the box rows, exactly
+by pivoting, and applies the impulse as a generalised force; steps at impacts, on curved boundaries or
+with large pushes are checked where they end and, if short, redone in substeps. The scheme and its
+measured reasons: docs/simulator.md; the dartpy facts it relies on: docs/dartpy.md.
 """
 
 from __future__ import annotations
@@ -93,7 +22,7 @@ from numba import njit
 from .limbs import LimbSpec, get_limb
 from .model import LimbModel, load_limb_model
 
-# Frame permutation of docs/DARTPY.md: P Rx(a) Ry(b) Rz(c) P^T = Rz(a) Rx(b) Ry(c).
+# The frame permutation of docs/dartpy.md: P Rx(a) Ry(b) Rz(c) P^T = Rz(a) Rx(b) Ry(c).
 EULER_PERMUTATION = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
 # The learned row aims a hair inside the boundary (C = 0.0025): a limb pressed against it rests at C > 0
@@ -145,7 +74,7 @@ FOOT = Segment(0.0137, 0.4415, 0.257, 0.245, 0.124)  # heel to toe tip
 SEGMENTS = {"arm": (UPPER_ARM, FOREARM), "leg": (THIGH, SHANK, FOOT)}
 
 # Viscous joint damping (N m s/rad) per DOF: a passive human joint is well damped; these keep random
-# torques from spinning the Euler coordinates into gimbal lock (docs/DARTPY.md) without freezing motion.
+# torques from spinning the Euler coordinates into gimbal lock (docs/dartpy.md) without freezing motion.
 # The ankle's is as high as the hip's: the foot is light (1 kg), and with less it whips at tens of rad/s
 # under a few N m, far faster than a foot moves and beyond what one linearisation per step can follow.
 DEFAULT_DAMPING = {"arm": (0.5, 0.5, 0.5, 0.3), "leg": (1.0, 1.0, 1.0, 0.5, 1.0, 1.0)}
@@ -438,7 +367,7 @@ class SimState(NamedTuple):
 
 
 class LimbSimulator:
-    """One limb with a fixed torso; ``step(torque)`` advances dt under the learned limits (see module doc).
+    """One limb with a fixed torso; ``step(torque)`` advances dt under the learned limits (docs/simulator.md).
 
     Thread-safe: every public call holds one lock, and ``state`` is replaced whole after each step."""
 
@@ -509,7 +438,7 @@ class LimbSimulator:
             if bool(enforce) and not self._enforce:
                 self._z = None  # not tracked while off: evaluated afresh at the next step
             self._enforce = bool(enforce)
-            for joint in self._limited_joints:  # the box rows are always this simulator's (module doc)
+            for joint in self._limited_joints:  # the box rows are always this simulator's (docs/simulator.md)
                 joint.setLimitEnforcement(False)
 
     # -- state ----------------------------------------------------------------------------------------
@@ -641,7 +570,7 @@ class LimbSimulator:
         return force
 
     def _constraint_force(self, dt: float) -> tuple[np.ndarray | None, bool]:
-        """The LCP of a step of dt (module doc): G^T lam / dt in DART coordinates (None if lam = 0), and
+        """The LCP of a step of dt (docs/simulator.md): G^T lam / dt in DART coordinates (None if lam = 0), and
         whether it settled (False: an impact whose Newton steps still end short of the goal). Leaves in
         self._z the logit where the step ends."""
         skeleton = self._skeleton

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -65,28 +66,7 @@ class TrainConfig:
 CALIBRATION_RECALL = 0.955  # the issue asks >= 95 % of each class; half a point of room for fresh data
 CALIBRATION_SHIFTS = np.linspace(-2.0, 2.0, 801)  # logit units
 
-RATIONALE = (
-    "Inputs: the paper's angle encoding plus the unit segment directions, because the oracle judges joint"
-    " positions only, so its labels are a function of those directions and the network need not learn "
-    "forward kinematics; plus random Fourier features of the directions (Gaussian projection, scale 3), "
-    "which let a small network follow the oracle's sharp, 3-degree-binned boundary more closely (+0.6 "
-    "points of accuracy at equal data against directions alone). The leg's networks also see the shank in"
-    " the local frame the oracle judges it in (built from the thigh, normalised softly where that frame "
-    "turns over): there the oracle's verdict is a plane and a box chosen by the thigh's direction (+0.4 "
-    "points at equal data; the arm gained 0.1 and goes without; the foot's frame, which turns over at a "
-    "straight knee, gave 0.3 more but a C too steep there to simulate). The arm's networks see instead a "
-    "learned table over the upper arm's 3-degree oracle bin, read by quadratic B-splines (continuously "
-    "differentiable): the oracle judges the forearm by a plane and a box it looks up in that bin, and 89 % "
-    "of the arm's errors without the table lay where a neighbouring bin would have judged otherwise (+0.8 "
-    "points at equal data; a fourth layer or 2.5 times the data gave nothing), at the price of a C about "
-    "twice as steep at the boundary, which the simulator checks where its steps end. tanh hidden layers "
-    "keep C smooth (infinitely differentiable but for the bins' splines, which are once; bounded "
-    "gradients) for the simulator's constraint impulse; the width "
-    "stays at 128 so that one pose with gradient costs microseconds. Balanced data as in Algorithm 1, but"
-    " far more of it than the paper (accuracy grows with data up to millions of poses per category); "
-    "binary cross-entropy on the logit with the valid class weighed up to the invalid classes' count, so "
-    "both recalls come out alike; AdamW with a one-cycle learning-rate schedule."
-)
+RATIONALE = "RATIONALE.md"  # why the networks are built so, beside the cards (copied beside trained ones)
 
 
 def classification_metrics(model: LimbModel, data: LabelledPoses) -> dict:
@@ -404,6 +384,8 @@ def _finish(
         output, spec, model.feature_set, model.activation, list(model.weights), list(model.biases), card,
         model.projection, model.reference, model.frame_softening, model.bin_frame, model.bin_table,
     )  # fmt: skip
+    if not (output / RATIONALE).exists():
+        shutil.copy2(SHIPPED_NETWORKS / RATIONALE, output / RATIONALE)
     return load_limb_model(spec.name, output)
 
 

@@ -114,7 +114,7 @@ def test_a_frame_reference_of_a_wrong_shape_is_refused():
 @pytest.mark.parametrize("name", list(LIMBS))
 def test_bins_read_the_oracles_bin_of_the_first_bone(name, oracle, rng):
     """Quadratic B-splines reproduce linear functions, so a table holding each knot's column and row index
-    reads back the bone's position on the oracle's grid: rounded, the oracle's own bin (ISVALID.md step 3)."""
+    reads back the bone's position on the oracle's grid: rounded, the oracle's own bin (docs/oracle.md, step 3)."""
     spec = LIMBS[name]
     q = spec.sample_box(4000, rng)
     rows = round(180.0 / oracle.bin_deg)

@@ -8,7 +8,7 @@ MIRROR = np.diag([-1.0, 1.0, 1.0])
 
 
 def conventions_points(kind: str, q: np.ndarray, lengths) -> list[np.ndarray]:
-    """CONVENTIONS.md written out with explicit rotation matrices, as an independent reference."""
+    """docs/conventions.md written out with explicit rotation matrices, as an independent reference."""
     rx, ry, rz = (lambda a, axis=axis: axis_rotation(axis, a) for axis in range(3))
     shoulder = rz(q[:, 0]) @ rx(-q[:, 1]) @ ry(q[:, 2])
     first = shoulder @ np.array([0.0, -lengths[0], 0.0])

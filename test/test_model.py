@@ -29,6 +29,8 @@ def test_shipped_model_describes_its_limb(model):
     np.testing.assert_array_equal(model.lower, spec.lower)
     np.testing.assert_array_equal(model.upper, spec.upper)
     assert model.card["weights_sha256"] and model.card["poseprior_sha256"]
+    for beside in (model.card["rationale"], model.card["learning_curve"]):  # the files the card points to
+        assert (SHIPPED_NETWORKS / beside).is_file(), beside
 
 
 def test_values_lie_in_range_and_gradient_is_exact(model, rng):

@@ -15,7 +15,7 @@ def test_test_pose_is_valid_everywhere(oracle):
 
 
 def test_left_leg_categories_match_the_paper(oracle):
-    """ISVALID.md: uniform left-leg samples split 3 / 9 / 35 / 53 % into D0..D3."""
+    """docs/oracle.md: uniform left-leg samples split 3 / 9 / 35 / 53 % into D0..D3."""
     spec = LIMBS["left_leg"]
     labels = oracle_categories(oracle, spec, spec.sample_box(200_000, np.random.default_rng(0)))
     shares = np.bincount(labels, minlength=4) / len(labels) * 100

@@ -29,7 +29,8 @@ def test_network_and_card_are_written(trained, oracle):
     assert card["training"]["seed"] == 7 and card["training"]["samples"] == 3 * 2_000
     assert card["training"]["oracle_side_bones"] == [6, 7]
     assert set(card["metrics"]) == {"balanced_test", "uniform_test", "mirrored_left_network"}
-    assert card["architecture"]["layer_sizes"][-1] == 1 and card["rationale"]
+    assert card["architecture"]["layer_sizes"][-1] == 1
+    assert (trained / card["rationale"]).read_text().startswith("# Why the shipped networks")
 
 
 def test_quick_network_learns_something(trained):
