@@ -266,7 +266,13 @@ class PosePrior:
     def place_limb(self, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
         """(N, 17, 3) oracle poses: the neutral body with this limb set to q."""
         points, _ = forward_kinematics(spec, q)
-        poses = np.broadcast_to(NEUTRAL_BODY, (q.shape[0], N_JOINTS, 3)).copy()
+        return self.place_points(spec, points)
+
+    @staticmethod
+    def place_points(spec: LimbSpec, points: np.ndarray) -> np.ndarray:
+        """(N, 17, 3) oracle poses: the neutral body with this limb's points (N, n_points, 3), limb frame,
+        root first as ``spec.point_names``, placed at ``spec.root``."""
+        poses = np.broadcast_to(NEUTRAL_BODY, (points.shape[0], N_JOINTS, 3)).copy()
         poses[:, np.array(spec.oracle_joints) - 1] = points + spec.root
         return poses
 
