@@ -34,11 +34,14 @@
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>pinocchio</exec_depend>
   <!-- pip: dartpy threadpoolctl (run-time dependencies without a rosdep key: pip install them) -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
-  <test_depend>python3-yaml</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>xacro</test_depend>
   <test_depend>python3-ruff-pip</test_depend>
   <test_depend>python3-colcon-common-extensions</test_depend>
 

@@ -12,8 +12,10 @@ setup(
     version="0.1.0",
     packages=find_packages(include=["human_limits_ros", "human_limits_ros.*"]),
     package_data={"human_limits_ros": ["networks/*.npz", "networks/*.json", "networks/*.csv", "networks/*.md"]},
-    install_requires=["numpy", "scipy", "numba", "threadpoolctl", "torch", "tqdm", "matplotlib", "dartpy"],
-    extras_require={"test": ["pytest", "pytest-timeout", "pyyaml", "ruff", "colcon-common-extensions"]},
+    install_requires=[
+        "numpy", "scipy", "numba", "threadpoolctl", "torch", "tqdm", "matplotlib", "pyyaml", "pin", "dartpy"
+    ],
+    extras_require={"test": ["pytest", "pytest-timeout", "hypothesis", "xacro", "ruff", "colcon-common-extensions"]},
     zip_safe=False,
     maintainer="human_limits maintainers",
     maintainer_email="maintainers@human-limits.dev",
