@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
+import xacro
 
 from human_limits_ros.model import LimbModel, load_limb_model
 from human_limits_ros.oracle import POSEPRIOR_ENV, PosePrior, default_poseprior_dir, poseprior_available
@@ -21,6 +23,23 @@ def oracle() -> PosePrior:
     if not poseprior_available():
         pytest.skip(f"pose prior tables not found at {default_poseprior_dir()} (set {POSEPRIOR_ENV})")
     return PosePrior()
+
+
+MODELS_ENV = "HUMAN_LIMITS_MODELS"  # the folder of third-party human models the URDF tests read
+
+
+def models_dir() -> Path:
+    """The environment variable, else ``../shared/models`` beside the repository."""
+    return Path(os.environ.get(MODELS_ENV) or Path(__file__).resolve().parents[2] / "shared" / "models")
+
+
+@pytest.fixture(scope="session")
+def ros4hri_urdf() -> str:
+    """The ROS4HRI human model (human-tpl.xacro, BSD) expanded by xacro for body id b1; tests skip without it."""
+    xacro_file = models_dir() / "ros4hri_human_description" / "human-tpl.xacro"
+    if not xacro_file.is_file():
+        pytest.skip(f"ROS4HRI human model not found at {xacro_file} (set {MODELS_ENV})")
+    return xacro.process_file(str(xacro_file), mappings={"id": "b1", "height": "1.75"}).toxml()
 
 
 @pytest.fixture
