@@ -157,6 +157,16 @@ def _read_urdf(urdf: str | os.PathLike) -> str:
     return path.read_text()
 
 
+def _unreachable(spec: LimbSpec, links: dict[str, str], joints: tuple[str, ...], rank: int) -> ValueError:
+    """The refusal of joints that move the segment directions in fewer dimensions than the pose space has."""
+    needed = 2 * (len(links) - 2)
+    return ValueError(
+        f"{spec.name}: the joints between {links['torso']!r} and {list(links.values())[-1]!r} "
+        f"({', '.join(joints) or 'none'}) move the segment directions in only {rank} of the {needed} dimensions "
+        f"of the {spec.kind}'s pose space"
+    )
+
+
 def _frame_parents(model: pin.Model, frame: int) -> list[int]:
     """The frames above ``frame``, nearest first, up to the universe."""
     parents = []
@@ -226,6 +236,8 @@ class UrdfLimb:
         torso = full.frames[frames["torso"]]
         supports = list(full.supports[full.frames[frames[roles[-1]]].parentJoint])
         chain = supports[supports.index(torso.parentJoint) + 1 :]
+        if not chain:  # (pinocchio crashes on a model without joints)
+            raise _unreachable(spec, links, (), 0)
         for joint in chain:
             if not REVOLUTE.fullmatch(full.joints[joint].shortname()):
                 raise ValueError(
@@ -303,14 +315,9 @@ class UrdfLimb:
         directions = vectors / lengths[..., None]
         tangent = np.eye(3) - directions[..., :, None] * directions[..., None, :]
         motion = (tangent @ derivative / lengths[..., None, None]).reshape(len(probes), -1, len(self.joint_names))
-        needed = 2 * vectors.shape[1]
-        rank = max((int(np.sum(s > RANK_TOLERANCE)) for s in np.linalg.svd(motion, compute_uv=False)), default=0)
-        if rank < needed:
-            raise ValueError(
-                f"{self.spec.name}: the joints between {self.links['torso']!r} and {names[-1]!r} "
-                f"({', '.join(self.joint_names) or 'none'}) move the segment directions in only {rank} of the "
-                f"{needed} dimensions of the {self.spec.kind}'s pose space"
-            )
+        rank = max(int(np.sum(s > RANK_TOLERANCE)) for s in np.linalg.svd(motion, compute_uv=False))
+        if rank < 2 * vectors.shape[1]:
+            raise _unreachable(self.spec, self.links, self.joint_names, rank)
         still = np.all(np.linalg.norm(motion, axis=1) < 1e-9, axis=0)
         return replace(self, inert=tuple(name for name, s in zip(self.joint_names, still, strict=True) if s))
 
@@ -353,7 +360,8 @@ class UrdfLimb:
                     pin.updateFramePlacements(model, data)
                     for k, frame in enumerate(self._frames):
                         points[pose, k] = data.oMf[frame].translation
-                        jac[pose, k] = pin.getFrameJacobian(model, data, frame, LOCAL_WORLD_ALIGNED)[:3]
+                        jacobian_6 = pin.getFrameJacobian(model, data, frame, LOCAL_WORLD_ALIGNED)
+                        jac[pose, k] = jacobian_6.reshape(6, -1)[:3]  # (6,) where there is one joint
                 else:
                     pin.framesForwardKinematics(model, data, config)
                     for k, frame in enumerate(self._frames):

@@ -368,6 +368,29 @@ def test_a_chain_that_cannot_reach_the_pose_space_is_refused(isb_text):
     assert UrdfLimb.from_urdf(rigid_foot, "left_leg", without_toe, config.body_axes).held  # ankle held instead
 
 
+def stick_arm(elbow: str, lower_offset: float = -0.3) -> str:
+    """A URDF arm of fixed joints but one hinge at the wrist: no joint can move its upper arm."""
+    return f"""<robot name="stick">
+      <link name="t"/><link name="u"/><link name="l"/><link name="e"/>
+      <joint name="shoulder" type="fixed"><parent link="t"/><child link="u"/><origin xyz="0 0.2 0"/></joint>
+      <joint name="elbow" type="{elbow}"><parent link="u"/><child link="l"/><origin xyz="0 0 {lower_offset}"/>
+        <axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+      <joint name="wrist" type="revolute"><parent link="l"/><child link="e"/><origin xyz="0 0 -0.25"/>
+        <axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+    </robot>"""
+
+
+def test_chains_without_a_moving_joint_or_with_coinciding_links_are_refused():
+    links = {"torso": "t", "upper": "u", "lower": "l", "end": "e"}
+    with pytest.raises(ValueError) as error:
+        UrdfLimb.from_urdf(stick_arm("fixed").replace('type="revolute"', 'type="fixed"'), "left_arm", links)
+    assert "'t' and 'e' (none) move the segment directions in only 0 of the 4" in one_line(error)
+    with pytest.raises(ValueError, match=r"\(elbow, wrist\) move the segment directions in only 1 of the 4"):
+        UrdfLimb.from_urdf(stick_arm("revolute"), "left_arm", links)
+    with pytest.raises(ValueError, match="links 'u' and 'l' coincide: that segment has no direction"):
+        UrdfLimb.from_urdf(stick_arm("revolute", lower_offset=0.0), "left_arm", links)
+
+
 def test_a_prismatic_joint_in_the_chain_is_refused(isb_text):
     config = load_links(ISB_LINKS)
     urdf = with_joint(isb_text, "pronation_l", "prismatic")
