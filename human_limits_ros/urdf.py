@@ -382,7 +382,8 @@ class UrdfLimb:
 
     def to_limb(self, q_urdf: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """q (n_dof,) or (N, n_dof) for URDF joint values (n_joints,) or (N, n_joints), and J = dq/dq_urdf
-        (..., n_dof, n_joints): rows of held DOFs and columns of inert joints are zero.
+        (..., n_dof, n_joints): rows of held DOFs and columns of inert joints are zero. Values outside the
+        URDF's limits are mapped as they are.
 
         J solves D J = dd/dq_urdf in the least-squares sense, D the derivative of this package's segment
         directions at q: exact where the map is smooth; at a straight elbow/knee or the Euler singularity, where
