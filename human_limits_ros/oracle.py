@@ -15,8 +15,10 @@ import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from .kinematics import forward_kinematics
 from .limbs import LimbSpec
@@ -97,6 +99,105 @@ def _spherical_bins(b: np.ndarray, bin_deg: float) -> tuple[np.ndarray, np.ndarr
     return np.clip(t, 0, N_AZIMUTH - 1), np.clip(p, 0, N_ELEVATION - 1)
 
 
+class LimbTables(NamedTuple):
+    """One limb's share of the oracle, as the compiled judge reads it (``PosePrior.limb_tables``)."""
+
+    parent_points: np.ndarray  # (n_bones,) per judged bone, the limb point its vector runs to (parent joint)
+    child_points: np.ndarray  # (n_bones,) ... and from (child joint); bone vectors run child to parent
+    torso_frame: np.ndarray  # (3, 3) the first bone's frame: the torso's, the same for every limb pose
+    fixed_vector: np.ndarray  # (3,) the tables' vector a
+    references: np.ndarray  # (n_bones - 1, 3) the reference direction di of each later bone's parent
+    spread: np.ndarray  # (121, 61) bool: the first bone's valid bins
+    planes: np.ndarray  # (n_bones - 1, 121, 61, 4) the later bones' planes, by the parent's bin (NaN: unseen)
+    frames: np.ndarray  # (n_bones - 1, 121, 61, 3, 3)
+    bounds: np.ndarray  # (n_bones - 1, 121, 61, 4)
+    bin_deg: float
+
+
+@njit(cache=True, nogil=True)
+def _unit(x, y, z):  # pragma: no cover - compiled
+    norm = np.sqrt(x * x + y * y + z * z)
+    return x / norm, y / norm, z / norm
+
+
+@njit(cache=True, nogil=True)
+def _cross(a0, a1, a2, b0, b1, b2):  # pragma: no cover - compiled
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@njit(cache=True, nogil=True)
+def _bin(b0, b1, b2, bin_deg):  # pragma: no cover - compiled
+    """0-based spherical bin of a local bone vector, as ``_spherical_bins``."""
+    theta = np.arctan2(b1, b0) * (180.0 / np.pi)
+    phi = np.arctan2(b2, np.hypot(b0, b1)) * (180.0 / np.pi)
+    t = min(max(int(np.floor((theta + 180.0) / bin_deg)), 0), N_AZIMUTH - 1)
+    p = min(max(int(np.floor((phi + 90.0) / bin_deg)), 0), N_ELEVATION - 1)
+    return t, p
+
+
+@njit(cache=True, nogil=True)
+def _limb_categories(points, tables, out):  # pragma: no cover - compiled
+    """Algorithm 1's category of each limb pose (points (N, n_points, 3)): the procedure of
+    ``local_bones`` and ``bone_validity`` per pose, in scalars, stopping at the first invalid bone."""
+    n_bones = tables.parent_points.shape[0]
+    frame = np.empty((3, 3))
+    fixed, bin_deg = tables.fixed_vector, tables.bin_deg
+    for i in range(points.shape[0]):
+        frame[:] = tables.torso_frame
+        out[i] = 0
+        p0 = p1 = p2 = 0.0
+        parent_t, parent_p = 0, 0
+        for k in range(n_bones):
+            parent, child = tables.parent_points[k], tables.child_points[k]
+            b0 = points[i, parent, 0] - points[i, child, 0]
+            b1 = points[i, parent, 1] - points[i, child, 1]
+            b2 = points[i, parent, 2] - points[i, child, 2]
+            if k:
+                u0, u1, u2 = _unit(p0, p1, p2)
+                d = tables.references[k - 1]
+                r0 = frame[0, 0] * d[0] + frame[0, 1] * d[1] + frame[0, 2] * d[2]
+                r1 = frame[1, 0] * d[0] + frame[1, 1] * d[1] + frame[1, 2] * d[2]
+                r2 = frame[2, 0] * d[0] + frame[2, 1] * d[1] + frame[2, 2] * d[2]
+                a0 = frame[0, 0] * fixed[0] + frame[0, 1] * fixed[1] + frame[0, 2] * fixed[2]
+                a1 = frame[1, 0] * fixed[0] + frame[1, 1] * fixed[1] + frame[1, 2] * fixed[2]
+                a2 = frame[2, 0] * fixed[0] + frame[2, 1] * fixed[1] + frame[2, 2] * fixed[2]
+                near = np.sqrt((u0 - a0) ** 2 + (u1 - a1) ** 2 + (u2 - a2) ** 2)
+                opposite = np.sqrt((u0 + a0) ** 2 + (u1 + a1) ** 2 + (u2 + a2) ** 2)
+                if near < 1e-4 or opposite < 1e-4:
+                    v0, v1, v2 = _unit(*_cross(u0, u1, u2, r0, r1, r2))
+                else:
+                    v0, v1, v2 = _unit(*_cross(a0, a1, a2, u0, u1, u2))
+                w0, w1, w2 = _unit(*_cross(u0, u1, u2, v0, v1, v2))
+                e0, e1, e2 = _unit(u0, u1, u2)  # Gram-Schmidt of [u, v, w], as gram_schmidt
+                s = v0 * e0 + v1 * e1 + v2 * e2
+                f0, f1, f2 = _unit(v0 - s * e0, v1 - s * e1, v2 - s * e2)
+                s, t = w0 * e0 + w1 * e1 + w2 * e2, w0 * f0 + w1 * f1 + w2 * f2
+                g0, g1, g2 = _unit(w0 - s * e0 - t * f0, w1 - s * e1 - t * f1, w2 - s * e2 - t * f2)
+                frame[0, 0], frame[1, 0], frame[2, 0] = e0, e1, e2
+                frame[0, 1], frame[1, 1], frame[2, 1] = f0, f1, f2
+                frame[0, 2], frame[1, 2], frame[2, 2] = g0, g1, g2
+            l0 = frame[0, 0] * b0 + frame[1, 0] * b1 + frame[2, 0] * b2
+            l1 = frame[0, 1] * b0 + frame[1, 1] * b1 + frame[2, 1] * b2
+            l2 = frame[0, 2] * b0 + frame[1, 2] * b1 + frame[2, 2] * b2
+            t, p = _bin(l0, l1, l2, bin_deg)
+            if k == 0:
+                valid = tables.spread[t, p]
+            else:
+                plane = tables.planes[k - 1, parent_t, parent_p]
+                box = tables.bounds[k - 1, parent_t, parent_p]
+                axes = tables.frames[k - 1, parent_t, parent_p]
+                d0, d1, d2 = _unit(l0, l1, l2)
+                seen = not (np.isnan(plane[0]) or np.isnan(plane[1]) or np.isnan(plane[2]) or np.isnan(plane[3]))
+                in_front = plane[0] * d0 + plane[1] * d1 + plane[2] * d2 + plane[3] > 0
+                c1 = axes[0, 1] * d0 + axes[1, 1] * d1 + axes[2, 1] * d2
+                c2 = axes[0, 2] * d0 + axes[1, 2] * d1 + axes[2, 2] * d2
+                valid = seen and not in_front and box[0] <= c1 <= box[1] and box[2] <= c2 <= box[3]
+            if not valid:
+                out[i] = n_bones - k
+                break
+            p0, p1, p2, parent_t, parent_p = b0, b1, b2, t, p
+
+
 @dataclass(frozen=True)
 class _ChildTable:
     """What the oracle needs to judge one bone, with per-bin frames precomputed."""
@@ -136,6 +237,7 @@ class PosePrior:
             raise PosePriorError(f"{self.path / name}: malformed oracle table ({error})") from None
         if len(children) != 11:
             raise PosePriorError(f"{self.path / name}: expected 11 judged bones, found {len(children)}")
+        self._limb_tables: dict[str, LimbTables] = {}
 
     def _load(self, name: str, keys: tuple[str, ...]) -> dict:
         from scipy.io import loadmat
@@ -275,6 +377,35 @@ class PosePrior:
         poses = np.broadcast_to(NEUTRAL_BODY, (points.shape[0], N_JOINTS, 3)).copy()
         poses[:, np.array(spec.oracle_joints) - 1] = points + spec.root
         return poses
+
+    def limb_tables(self, spec: LimbSpec) -> LimbTables:
+        """The compiled judge's view of one limb (built once per limb and oracle)."""
+        if spec.name not in self._limb_tables:
+            joints = list(spec.oracle_joints)
+            ends = [tuple(joints.index(j) for j in self._edges[bone - 1] + 1) for bone in spec.oracle_bones]
+            first = spec.oracle_bones[0]
+            frames, _ = self.local_bones(NEUTRAL_BODY[None], (first,))
+            later = [self._tables[bone] for bone in spec.oracle_bones[1:]]
+            self._limb_tables[spec.name] = LimbTables(
+                parent_points=np.array([parent for parent, _ in ends], dtype=np.int64),
+                child_points=np.array([child for _, child in ends], dtype=np.int64),
+                torso_frame=np.ascontiguousarray(frames[first][0]),
+                fixed_vector=self.fixed_vector.copy(),
+                references=np.array([self.reference_dirs[table.parent - 1] for table in later]),
+                spread=np.ascontiguousarray(self._tables[first].spread),
+                planes=np.ascontiguousarray([table.plane for table in later]),
+                frames=np.ascontiguousarray([table.frame for table in later]),
+                bounds=np.ascontiguousarray([table.bounds for table in later]),
+                bin_deg=self.bin_deg,
+            )
+        return self._limb_tables[spec.name]
+
+    def limb_categories(self, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
+        """(N,) Algorithm 1's categories of limb poses q, compiled (the same verdicts as ``limb_validity``)."""
+        points, _ = forward_kinematics(spec, np.asarray(q, dtype=float))
+        out = np.empty(len(points), dtype=np.int64)
+        _limb_categories(points, self.limb_tables(spec), out)
+        return out
 
     def limb_validity(self, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
         """(N, n_bones) flags of the limb's judged bones, root to tip."""

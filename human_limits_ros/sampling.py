@@ -13,14 +13,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from .limbs import LimbSpec
-from .oracle import PosePrior, categories
+from .oracle import PosePrior
 
 CHUNK = 100_000  # poses labelled per oracle call: bounded memory, full-speed batches
 
 
 def oracle_categories(oracle: PosePrior, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
-    """(N,) Algorithm 1 categories of poses q, labelled in chunks."""
-    return np.concatenate([categories(oracle.limb_validity(spec, q[i : i + CHUNK])) for i in range(0, len(q), CHUNK)])
+    """(N,) Algorithm 1 categories of poses q (the oracle's compiled judge)."""
+    return oracle.limb_categories(spec, q)
+
+
+def oracle_valid(oracle: PosePrior, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
+    """(N,) the oracle's verdict on poses q: every bone valid (category 0)."""
+    return oracle.limb_categories(spec, q) == 0
 
 
 @dataclass(frozen=True)

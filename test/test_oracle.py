@@ -91,3 +91,12 @@ def test_table_with_a_wrong_shape_names_it(table_copy):
     savemat(table_copy / "jointAngleModel_v2.mat", {k: v for k, v in model.items() if not k.startswith("__")})
     with pytest.raises(PosePriorError, match=r"jointAngleModel_v2\.mat: malformed oracle table \(bounds\{2\}"):
         PosePrior(table_copy)
+
+
+@pytest.mark.parametrize("name", list(LIMBS))
+def test_the_compiled_judge_gives_the_procedures_categories(oracle, name):
+    """limb_categories (compiled, one pose at a time) against limb_validity (the procedure, batched)."""
+    spec = LIMBS[name]
+    q = spec.sample_box(200_000, np.random.default_rng(3))
+    np.testing.assert_array_equal(oracle.limb_categories(spec, q), categories(oracle.limb_validity(spec, q)))
+    assert oracle.limb_categories(spec, q[:0]).shape == (0,)
