@@ -1,0 +1,186 @@
+"""How far from the limit a network's C(q) can be trusted: its margins judged against the oracle.
+
+``survey_margins`` measures, per candidate margin m, the oracle's verdict on the poses with C >= m
+(uniform poses of the box, and oracle-valid poses perturbed by N(0, 10°) per DOF, as a limb moved around
+real poses) and how much of the oracle's m-interior (valid poses whose m-ball is valid) has C >= m.
+``MarginSurvey.safety_margin`` is the smallest candidate meeting both targets; training writes it into the
+model card. Why and how: docs/distance.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .limbs import LimbSpec
+from .oracle import PosePrior
+from .sampling import oracle_valid
+
+CANDIDATES_DEG = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
+PERTURBATION_DEG = 10.0  # standard deviation per DOF of the perturbed-valid poses
+SAFE_PRECISION = 0.99  # poses with C >= m that the oracle calls valid, on both distributions
+INTERIOR_RECALL = 0.90  # share of the oracle's m-interior with C >= m
+BALL_DIRECTIONS = 16  # random directions probing an m-ball ...
+BALL_FRACTIONS = (1.0 / 3.0, 2.0 / 3.0, 1.0)  # ... at these fractions of its radius
+
+
+def unit_directions(rng: np.random.Generator, count: int, n_dof: int) -> np.ndarray:
+    """(count, n_dof) directions uniform on the unit sphere of joint space."""
+    directions = rng.normal(size=(count, n_dof))
+    return directions / np.linalg.norm(directions, axis=1, keepdims=True)
+
+
+def ball_valid(oracle: PosePrior, spec: LimbSpec, q: np.ndarray, radius: float, rng: np.random.Generator) -> np.ndarray:
+    """(N,) whether the oracle calls q and its probed radius-ball valid (BALL_DIRECTIONS x BALL_FRACTIONS points).
+
+    The oracle judges joint positions, so it has a verdict beyond the box faces too; the ball is not clipped."""
+    inside = oracle_valid(oracle, spec, q)
+    for _ in range(BALL_DIRECTIONS):
+        step = radius * unit_directions(rng, len(q), spec.n_dof)
+        for fraction in BALL_FRACTIONS:
+            inside &= oracle_valid(oracle, spec, q + fraction * step)
+    return inside
+
+
+def perturbed_valid_poses(oracle: PosePrior, spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Oracle-valid poses of the box, each DOF moved by N(0, PERTURBATION_DEG); those left inside the box."""
+    found, total = [], 0
+    while total < count:
+        q = spec.sample_box(100_000, rng)
+        q = q[oracle_valid(oracle, spec, q)]
+        q = q + rng.normal(scale=np.radians(PERTURBATION_DEG), size=q.shape)
+        q = q[spec.in_box(q)]
+        found.append(q)
+        total += len(q)
+    return np.concatenate(found)[:count]
+
+
+@dataclass(frozen=True)
+class MarginSurvey:
+    """Per candidate margin (radians): precision of C >= m and recall of the oracle's m-interior."""
+
+    margins: np.ndarray
+    uniform_precision: np.ndarray  # oracle-valid share of box-uniform poses with C >= m (NaN: none selected)
+    uniform_selected: np.ndarray  # how many were selected
+    perturbed_precision: np.ndarray
+    perturbed_selected: np.ndarray
+    interior_share: np.ndarray  # share of oracle-valid uniform poses whose m-ball is valid
+    interior_recall: np.ndarray  # share of those with C >= m
+    samples: dict  # sample sizes, for the card and the report
+
+    def meets(self) -> np.ndarray:
+        """(margins,) whether each candidate meets both precisions and the interior recall."""
+        with np.errstate(invalid="ignore"):
+            return (
+                (self.uniform_precision >= SAFE_PRECISION)
+                & (self.perturbed_precision >= SAFE_PRECISION)
+                & (self.interior_recall >= INTERIOR_RECALL)
+            )
+
+    @property
+    def safety_margin(self) -> float | None:
+        """The smallest candidate meeting the targets (radians), or None if none does."""
+        meets = self.meets()
+        return float(self.margins[np.argmax(meets)]) if meets.any() else None
+
+    def as_dict(self) -> dict:
+        rows = [
+            {
+                "margin_deg": float(np.degrees(m)),
+                "uniform_precision": _number(self.uniform_precision[i]),
+                "uniform_selected": int(self.uniform_selected[i]),
+                "perturbed_precision": _number(self.perturbed_precision[i]),
+                "perturbed_selected": int(self.perturbed_selected[i]),
+                "interior_share": _number(self.interior_share[i]),
+                "interior_recall": _number(self.interior_recall[i]),
+            }
+            for i, m in enumerate(self.margins)
+        ]
+        margin = self.safety_margin
+        return {
+            "safety_margin_rad": margin,
+            "safety_margin_deg": None if margin is None else float(np.degrees(margin)),
+            "targets": {"precision": SAFE_PRECISION, "interior_recall": INTERIOR_RECALL},
+            "samples": self.samples,
+            "candidates": rows,
+        }
+
+
+def _number(value: float) -> float | None:
+    return None if np.isnan(value) else float(value)
+
+
+def _precision(values: np.ndarray, truth: np.ndarray, margins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    selected = values[None, :] >= margins[:, None]
+    count = selected.sum(axis=1)
+    with np.errstate(invalid="ignore"):
+        return (selected & truth[None, :]).sum(axis=1) / count, count
+
+
+def survey_margins(
+    value: Callable[[np.ndarray], np.ndarray],
+    oracle: PosePrior,
+    spec: LimbSpec,
+    rng: np.random.Generator,
+    uniform: int = 400_000,
+    perturbed: int = 100_000,
+    interior: int = 20_000,
+    candidates_deg: tuple[float, ...] = CANDIDATES_DEG,
+) -> MarginSurvey:
+    """Survey C = ``value(q)`` (radians) against the oracle on fresh draws of ``rng``."""
+    margins = np.radians(np.asarray(candidates_deg, dtype=float))
+    q = spec.sample_box(uniform, rng)
+    c, truth = value(q), oracle_valid(oracle, spec, q)
+    uniform_precision, uniform_selected = _precision(c, truth, margins)
+    moved = perturbed_valid_poses(oracle, spec, perturbed, rng)
+    perturbed_precision, perturbed_selected = _precision(value(moved), oracle_valid(oracle, spec, moved), margins)
+    base, base_value = q[truth][:interior], c[truth][:interior]
+    share, recall = np.empty(len(margins)), np.empty(len(margins))
+    for i, m in enumerate(margins):
+        inside = ball_valid(oracle, spec, base, m, rng)
+        share[i] = inside.mean() if len(inside) else np.nan
+        recall[i] = np.mean(base_value[inside] >= m) if inside.any() else np.nan
+    samples = {"uniform": uniform, "perturbed": len(moved), "interior_base": len(base),
+               "ball_directions": BALL_DIRECTIONS, "ball_fractions": list(BALL_FRACTIONS)}  # fmt: skip
+    return MarginSurvey(margins, uniform_precision, uniform_selected, perturbed_precision, perturbed_selected, share,
+                        recall, samples)  # fmt: skip
+
+
+BAND = (0.8, 1.25)  # |dC/dq| of a distance near its zero set
+NEAR = np.radians(15.0)  # "near": |C| below this
+CONSISTENCY_FRACTIONS = (0.2, 0.4, 0.6, 0.8)  # of C, along each probe direction
+
+
+def gradient_measures(
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], spec: LimbSpec, rng: np.random.Generator,
+    uniform: int = 200_000, consistency: int = 20_000, directions: int = 16,
+) -> dict:  # fmt: skip
+    """How much of a distance C (``evaluate(q) -> (C, dC/dq)``) is: |dC/dq| over box-uniform poses (near the
+    zero set and everywhere), and the share of poses with C = d > 0 whose probed 0.8 d-ball (inside the box)
+    holds no C < 0 (``directions`` random directions at CONSISTENCY_FRACTIONS of d)."""
+    q = spec.sample_box(uniform, rng)
+    value, gradient = evaluate(q)
+    norm = np.linalg.norm(gradient, axis=1)
+    near = np.abs(value) < NEAR
+    inside = q[value > 0][:consistency]
+    radius = value[value > 0][:consistency]
+    broken = np.zeros(len(inside), dtype=bool)
+    for _ in range(directions):
+        step = unit_directions(rng, len(inside), spec.n_dof) * radius[:, None]
+        for fraction in CONSISTENCY_FRACTIONS:
+            probe = inside + fraction * step
+            broken |= spec.in_box(probe) & (evaluate(probe)[0] < 0.0)
+    return {
+        "samples": uniform,
+        "near_samples": int(near.sum()),
+        "near_in_band": float(np.mean((norm[near] >= BAND[0]) & (norm[near] <= BAND[1]))),
+        "box_at_least_0.3": float(np.mean(norm >= 0.3)),
+        "median": float(np.median(norm)),
+        "percentiles_1_5_50_95_99": np.percentile(norm, [1, 5, 50, 95, 99]).tolist(),
+        "near_percentiles_1_5_50_95_99": np.percentile(norm[near], [1, 5, 50, 95, 99]).tolist() if near.any() else None,
+        "max": float(norm.max()),
+        "consistency_samples": len(inside),
+        "consistent": float(1.0 - broken.mean()) if len(inside) else None,
+    }

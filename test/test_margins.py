@@ -1,0 +1,69 @@
+"""The margin survey and the gradient measures, on value functions whose answers are known."""
+
+import numpy as np
+import pytest
+
+from human_limits_ros.limbs import LIMBS
+from human_limits_ros.margins import MarginSurvey, gradient_measures, survey_margins
+from human_limits_ros.sampling import oracle_valid
+
+ARM = LIMBS["left_arm"]
+SIZES = {"uniform": 20_000, "perturbed": 5_000, "interior": 1_000}
+
+
+def test_the_oracles_own_verdict_is_safe_at_the_smallest_margin(oracle, rng):
+    """C = +-1 rad by the oracle: every selected pose is valid and every interior pose selected."""
+    survey = survey_margins(lambda q: np.where(oracle_valid(oracle, ARM, q), 1.0, -1.0), oracle, ARM, rng, **SIZES)
+    assert np.all(survey.uniform_precision == 1.0) and np.all(survey.perturbed_precision == 1.0)
+    assert np.all(survey.interior_recall == 1.0)
+    assert survey.safety_margin == pytest.approx(np.radians(0.5))
+    # The oracle's own interior shrinks as the ball grows (the issue measured 71 % at 3 degrees for the arm).
+    assert np.all(np.diff(survey.interior_share) <= 0.02) and 0.6 < survey.interior_share[3] < 0.8
+
+
+def test_calling_every_pose_far_inside_is_never_safe(oracle, rng):
+    survey = survey_margins(lambda q: np.ones(len(q)), oracle, ARM, rng, **SIZES)
+    assert np.all(survey.uniform_precision < 0.3)  # the arm's valid share of the box is about 18 %
+    assert survey.safety_margin is None
+    assert survey.as_dict()["safety_margin_deg"] is None
+
+
+def test_the_safety_margin_is_the_smallest_candidate_meeting_every_target():
+    margins = np.radians([1.0, 2.0, 3.0, 4.0])
+    survey = MarginSurvey(
+        margins=margins,
+        uniform_precision=np.array([0.95, 0.991, 0.995, 0.999]),
+        uniform_selected=np.ones(4, dtype=int),
+        perturbed_precision=np.array([0.99, 0.985, 0.992, 0.999]),
+        perturbed_selected=np.ones(4, dtype=int),
+        interior_share=np.array([0.9, 0.8, 0.7, 0.6]),
+        interior_recall=np.array([0.99, 0.95, 0.93, 0.85]),
+        samples={},
+    )
+    assert survey.meets().tolist() == [False, False, True, False]
+    assert survey.safety_margin == margins[2]
+
+
+def test_an_exact_distance_has_unit_gradient_and_is_consistent():
+    """C = the distance to the plane q2 = pi (signed): |dC/dq| = 1 everywhere, and self-consistent."""
+
+    def plane(q):
+        value = np.pi - q[:, 1]
+        gradient = np.zeros_like(q)
+        gradient[:, 1] = -1.0
+        return value, gradient
+
+    measures = gradient_measures(plane, ARM, np.random.default_rng(0), uniform=20_000, consistency=2_000)
+    assert measures["near_in_band"] == 1.0 and measures["box_at_least_0.3"] == 1.0
+    assert measures["consistent"] == 1.0 and measures["max"] == 1.0
+
+
+def test_a_distance_too_steep_is_caught():
+    def steep(q):
+        value = 3.0 * (np.pi - q[:, 1])
+        gradient = np.zeros_like(q)
+        gradient[:, 1] = -3.0
+        return value, gradient
+
+    measures = gradient_measures(steep, ARM, np.random.default_rng(0), uniform=20_000, consistency=2_000)
+    assert measures["near_in_band"] == 0.0 and measures["consistent"] < 0.9
