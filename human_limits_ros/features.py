@@ -27,6 +27,7 @@ FEATURE_SETS = (
     "angles+directions+frames",
     "angles+directions+frames+fourier",
     "angles+directions+fourier+bins",
+    "angles+directions+frames+fourier+bins+bins2",
 )
 # The oracle's frame axis cross(reference, u) / |...| becomes cross(...) / sqrt(|...|^2 + softening^2).
 FRAME_SOFTENING = 0.5
@@ -94,6 +95,38 @@ def _oracle_frame(direction, direction_jac, reference, softening, out, out_jac, 
         out_jac[0, dof] = _dot(b, du) + _dot(u, db)
         out_jac[1, dof] = _dot(b, dv) + _dot(v, db)
         out_jac[2, dof] = _dot(b, dw) + _dot(w, db)
+
+
+@njit(cache=True, nogil=True)
+def _second_bone(direction, direction_jac, reference, out, out_jac, pull):
+    """The second bone in the oracle's exact frame built from the first (b = -direction, u the first bone's
+    vector, v = (reference x u) / |reference x u|) into ``out``, with d/dq into ``out_jac`` when ``pull``;
+    returns s^2 = |reference x u|^2 and its d/dq. The caller weighs by s^2, which vanishes where the frame is
+    undefined (u along the reference); there, exactly, the vector and its derivative are left zero."""
+    u, b = -direction[0:3], -direction[3:6]
+    c = _cross(reference, u)
+    s2 = _dot(c, c)
+    out[:] = 0.0
+    out_jac[:] = 0.0
+    if s2 < 1e-24:
+        return s2, np.zeros(direction_jac.shape[1])
+    scale = 1.0 / np.sqrt(s2)
+    v = c * scale
+    w = _cross(u, v)
+    out[0], out[1], out[2] = _dot(u, b), _dot(v, b), _dot(w, b)
+    s2_jac = np.zeros(direction_jac.shape[1])
+    if not pull:
+        return s2, s2_jac
+    for dof in range(direction_jac.shape[1]):
+        du, db = -direction_jac[0:3, dof], -direction_jac[3:6, dof]
+        dc = _cross(reference, du)
+        s2_jac[dof] = 2.0 * _dot(c, dc)
+        dv = dc * scale - c * (_dot(c, dc) * scale**3)
+        dw = _cross(du, v) + _cross(u, dv)
+        out_jac[0, dof] = _dot(b, du) + _dot(u, db)
+        out_jac[1, dof] = _dot(b, dv) + _dot(v, db)
+        out_jac[2, dof] = _dot(b, dw) + _dot(w, db)
+    return s2, s2_jac
 
 
 @njit(cache=True, nogil=True)
@@ -165,13 +198,17 @@ def feature_kernel(qc, layout, pull):
     n_dir, n_fourier = 3 * offsets.shape[0], projection.shape[1]
     n_angles = dofs.shape[0] if layout.use_angles else 0
     n_frames = 3 if layout.use_frames else 0
-    n_bins = bin_table.shape[2]
-    size = n_angles + (n_dir if layout.use_directions else 0) + n_frames + 2 * n_fourier + n_bins
+    n_bins, n_bins2 = bin_table.shape[2], layout.bin_table2.shape[2]
+    size = n_angles + (n_dir if layout.use_directions else 0) + n_frames + 2 * n_fourier + n_bins + n_bins2
     values = np.empty((n, size))
     keep = n if pull else 0
     angle_sin, fourier_cos = np.empty((keep, n_angles)), np.empty((keep, n_fourier))
     fourier_sin, direction_jac = np.empty((keep, n_fourier)), np.empty((keep, n_dir, n_dof))
     frame_jac, bin_jac = np.empty((keep, n_frames, n_dof)), np.empty((keep, n_bins, n_dof))
+    bin2_jac = np.empty((keep, n_bins2, n_dof))
+    second, second_jac = np.empty(3), np.empty((3, n_dof))
+    bins2, one_bin2_jac = np.empty(n_bins2), np.empty((n_bins2, n_dof))
+    identity = np.eye(3)
     direction = np.empty(n_dir)
     one_direction_jac = np.zeros((n_dir, n_dof))
     frames, one_frame_jac = np.empty(n_frames), np.empty((n_frames, n_dof))
@@ -210,21 +247,31 @@ def feature_kernel(qc, layout, pull):
             values[i, column + f], values[i, column + n_fourier + f] = c, s
             if pull:
                 fourier_cos[i, f], fourier_sin[i, f] = c, s
+        column += 2 * n_fourier
         if n_bins:
             _bin_features(direction, one_direction_jac, layout.bin_frame, bin_table, bins, one_bin_jac, pull)
-            values[i, column + 2 * n_fourier :] = bins
+            values[i, column : column + n_bins] = bins
             if pull:
                 bin_jac[i] = one_bin_jac
-    return values, (angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac)
+            column += n_bins
+        if n_bins2:
+            s2, s2_jac = _second_bone(direction, one_direction_jac, layout.reference, second, second_jac, pull)
+            _bin_features(second, second_jac, identity, layout.bin_table2, bins2, one_bin2_jac, pull)
+            for k in range(n_bins2):
+                values[i, column + k] = s2 * bins2[k]
+                if pull:
+                    for dof in range(n_dof):
+                        bin2_jac[i, k, dof] = s2_jac[dof] * bins2[k] + s2 * one_bin2_jac[k, dof]
+    return values, (angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac, bin2_jac)
 
 
 @njit(cache=True, nogil=True)
 def pullback_kernel(grad, layout, stored):
     """dC/dq_canonical from dC/dF (N, k), through the feature derivatives ``stored`` by feature_kernel."""
-    angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac = stored
+    angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac, bin2_jac = stored
     dofs, use_directions, projection = layout.dofs, layout.use_directions, layout.projection
     n, n_dir, n_dof = direction_jac.shape
-    n_frames, n_bins = frame_jac.shape[1], bin_jac.shape[1]
+    n_frames, n_bins, n_bins2 = frame_jac.shape[1], bin_jac.shape[1], bin2_jac.shape[1]
     n_angles, n_fourier = angle_sin.shape[1], projection.shape[1]
     grad_q = np.zeros((n, n_dof))
     grad_direction = np.empty(n_dir)
@@ -248,6 +295,10 @@ def pullback_kernel(grad, layout, stored):
         for k in range(n_bins):
             for dof in range(n_dof):
                 grad_q[i, dof] += grad[i, column + k] * bin_jac[i, k, dof]
+        column += n_bins
+        for k in range(n_bins2):
+            for dof in range(n_dof):
+                grad_q[i, dof] += grad[i, column + k] * bin2_jac[i, k, dof]
         for k in range(n_dir):
             for dof in range(n_dof):
                 grad_q[i, dof] += grad_direction[k] * direction_jac[i, k, dof]
@@ -275,6 +326,7 @@ class FeatureLayout(NamedTuple):
     offsets: np.ndarray  # unit segment directions
     bin_frame: np.ndarray  # bins: the rotation into the oracle's torso frame
     bin_table: np.ndarray  # bins: (rows, 2 rows, channels), no channels without
+    bin_table2: np.ndarray  # bins2: the second bone's table, in its oracle frame (reference above); likewise
 
 
 class FeatureMap:
@@ -294,17 +346,19 @@ class FeatureMap:
         softening: float = FRAME_SOFTENING,
         bin_frame: np.ndarray | None = None,
         bin_table: np.ndarray | None = None,
+        bin_table2: np.ndarray | None = None,
     ) -> None:
         if name not in FEATURE_SETS:
             raise ValueError(f"unknown feature set {name!r}; choose one of {', '.join(FEATURE_SETS)}")
         parts = name.split("+")
-        for part, given, what in (
-            ("fourier", projection, "a fourier projection"),
-            ("frames", reference, "a frame reference"),
-            ("bins", bin_frame, "a bin frame"),
-            ("bins", bin_table, "a bin table"),
+        for needed, given, what in (
+            ("fourier" in parts, projection, "a fourier projection"),
+            ("frames" in parts or "bins2" in parts, reference, "a frame reference"),
+            ("bins" in parts, bin_frame, "a bin frame"),
+            ("bins" in parts, bin_table, "a bin table"),
+            ("bins2" in parts, bin_table2, "a second bin table"),
         ):
-            if (part in parts) != (given is not None):
+            if needed != (given is not None):
                 need = "needs" if given is None else "takes no"
                 raise ValueError(f"feature set {name!r} {need} {what}")
         self.spec, self.name = spec, name
@@ -328,20 +382,24 @@ class FeatureMap:
         self.bin_table = empty_bin_table() if bin_table is None else np.ascontiguousarray(bin_table, dtype=float)
         if self.bin_frame.shape != (3, 3) or not np.allclose(self.bin_frame @ self.bin_frame.T, np.eye(3)):
             raise ValueError(f"the bin frame must be a (3, 3) orthogonal matrix, got shape {self.bin_frame.shape}")
-        rows, columns = self.bin_table.shape[:2] if self.bin_table.ndim == 3 else (0, 0)
-        if not (rows >= 1 and columns == 2 * rows):
-            raise ValueError(f"a bin table must have shape (rows, 2 * rows, channels), got {self.bin_table.shape}")
+        self.bin_table2 = empty_bin_table() if bin_table2 is None else np.ascontiguousarray(bin_table2, dtype=float)
+        for table in (self.bin_table, self.bin_table2):
+            rows, columns = table.shape[:2] if table.ndim == 3 else (0, 0)
+            if not (rows >= 1 and columns == 2 * rows):
+                raise ValueError(f"a bin table must have shape (rows, 2 * rows, channels), got {table.shape}")
         n_frames = 3 * self.use_frames
         chain = self.chain
         self.layout = FeatureLayout(self.dofs, self.phases, self.use_angles, self.use_directions, self.use_frames,
                                     self.reference, self.softening, self.projection, chain.axes, chain.signs,
-                                    chain.points, chain.directions, self.bin_frame, self.bin_table)  # fmt: skip
+                                    chain.points, chain.directions, self.bin_frame, self.bin_table,
+                                    self.bin_table2)  # fmt: skip
         self.size = (
             len(self.dofs) * self.use_angles
             + n_directions * self.use_directions
             + n_frames
             + 2 * self.projection.shape[1]
             + self.bin_table.shape[2]
+            + self.bin_table2.shape[2]
         )
 
     def __call__(self, q: np.ndarray, pullback: bool = False) -> tuple[np.ndarray, Pullback | None]:

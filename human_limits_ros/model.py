@@ -2,9 +2,12 @@
 
 A network is two files in a directory: ``<limb>.npz`` (the weights, plain
 arrays that load without executing code) and ``<limb>.json`` (its model card,
-which records the sha256 of the weights; a mismatch refuses to load). The
-forward pass and the back-propagation to q are written out in numpy so that a
-single pose costs microseconds and batches run as a few matrix products.
+which records the sha256 of the weights, the output's meaning, the safety
+margin and the gradient bound; a mismatch refuses to load). The shipped
+networks output C directly: the signed distance to the limit in radians
+(docs/distance.md); the paper's formulation, C = sigmoid(z) - 1/2, loads too.
+The forward pass and the back-propagation to q are written out in numpy so
+that a single pose costs microseconds and batches run as a few matrix products.
 """
 
 from __future__ import annotations
@@ -36,16 +39,19 @@ class ModelError(RuntimeError):
 
 
 ACTIVATIONS = ("tanh",)  # smooth and bounded: what the simulator's constraint impulse needs
+DISTANCE = "distance"  # the network's output is C, the signed distance to the limit in radians
+SIGMOID = "sigmoid(logit) - 0.5"  # the paper's formulation: C in [-1/2, 1/2], a classifier's score
+OUTPUTS = (DISTANCE, SIGMOID)
 
 
-def valid(in_box: np.ndarray | bool, value: np.ndarray | float) -> np.ndarray:
-    """The project's one validity rule: inside the training box and C > 0 (docs/conventions.md)."""
-    return np.logical_and(in_box, np.asarray(value) > 0.0)
+def valid(in_box: np.ndarray | bool, value: np.ndarray | float, margin: float = 0.0) -> np.ndarray:
+    """The project's one validity rule: inside the training box and C > margin (docs/conventions.md)."""
+    return np.logical_and(in_box, np.asarray(value) > margin)
 
 
 @njit(cache=True, fastmath=True)
-def _one_pose_logit(q, mirror, layout, weights, biases):  # pragma: no cover - compiled
-    """z and dz/dq of one pose, the layers as compiled loops: no per-layer call overhead."""
+def _one_pose_output(q, mirror, layout, weights, biases):  # pragma: no cover - compiled
+    """The network's output z and dz/dq of one pose, the layers as compiled loops: no per-layer call overhead."""
     features, stored = feature_kernel((q * mirror).reshape(1, -1), layout, True)
     n_hidden = len(weights) - 1
     width = 0
@@ -91,7 +97,9 @@ def _one_pose_logit(q, mirror, layout, weights, biases):  # pragma: no cover - c
 
 @dataclass(frozen=True, eq=False)  # compared and hashed by identity: caches key on a loaded network
 class LimbModel:
-    """C(q) for one limb, in [-0.5, 0.5]: a pose is valid when it lies inside the box and C > 0 (``valid``)."""
+    """C(q) for one limb: a pose is valid when it lies inside the box and C > 0 (``valid``).
+
+    ``output`` says what C is: DISTANCE (the shipped networks: radians to the limit) or SIGMOID (the paper's)."""
 
     spec: LimbSpec
     feature_set: str
@@ -99,11 +107,13 @@ class LimbModel:
     weights: tuple[np.ndarray, ...]  # (in, out) per layer, last layer to one output
     biases: tuple[np.ndarray, ...]
     card: dict
+    output: str = DISTANCE
     projection: np.ndarray | None = None  # the fourier features' matrix, if the feature set has them
     reference: np.ndarray | None = None  # the frames features' vector (PosePrior.frame_reference), if any
     frame_softening: float = FRAME_SOFTENING  # how softly the frames features normalise (features.py)
     bin_frame: np.ndarray | None = None  # the bins features' rotation into the oracle's frame (PosePrior.bin_frame)
     bin_table: np.ndarray | None = None  # the bins features' trained table (rows, 2 rows, channels)
+    bin_table2: np.ndarray | None = None  # the bins2 features' trained table, over the second bone
 
     @property
     def name(self) -> str:
@@ -121,71 +131,95 @@ class LimbModel:
     def upper(self) -> np.ndarray:
         return self.spec.upper
 
+    @property
+    def safety_margin(self) -> float | None:
+        """The card's safety margin (radians): poses with C >= it are valid by the oracle (margins.py); None if
+        the network has none (the paper's formulation)."""
+        return self.card.get("safety_margin", {}).get("safety_margin_rad")
+
+    @property
+    def default_margin(self) -> float:
+        """The margin projection, IK and the node keep unless told otherwise: the safety margin (0 without one)."""
+        return self.safety_margin or 0.0
+
+    @property
+    def lipschitz(self) -> float | None:
+        """A bound on |dC/dq| (per radian) recorded by training, which lets the simulator skip evaluations far
+        from the limit; None if the card has none."""
+        return self.card.get("gradient_bound")
+
     def __post_init__(self) -> None:
+        if self.output not in OUTPUTS:
+            raise ValueError(f"unknown output {self.output!r}; expected one of {', '.join(OUTPUTS)}")
         object.__setattr__(
             self,
             "features",
             FeatureMap(self.spec, self.feature_set, self.projection, self.reference, self.frame_softening,
-                       self.bin_frame, self.bin_table),
+                       self.bin_frame, self.bin_table, self.bin_table2),
         )  # fmt: skip
         # The network was trained in float32; evaluating it so halves the cost of its matrix products.
         layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in zip(self.weights, self.biases, strict=True)]
         object.__setattr__(self, "_layers", layers)
         compiled_layers = (tuple(w for w, _ in layers), tuple(b for _, b in layers))
-        # Everything logit_one passes besides q, built once: it is the simulator's per-step call.
+        # Everything evaluate_one passes besides q, built once: it is the simulator's per-step call.
         arguments = (self.spec.mirror_signs, self.features.layout, *compiled_layers)
         object.__setattr__(self, "_one_pose_arguments", arguments)
 
-    def logit_one(self, q: np.ndarray) -> tuple[float, np.ndarray]:
-        """z and dz/dq (n_dof,) of one pose (n_dof,), unchecked: the simulator's per-step call.
+    def evaluate_one(self, q: np.ndarray) -> tuple[float, np.ndarray]:
+        """C and dC/dq (n_dof,) of one pose (n_dof,), unchecked: the simulator's per-step call.
 
-        Same arithmetic as ``logit`` (float32 layers), as compiled loops instead of matrix products,
+        Same arithmetic as ``evaluate`` (float32 layers), as compiled loops instead of matrix products,
         which for one pose are all call overhead.
         """
-        return _one_pose_logit(q, *self._one_pose_arguments)
+        z, grad = _one_pose_output(q, *self._one_pose_arguments)
+        if self.output == DISTANCE:
+            return z, grad
+        sigmoid = 0.5 * (1.0 + np.tanh(0.5 * z))
+        return sigmoid - 0.5, sigmoid * (1.0 - sigmoid) * grad
 
-    def logit(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        """The network's pre-sigmoid output z (N,) and dz/dq: C = sigmoid(z) - 0.5.
-
-        Optimisers step on z: it does not saturate far from the boundary, where C's gradient vanishes.
-        """
+    def _output(self, q: np.ndarray, gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The network's output z (N,) and dz/dq, before the output's transform (none for DISTANCE)."""
         q = check_poses(self.spec, q)
         if len(q) == 1 and gradient:
-            z, grad = self.logit_one(q[0])
+            z, grad = _one_pose_output(q[0], *self._one_pose_arguments)
             return np.array([z]), grad[None]
         if len(q) <= CHUNK:
             # Small products: BLAS threads only add start-up and spin-waits (measured 1.5-25x slower).
             with _BLAS.limit(limits=1, user_api="blas"):
-                return self._logit(q, gradient)
+                return self._layers_output(q, gradient)
         # Large batches: chunks side by side on all cores, each single-threaded (the compiled kernels and
         # BLAS release the GIL), so the feature kernels run in parallel too, not only the matrix products.
         with _BLAS.limit(limits=1, user_api="blas"):
-            chunks = list(_POOL.map(lambda i: self._logit(q[i : i + CHUNK], gradient), range(0, len(q), CHUNK)))
-        logit = np.concatenate([c[0] for c in chunks])
-        return logit, (np.concatenate([c[1] for c in chunks]) if gradient else None)
+            chunks = list(_POOL.map(lambda i: self._layers_output(q[i : i + CHUNK], gradient), range(0, len(q), CHUNK)))
+        output = np.concatenate([c[0] for c in chunks])
+        return output, (np.concatenate([c[1] for c in chunks]) if gradient else None)
 
-    def _logit(self, q: np.ndarray, gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    def _layers_output(self, q: np.ndarray, gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
         features, pullback = self.features(q, pullback=gradient)
         hidden, slopes = features.astype(np.float32), []
         for weight, bias in self._layers[:-1]:
             hidden = np.tanh(hidden @ weight + bias)
             slopes.append(1.0 - hidden * hidden)
         out_weight, out_bias = self._layers[-1]
-        logit = (hidden @ out_weight + out_bias)[:, 0].astype(np.float64)
+        output = (hidden @ out_weight + out_bias)[:, 0].astype(np.float64)
         if not gradient:
-            return logit, None
+            return output, None
         back = out_weight[:, 0]
         for (weight, _), slope in zip(self._layers[-2::-1], slopes[::-1], strict=True):
             back = (back * slope) @ weight.T
-        return logit, pullback(back)
+        return output, pullback(back)
 
     def evaluate(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        """C (N,) and dC/dq (N, n_dof) for poses q (N, n_dof) in radians; gradient=False skips it."""
-        logit, logit_grad = self.logit(q, gradient)
-        sigmoid = 0.5 * (1.0 + np.tanh(0.5 * logit))  # the logistic function, overflow-free
+        """C (N,) and dC/dq (N, n_dof) for poses q (N, n_dof) in radians; gradient=False skips it.
+
+        For the shipped networks C is the signed distance to the limit in radians (``output`` DISTANCE)."""
+        z, z_grad = self._output(q, gradient)
+        if self.output == DISTANCE:
+            return z, z_grad
+        sigmoid = 0.5 * (1.0 + np.tanh(0.5 * z))  # the logistic function, overflow-free
         if not gradient:
             return sigmoid - 0.5, None
-        return sigmoid - 0.5, (sigmoid * (1.0 - sigmoid))[:, None] * logit_grad
+        return sigmoid - 0.5, (sigmoid * (1.0 - sigmoid))[:, None] * z_grad
 
     def value(self, q: np.ndarray) -> np.ndarray:
         """C (N,) alone."""
@@ -194,9 +228,9 @@ class LimbModel:
     def in_box(self, q: np.ndarray) -> np.ndarray:
         return self.spec.in_box(check_poses(self.spec, q))
 
-    def is_valid(self, q: np.ndarray) -> np.ndarray:
-        """(N,) bool: inside the box and C > 0."""
-        return valid(self.in_box(q), self.value(q))
+    def is_valid(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """(N,) bool: inside the box and C > margin (radians for the shipped networks)."""
+        return valid(self.in_box(q), self.value(q), margin)
 
 
 def sha256_file(path: Path) -> str:
@@ -216,6 +250,8 @@ def save_limb_model(
     frame_softening: float = FRAME_SOFTENING,
     bin_frame: np.ndarray | None = None,
     bin_table: np.ndarray | None = None,
+    bin_table2: np.ndarray | None = None,
+    output: str = DISTANCE,
 ) -> Path:
     """Write ``<limb>.npz`` and its card ``<limb>.json``; returns the card path."""
     directory = Path(directory)
@@ -231,6 +267,8 @@ def save_limb_model(
     if bin_table is not None:
         arrays["bin_frame"] = np.asarray(bin_frame, dtype=np.float64)
         arrays["bin_table"] = np.asarray(bin_table, dtype=np.float64)
+    if bin_table2 is not None:
+        arrays["bin_table2"] = np.asarray(bin_table2, dtype=np.float64)
     np.savez(npz, **arrays)
     card = {
         "format": CARD_FORMAT,
@@ -242,7 +280,7 @@ def save_limb_model(
         "architecture": {
             "activation": activation,
             "layer_sizes": [int(weights[0].shape[0])] + [int(w.shape[1]) for w in weights],
-            "output": "sigmoid(logit) - 0.5",
+            "output": output,
         },
         "weights_file": npz.name,
         "weights_sha256": sha256_file(npz),
@@ -267,12 +305,15 @@ def load_limb_model(name: str, directory: str | os.PathLike | None = None) -> Li
         npz = directory / card["weights_file"]
         expected = card["weights_sha256"]
         feature_set, activation = card["features"], card["architecture"]["activation"]
+        output = card["architecture"]["output"]
     except (KeyError, TypeError) as error:
         raise ModelError(f"{card_path}: model card lacks {error}") from None
     if card.get("limb") != spec.name:
         raise ModelError(f"{card_path}: card is for limb {card.get('limb')!r}, not {spec.name!r}")
-    if feature_set not in FEATURE_SETS or activation not in ACTIVATIONS:
-        raise ModelError(f"{card_path}: unknown features {feature_set!r} or activation {activation!r}")
+    if feature_set not in FEATURE_SETS or activation not in ACTIVATIONS or output not in OUTPUTS:
+        raise ModelError(
+            f"{card_path}: unknown features {feature_set!r}, activation {activation!r} or output {output!r}"
+        )
     if not npz.is_file():
         raise ModelError(f"{card_path}: weights file {npz} not found")
     actual = sha256_file(npz)
@@ -286,13 +327,16 @@ def load_limb_model(name: str, directory: str | os.PathLike | None = None) -> Li
             projection = arrays["fourier_projection"] if "fourier_projection" in arrays.files else None
             reference = arrays["frame_reference"] if "frame_reference" in arrays.files else None
             softening = float(arrays["frame_softening"]) if "frame_softening" in arrays.files else FRAME_SOFTENING
-            bin_frame, bin_table = (arrays[key] if key in arrays.files else None for key in ("bin_frame", "bin_table"))
+            bin_frame, bin_table, bin_table2 = (
+                arrays[key] if key in arrays.files else None for key in ("bin_frame", "bin_table", "bin_table2")
+            )
     except (OSError, ValueError, KeyError) as error:
         raise ModelError(f"{npz}: unreadable weights ({error})") from None
     try:
         model = LimbModel(
-            spec, feature_set, activation, weights, biases, card, projection, reference, softening, bin_frame,
-            bin_table,
+            spec, feature_set, activation, weights, biases, card, output=output, projection=projection,
+            reference=reference, frame_softening=softening, bin_frame=bin_frame, bin_table=bin_table,
+            bin_table2=bin_table2,
         )  # fmt: skip
     except ValueError as error:
         raise ModelError(f"{npz}: arrays do not fit {feature_set} features ({error})") from None
