@@ -1,15 +1,12 @@
-"""Inverse kinematics of a limb's end point with the learned limits as a hard constraint.
+"""Inverse kinematics of a limb's end point with the learned limits as a hard constraint, C(q) >= margin.
 
-The paper minimises the reach error with a penalty on C < 0.02. Here each
-iteration solves the damped Gauss-Newton step for the reach error subject to
-the linearised constraint z(q) + dz/dq dq >= z_margin exactly (one inequality:
-a closed-form KKT solution), clips to the box, and keeps the step only if the
-new pose stays valid and reaches closer; otherwise it raises the damping and
-tries a shorter step. Started from a valid pose, every iterate is valid, so an
-unreachable target ends at the closest valid pose found, never at an impossible
-one. Several starts (the given pose plus valid poses drawn from the box) run
-side by side, vectorised, and the best is kept; the other starts are the
-valid poses (drawn once per network) whose end points lie nearest the target.
+Each iteration solves the damped Gauss-Newton step for the reach error subject to the linearised
+constraint C(q) + dC/dq dq >= margin exactly (one inequality: a closed-form KKT solution), clips to the
+box, and keeps the step only if the new pose keeps the margin and reaches closer. Started from a pose at
+the margin, every iterate keeps it, so an unreachable target ends at the closest such pose found, never
+at an impossible one. Several starts (the given pose projected to the margin, plus poses beyond it whose
+end points lie nearest the target) run side by side, vectorised; the best is kept. The margin is in C's
+units: radians of distance for the shipped networks, by default the limb's safety margin.
 """
 
 from __future__ import annotations
@@ -21,10 +18,10 @@ import numpy as np
 
 from .kinematics import check_poses, forward_kinematics
 from .model import LimbModel, valid
-from .projection import margin_logit, project_to_valid, valid_anchors
+from .projection import check_margin, project_to_valid, valid_anchors
 
-PAPER_MARGIN = 0.02  # the paper's tightened constraint C > 0.02
 TOLERANCE = 1e-4  # metres: converged
+
 
 
 @dataclass(frozen=True)
@@ -67,8 +64,8 @@ def _descend(model, targets, q, enforce, goal, lengths, iterations):
         hessian = np.einsum("nki,nkj->nij", jac, jac) + damping[:, None, None] * np.eye(n)
         step = np.linalg.solve(hessian, np.einsum("nki,nk->ni", jac, residual)[..., None])[..., 0]
         if enforce:
-            z, grad = model.logit(q)
-            slack = z + np.sum(grad * step, axis=1) - goal
+            value, grad = model.evaluate(q)
+            slack = value + np.sum(grad * step, axis=1) - goal
             h_grad = np.linalg.solve(hessian, grad[..., None])[..., 0]
             lam = np.maximum(0.0, -slack) / np.maximum(np.sum(grad * h_grad, axis=1), 1e-12)
             step += lam[:, None] * h_grad
@@ -77,7 +74,7 @@ def _descend(model, targets, q, enforce, goal, lengths, iterations):
         new_error = np.linalg.norm(targets - new_point, axis=1)
         accept = active & (new_error < error)
         if enforce:
-            accept &= model.logit(candidate, gradient=False)[0] >= goal
+            accept &= model.value(candidate) >= goal
         q = np.where(accept[:, None], candidate, q)
         point = np.where(accept[:, None], new_point, point)
         jac = np.where(accept[:, None, None], new_jac, jac)
@@ -92,14 +89,14 @@ def solve_ik(
     initial: np.ndarray | None = None,
     enforce_limits: bool = True,
     lengths: Sequence[float] | None = None,
-    margin: float = PAPER_MARGIN,
+    margin: float | None = None,
     restarts: int = 8,
     iterations: int = 200,
 ) -> IKSolution:
     """Poses reaching targets (N, 3) (limb frame, metres) as closely as the limits allow.
 
-    ``initial`` (N, n_dof) or None (the neutral pose). With ``enforce_limits``
-    the answers are valid with C >= margin; without, only the box holds.
+    ``initial`` (N, n_dof) or None (the neutral pose). With ``enforce_limits`` the answers keep
+    C >= margin (None: the limb's safety margin); without, only the box holds.
     """
     spec = model.spec
     targets = np.asarray(targets, dtype=float)
@@ -109,13 +106,13 @@ def solve_ik(
     first = np.tile(spec.neutral, (count, 1)) if initial is None else check_poses(spec, initial)
     if len(first) != count:
         raise ValueError(f"{len(first)} initial poses for {count} targets")
-    goal = margin_logit(margin)
+    goal = check_margin(model.default_margin if margin is None else margin)
     if enforce_limits:
-        projected = project_to_valid(model, first, margin + 0.01)
+        projected = project_to_valid(model, first, goal)
         first = np.where(projected.success[:, None], projected.positions, first)
     else:
         first = spec.clip_to_box(first)
-    extra = _nearest_starts(model, targets, restarts - 1, margin, lengths) if restarts > 1 else first[:, None][:, :0]
+    extra = _nearest_starts(model, targets, restarts - 1, goal, lengths) if restarts > 1 else first[:, None][:, :0]
     starts = np.concatenate([first[:, None], extra], axis=1)
     flat_q, flat_error = _descend(
         model,
@@ -128,7 +125,7 @@ def solve_ik(
     )
     flat_error = flat_error.reshape(count, -1)
     if enforce_limits:  # a start that could not be made valid must not win
-        flat_error = np.where(model.logit(flat_q, gradient=False)[0].reshape(count, -1) >= goal, flat_error, np.inf)
+        flat_error = np.where(model.value(flat_q).reshape(count, -1) >= goal, flat_error, np.inf)
     best = np.argmin(flat_error, axis=1)
     positions = flat_q.reshape(count, -1, spec.n_dof)[np.arange(count), best]
     value = model.value(positions)

@@ -1,12 +1,11 @@
-"""The nearest valid pose: C(q) >= margin and inside the box, found by gradient steps.
+"""The nearest pose inside the box with C(q) >= margin: Newton steps on the distance field.
 
-Each iteration solves the linearised problem exactly,
-min |q - q0|^2 subject to z(q_k) + dz/dq (q - q_k) >= z_margin,
-whose answer is q0 moved along the constraint gradient, then projects onto the
-box. z is the network's logit (C = sigmoid(z) - 0.5), which keeps its gradient
-far from the boundary. Steps are capped so the linearisation holds; the best
-feasible iterate (closest to q0) is returned. Poses already valid with the
-margin come back unchanged. Vectorised over poses.
+C is the signed distance to the limit (|dC/dq| close to 1), so q + (m - C) dC/dq / |dC/dq|^2 lands on the
+level set C = m to first order, moving along the shortest way there; each iteration is one batched
+evaluation of the poses still short, and the box is kept by clipping. Poses that the steps cannot bring
+to the margin (a pose deep in a pocket of the invalid set) restart from the first pose at the margin on
+the segment to the nearest of a fixed set of poses well inside it. Poses already at the margin come back
+unchanged. Vectorised over poses. Why and how well: docs/distance.md.
 """
 
 from __future__ import annotations
@@ -19,17 +18,24 @@ import numpy as np
 from .kinematics import check_poses
 from .model import LimbModel
 
-MAX_STEP = 0.25  # radians per iteration: keeps each step within the linearisation's reach
-SLACK = 0.05  # logit units aimed past the margin, so round-off does not land just outside
-CONVERGED = 1e-4  # radians: a feasible pose whose next step is shorter has settled
+MAX_ITERATIONS = 8  # batched evaluations of the poses still short, per pass
+MAX_STEP = 0.35  # radians per iteration: within the reach of one linearisation of a distance
+OVERSHOOT = np.radians(0.1)  # aimed past the margin, so that round-off does not land just short of it
+MARGIN_RANGE = (np.radians(-5.0), np.radians(30.0))  # margins that mean something (radians)
+ANCHOR_CLEARANCE = np.radians(3.0)  # the anchors lie this far beyond the margin
+SEGMENT_POINTS = 33  # poses tried on the segment to an anchor
 
 
-def margin_logit(margin: float) -> float:
-    """The logit z at which C = margin."""
-    if not -0.5 < margin < 0.5:
-        raise ValueError(f"margin must lie in (-0.5, 0.5), got {margin}")
-    p = margin + 0.5
-    return float(np.log(p / (1.0 - p)))
+def check_margin(margin: float) -> float:
+    """The margin (radians) if it means something, else ValueError saying so."""
+    margin = float(margin)
+    low, high = MARGIN_RANGE
+    if not np.isfinite(margin) or not low <= margin <= high:
+        raise ValueError(
+            f"margin must be a finite number of radians in [{low:.4f}, {high:.4f}] "
+            f"([{np.degrees(low):g}°, {np.degrees(high):g}°]), got {margin}"
+        )
+    return margin
 
 
 @dataclass(frozen=True)
@@ -37,73 +43,67 @@ class Projection:
     positions: np.ndarray  # (N, n_dof)
     value: np.ndarray  # (N,) C at the answer
     success: np.ndarray  # (N,) bool: inside the box with C >= margin
-    distance: np.ndarray  # (N,) |answer - input| in radians
-    iterations: int
+    distance: np.ndarray  # (N,) |answer - input| in radians (full circles on the circle)
+    evaluations: int  # batched evaluations spent, counted in poses / N
 
 
 @functools.cache
 def valid_anchors(model: LimbModel, margin: float, count: int = 4096, seed: int = 0) -> np.ndarray:
-    """Poses (<= count, n_dof) comfortably inside the valid set, spread over the box (drawn once per model)."""
-    spec = model.spec
-    q = spec.sample_box(20 * count, np.random.default_rng(seed))
-    return q[model.value(q) >= margin + 0.05][:count]
+    """Poses (<= count, n_dof) beyond the margin by ANCHOR_CLEARANCE, spread over the box (drawn once)."""
+    q = model.spec.sample_box(20 * count, np.random.default_rng(seed))
+    return q[model.value(q) >= margin + ANCHOR_CLEARANCE][:count]
 
 
-def _descend(model: LimbModel, q: np.ndarray, q0: np.ndarray, goal: float, active: np.ndarray, max_iterations: int):
-    """Gradient steps on the logit for the poses ``active``; updates q in place, returns iterations used."""
-    spec = model.spec
-    trust = np.full(len(q0), MAX_STEP)  # per-pose step bound: grows on success, halves on failure
-    iterations = 0
-    while active.size and iterations < max_iterations:
-        iterations += 1
-        here, start = q[active], q0[active]
-        value, grad = model.logit(here)
-        feasible = value >= goal
+def joint_distance(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) the joint-space distance of docs/distance.md: Euclidean, full-circle DOFs on the circle."""
+    difference = a - b
+    difference = np.where(model.spec.periodic, (difference + np.pi) % (2.0 * np.pi) - np.pi, difference)
+    return np.linalg.norm(difference, axis=-1)
+
+
+def _newton(model: LimbModel, q: np.ndarray, active: np.ndarray, margin: float) -> int:
+    """Newton steps towards C = margin + OVERSHOOT for the poses ``active`` (in place); poses evaluated."""
+    spec, evaluated = model.spec, 0
+    for _ in range(MAX_ITERATIONS):
+        if not active.size:
+            break
+        value, grad = model.evaluate(q[active])
+        evaluated += len(active)
+        short = value < margin
+        active, value, grad = active[short], value[short], grad[short]
         norm2 = np.maximum(np.sum(grad * grad, axis=1), 1e-12)
-        # Infeasible: the nearest point of the linearised constraint from here (reach the boundary).
-        # Feasible: the linearised problem's answer seen from q0 (slide along the boundary towards q0).
-        reach = (goal + SLACK - value) / norm2
-        slide = np.maximum(goal + SLACK - value - np.sum(grad * (start - here), axis=1), 0.0) / norm2
-        step = np.where(feasible[:, None], start + slide[:, None] * grad - here, reach[:, None] * grad)
+        step = ((margin + OVERSHOOT - value) / norm2)[:, None] * grad
         length = np.linalg.norm(step, axis=1)
-        step *= np.minimum(1.0, trust[active] / np.maximum(length, 1e-12))[:, None]
-        candidate = spec.clip_to_box(here + step)
-        # A feasible pose only moves to a feasible one; an infeasible one always moves.
-        accept = ~feasible | (model.logit(candidate, gradient=False)[0] >= goal)
-        q[active[accept]] = candidate[accept]
-        trust[active] = np.where(accept, np.minimum(trust[active] * 1.5, MAX_STEP), trust[active] * 0.5)
-        small = np.minimum(length, trust[active]) < CONVERGED
-        active = active[~(feasible & small)]
-    return iterations
+        step *= np.minimum(1.0, MAX_STEP / np.maximum(length, 1e-12))[:, None]
+        q[active] = spec.clip_to_box(q[active] + step)
+    return evaluated
 
 
-def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float = 0.0, max_iterations: int = 200) -> Projection:
-    """Move each pose (N, n_dof) to a nearby pose with C >= margin inside the box.
-
-    Poses the gradient steps cannot bring to the valid set (a local maximum of
-    C below the margin) restart from the first valid point on the segment to
-    the nearest of a set of valid anchor poses, then slide towards the input.
-    """
+def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float = 0.0) -> Projection:
+    """Move each pose (N, n_dof) to a nearby pose inside the box with C >= margin (radians)."""
     spec = model.spec
     q0 = check_poses(spec, q0)
-    goal = margin_logit(margin)
+    margin = check_margin(margin)
     q = spec.clip_to_box(q0)
-    feasible = model.logit(q, gradient=False)[0] >= goal
-    iterations = _descend(model, q, q0, goal, np.flatnonzero(~(feasible & np.all(q == q0, axis=1))), max_iterations)
-    stuck = np.flatnonzero(model.logit(q, gradient=False)[0] < goal)
+    evaluated = _newton(model, q, np.arange(len(q)), margin)
+    value = model.value(q)
+    evaluated += len(q)
+    stuck = np.flatnonzero(value < margin)
     if stuck.size:
         anchors = valid_anchors(model, margin)
-        nearest = anchors[np.argmin(np.linalg.norm(q0[stuck, None] - anchors[None], axis=2), axis=1)]
-        fractions = np.linspace(0.0, 1.0, 33)
+        nearest = anchors[np.argmin(joint_distance(model, q0[stuck, None], anchors[None]), axis=1)]
+        fractions = np.linspace(0.0, 1.0, SEGMENT_POINTS)
         line = q[stuck, None] + fractions[None, :, None] * (nearest - q[stuck])[:, None]
-        inside = model.logit(line.reshape(-1, spec.n_dof), gradient=False)[0].reshape(len(stuck), -1) >= goal
-        q[stuck] = line[np.arange(len(stuck)), np.argmax(inside, axis=1)]  # the anchor itself is valid
-        iterations += _descend(model, q, q0, goal, stuck, max_iterations)
-    value = model.value(q)
+        reached = model.value(line.reshape(-1, spec.n_dof)).reshape(len(stuck), -1) >= margin
+        evaluated += line.shape[0] * line.shape[1]
+        q[stuck] = line[np.arange(len(stuck)), np.argmax(reached, axis=1)]  # the anchor itself reaches it
+        evaluated += _newton(model, q, stuck, margin)
+        value[stuck] = model.value(q[stuck])
+        evaluated += len(stuck)
     return Projection(
         positions=q,
         value=value,
         success=(value >= margin) & spec.in_box(q),
-        distance=np.linalg.norm(q - q0, axis=1),
-        iterations=iterations,
+        distance=joint_distance(model, q, q0),
+        evaluations=-(-evaluated // max(1, len(q))),
     )
