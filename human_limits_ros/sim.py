@@ -25,25 +25,17 @@ from .model import LimbModel, load_limb_model
 # The frame permutation of docs/dartpy.md: P Rx(a) Ry(b) Rz(c) P^T = Rz(a) Rx(b) Ry(c).
 EULER_PERMUTATION = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
-# The learned row aims a hair inside the boundary (C = 0.0025): a limb pressed against it rests at C > 0
-# instead of straddling C = 0 by round-off.
-TARGET_LOGIT = 0.01
-# Error reduction once violated, in logit units (|dz/dq| is 5-60 per radian near the boundary). DART's
-# human joint-limit example uses ERP 0.01: a linearisation error would then linger ~100 steps; ERP 0.2
-# removes it within ~5. The ERV cap bounds the push-back speed, and the energy it adds, when a pose starts
-# deep in the invalid region (measured: under 3 rad/s from C = -0.45, valid again within 0.3 s).
+# The learned row aims a hair beyond the margin: a limb pressed against the limit rests at C = margin + this
+# instead of straddling the margin by round-off.
+TARGET_CLEARANCE = np.radians(0.05)
+# Error reduction once the margin is violated: each step asks back ERROR_REDUCTION of the violation, at most
+# MAX_ERROR_REDUCTION_VELOCITY dt, so that a pose started deep in the invalid set is pushed back without a
+# kick (radians of C per second; from C = -30 degrees, at the margin again within half a second).
 ERROR_REDUCTION = 0.2
-MAX_ERROR_REDUCTION_VELOCITY = 10.0  # logit units per second
-# An impact: the impulse moves the end pose further than this from where the row was linearised.
-RELINEARISATION_TOLERANCE = 3e-3  # rad: the second-order remainder is then ~ |H| 5e-6 in logit
-# Curvature: the network at the free motion's end misses the last step's linearisation by this much (logit).
-CURVATURE_TOLERANCE = 0.005
-# A push that moves z by more than this (logit, to first order) is checked where it ends, however small the
-# move: on the arms' networks a push of 0.02 across 1.5 mrad ended 0.2 lower (a ridge of the network).
-PUSH_TOLERANCE = 0.05
-MAX_RELINEARISATIONS = 3  # extra network evaluations a step may spend on an impact
-SPLIT_DEPTH = 2  # a substep left short may itself be split, once
-SUBSTEPS = 8  # an impact left short after them is redone in this many substeps
+MAX_ERROR_REDUCTION_VELOCITY = 1.0
+# A step whose free motion ends, by the gradient bound, at least this far beyond the margin cannot meet the
+# learned limit: it runs with the box rows alone and evaluates no network (docs/simulator.md).
+SKIP_CLEARANCE = np.radians(0.5)
 # Relative compliance on the LCP diagonal: keeps the active rows' system regular when the learned row is
 # (nearly) parallel to a box row, and changes a well-posed answer by one part in 10^9 (DART's CFM too).
 CONSTRAINT_FORCE_MIXING = 1e-9
@@ -159,25 +151,29 @@ def _build_skeleton(spec: LimbSpec, lengths: np.ndarray, damping: np.ndarray, bo
     return _Skeleton(skeleton, tuple(bodies), tuple(limited), offset, dart_signs)
 
 
-def logistic(z: float) -> float:
-    """C = sigmoid(z) - 1/2, overflow-free."""
-    return 0.5 * np.tanh(0.5 * z)
-
-
 # ---------------------------------------------------------------------------------------------------------
 # The LCP of the step, in DART's coordinates (q_dart = signs * q).
 
 
-@njit(cache=True)
-def _free_motion(v, acceleration, positions, signs, dt, gradient, v_free, end_pose):  # pragma: no cover - compiled
-    """v_free = v + dt a (DART coordinates) and the pose it ends at, q_f = q + dt v_free (project's);
-    returns gradient . (q_f - q), the first-order change of z along it."""
-    change = 0.0
+@njit(cache=True, nogil=True)
+def _free_motion(v, acceleration, positions, signs, dt, v_free, end_pose):  # pragma: no cover - compiled
+    """v_free = v + dt a (DART coordinates) and the pose it ends at, q_f = q + dt v_free (project's)."""
     for j in range(v.shape[0]):
         v_free[j] = v[j] + dt * acceleration[j]
         end_pose[j] = positions[j] + dt * signs[j] * v_free[j]
-        change += gradient[j] * (end_pose[j] - positions[j])
-    return change
+
+
+@njit(cache=True, nogil=True)
+def _distance_bound(value, anchor, pose, periodic, lipschitz):  # pragma: no cover - compiled
+    """The least C can be at ``pose`` given C = value at ``anchor`` and |dC/dq| <= lipschitz (full circles on
+    the circle)."""
+    total = 0.0
+    for j in range(pose.shape[0]):
+        difference = pose[j] - anchor[j]
+        if periodic[j]:
+            difference = (difference + np.pi) % (2.0 * np.pi) - np.pi
+        total += difference * difference
+    return value - lipschitz * np.sqrt(total)
 
 
 class _Box(NamedTuple):
@@ -189,21 +185,20 @@ class _Box(NamedTuple):
     upper: np.ndarray
 
 
-@njit(cache=True)
-def _build_rows(q, goal, z_at, gradient_at, v_at, v_free, dt, box, rows, targets):  # pragma: no cover - compiled
-    """The learned row linearised where v_at ends, G v+ >= G v_at + (goal - z(q + dt v_at)) / dt, and the
+@njit(cache=True, nogil=True)
+def _build_rows(q, goal, value_free, gradient_free, v_free, dt, box, rows, targets):  # pragma: no cover - compiled
+    """The learned row linearised where the free motion ends, G v+ >= G v_free + (goal - C(q_f)) / dt, and the
     box rows' targets (their G is fixed). Returns whether v_free violates any row: if not, lam = 0."""
-    at, free = 0.0, 0.0
+    free = 0.0
     for j in range(q.shape[0]):
-        rows[0, j] = gradient_at[j] * box.signs[j]
-        at += rows[0, j] * v_at[j]
+        rows[0, j] = gradient_free[j] * box.signs[j]
         free += rows[0, j] * v_free[j]
-    targets[0] = at + (goal - z_at) / dt
+    targets[0] = free + (goal - value_free) / dt
     box_violated = _box_violated(q, box, v_free, dt, targets[1:])  # fills the targets
     return box_violated or free < targets[0]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _box_violated(q, box, v_free, dt, targets):  # pragma: no cover - compiled
     """The box rows' targets alone (the learned constraint off); returns whether v_free violates one."""
     violated, row = False, 0
@@ -215,12 +210,11 @@ def _box_violated(q, box, v_free, dt, targets):  # pragma: no cover - compiled
     return violated
 
 
-@njit(cache=True)
-def _solve_rows(rows, targets, v_free, aug_mass, dt, impulses, force, v_plus, v_at):  # pragma: no cover - compiled
+@njit(cache=True, nogil=True)
+def _solve_rows(rows, targets, v_free, aug_mass, dt, impulses, force, v_plus):  # pragma: no cover - compiled
     """The step's LCP: lam >= 0, G v+ - b >= 0, complementary, v+ = v_free + W G^T lam; force = G^T lam / dt.
 
-    Writes force and v+; returns the learned row's slack G_0 v+ - b_0 (>= 0, 0 where it pushes) and how far
-    the end pose lands from where the learned row was linearised, dt max|v+ - v_at|."""
+    Writes force and v+; returns the first row's slack G_0 v+ - b_0 (>= 0, 0 where it pushes)."""
     m, n = rows.shape
     # W G^T by Cholesky of the (symmetric positive definite) augmented mass matrix: n <= 6, by hand.
     factor = np.zeros((n, n))
@@ -252,7 +246,7 @@ def _solve_rows(rows, targets, v_free, aug_mass, dt, impulses, force, v_plus, v_
     residual = rows @ v_free - targets
     if not _pivot(delassus, residual, impulses):
         _gauss_seidel(delassus, residual, impulses)
-    slack, moved = -targets[0], 0.0
+    slack = -targets[0]
     for j in range(n):
         total, change = 0.0, 0.0
         for i in range(m):
@@ -261,11 +255,10 @@ def _solve_rows(rows, targets, v_free, aug_mass, dt, impulses, force, v_plus, v_
         force[j] = total / dt
         v_plus[j] = v_free[j] + change
         slack += rows[0, j] * v_plus[j]
-        moved = max(moved, dt * abs(v_plus[j] - v_at[j]))
-    return slack, moved
+    return slack
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pivot(delassus, residual, impulses):  # pragma: no cover - compiled
     """Exact LCP (A lam + r >= 0, lam >= 0, complementary) by active-set pivoting: the active rows' equations
     are solved exactly, a negative impulse leaves the set, the worst violated row joins it. Returns False
@@ -317,7 +310,7 @@ def _pivot(delassus, residual, impulses):  # pragma: no cover - compiled
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _gauss_seidel(delassus, residual, impulses):  # pragma: no cover - compiled
     """Projected Gauss-Seidel, warm-started from ``impulses`` (clipped to >= 0): the fallback of _pivot."""
     m = residual.shape[0]
@@ -338,7 +331,7 @@ def _gauss_seidel(delassus, residual, impulses):  # pragma: no cover - compiled
             break
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _to_project(q, v, signs, periodic, positions, velocities):  # pragma: no cover - compiled
     """DART state to project coordinates (periodic DOFs wrapped into [0, 2 pi)); False if not sane."""
     sane = True
@@ -351,7 +344,7 @@ def _to_project(q, v, signs, periodic, positions, velocities):  # pragma: no cov
     return sane
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _all_finite(values):  # pragma: no cover - compiled
     return np.isfinite(values).all()
 
@@ -367,8 +360,9 @@ class SimState(NamedTuple):
 
 
 class LimbSimulator:
-    """One limb with a fixed torso; ``step(torque)`` advances dt under the learned limits (docs/simulator.md).
+    """One limb with a fixed torso; ``step(torque)`` advances dt holding C(q) >= margin (docs/simulator.md).
 
+    ``margin`` is in C's units: radians of distance to the limit for the shipped networks.
     Thread-safe: every public call holds one lock, and ``state`` is replaced whole after each step."""
 
     def __init__(
@@ -376,6 +370,7 @@ class LimbSimulator:
         limb: str,
         dt: float = 0.001,
         enforce_learned_limits: bool = True,
+        margin: float = 0.0,
         model: LimbModel | None = None,
         gravity: Sequence[float] = (0.0, -9.81, 0.0),
         damping: float | Sequence[float] | None = None,
@@ -407,7 +402,7 @@ class LimbSimulator:
         self._world.setTimeStep(self.dt)
         self._world.setGravity(gravity)
         self._world.addSkeleton(self._skeleton)
-        self._gradient = np.zeros(n)  # dz/dq of the last evaluation, this limb's coordinates
+        self._gradient = np.zeros(n)  # dC/dq of the last evaluation, this limb's coordinates
         self._periodic = np.array(spec.periodic, dtype=bool)
         bounded_dofs = np.flatnonzero(~self._periodic)
         lower, upper = np.sort([self._signs * spec.lower, self._signs * spec.upper], axis=0)
@@ -422,9 +417,26 @@ class LimbSimulator:
         self._no_torque = np.zeros(n)
         self._no_torque.setflags(write=False)
         self._lock = threading.RLock()
+        self._lipschitz = self.model.lipschitz  # None: evaluate every step
+        self._anchor = np.zeros(n)  # where C was last evaluated, and its value there (the gradient bound's base)
+        self._anchor_value = -np.inf
+        self.margin = margin
         self._enforce = bool(enforce_learned_limits)
         self.enforce_learned_limits = enforce_learned_limits
         self.reset()
+
+    @property
+    def margin(self) -> float:
+        """The C the learned limit holds the limb at or above; settable at run time."""
+        return self._margin
+
+    @margin.setter
+    def margin(self, margin: float) -> None:
+        margin = float(margin)
+        if not np.isfinite(margin):
+            raise ValueError(f"{self.spec.name}: margin must be finite, got {margin}")
+        with self._lock:
+            self._margin = margin
 
     @property
     def enforce_learned_limits(self) -> bool:
@@ -435,8 +447,6 @@ class LimbSimulator:
     def enforce_learned_limits(self, enforce: bool) -> None:
         # The box rows are always this simulator's LCP (with the learned row or alone), never DART's.
         with self._lock:
-            if bool(enforce) and not self._enforce:
-                self._z = None  # not tracked while off: evaluated afresh at the next step
             self._enforce = bool(enforce)
             for joint in self._limited_joints:  # the box rows are always this simulator's (docs/simulator.md)
                 joint.setLimitEnforcement(False)
@@ -476,12 +486,11 @@ class LimbSimulator:
             _to_project(self._q, self._v, self._signs, self._periodic, self._positions, self._velocities)
             self.steps = 0
             self.activations = 0  # steps in which the learned row pushed (lam_0 > 0)
-            self.violations = 0  # enforced steps that began invalid (C <= 0)
-            self.evaluations = 0  # network evaluations by step(): one per enforced step, more at impacts
-            self.split_steps = 0  # steps redone in SUBSTEPS substeps (an impact the Newton steps left short)
+            self.violations = 0  # enforced steps that began below the margin
+            self.evaluations = 0  # network evaluations by step(): at most one per step, none far from the limit
             self._diverged = False
             self._state = SimState(0.0, self._positions, self._velocities, self._no_torque, self._no_torque)
-            self._value_logit = self._z = self._logit(self._positions)
+            self._value = self._evaluate(self._positions)
 
     def _checked(self, values: Sequence[float], what: str) -> np.ndarray:
         values = np.array(values, dtype=float)
@@ -504,10 +513,8 @@ class LimbSimulator:
         with self._lock:
             if self._diverged:
                 raise SimulationDiverged(f"{self.spec.name}: the simulation diverged; call reset()")
-            tau = self._signs * torque
-            force = self._enforced_step(tau, self.dt, SPLIT_DEPTH) if self._enforce else self._box_step(tau, self.dt)
+            force = self._step(self._signs * torque)
             self.steps += 1
-            self._value_logit = None
             constraint_torque = self._no_torque if force is None else self._signs * force
             self._state = SimState(self._world.getTime(), self._positions, self._velocities, torque, constraint_torque)
 
@@ -524,125 +531,55 @@ class LimbSimulator:
             )
         self._q, self._v, self._positions, self._velocities = q, v, positions, velocities
 
-    def _box_step(self, tau: np.ndarray, dt: float) -> np.ndarray | None:
-        """One step of dt with the box rows alone (the learned limit off): no network evaluation, and the
-        mass matrix only fetched when the free motion would leave the box."""
-        skeleton = self._skeleton
+    def _step(self, tau: np.ndarray) -> np.ndarray | None:
+        """One step of dt (docs/simulator.md); returns the constraint force (DART coordinates) or None.
+
+        The free motion's end q_f is where the learned row is linearised, with one network evaluation there;
+        where the gradient bound from the last evaluation keeps C(q_f) clear of the margin, the step needs no
+        evaluation and runs with the box rows alone, as does every step with the learned limit off."""
+        skeleton, dt = self._skeleton, self.dt
         skeleton.setForces(tau)
         skeleton.computeForwardDynamics()
-        _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt, self._gradient,
-                     self._v_free, self._end_pose)  # fmt: skip
+        _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt, self._v_free,
+                     self._end_pose)  # fmt: skip
+        self._value = None
+        goal = self._margin + TARGET_CLEARANCE
+        clear = self._lipschitz is not None and _distance_bound(
+            self._anchor_value, self._anchor, self._end_pose, self._periodic, self._lipschitz
+        ) >= self._margin + SKIP_CLEARANCE
+        if not self._enforce or clear:
+            force = None
+            if _box_violated(self._q, self._box, self._v_free, dt, self._box_targets):
+                force = np.empty(self.spec.n_dof)
+                _solve_rows(self._box_rows, self._box_targets, self._v_free, skeleton.getAugMassMatrix(), dt,
+                            self._box_impulses, force, self._v_plus)  # fmt: skip
+                skeleton.setForces(tau + force)
+            self._advance()
+            return force
+        value_free = self._evaluate(self._end_pose)
+        self.evaluations += 1
+        # C where the step begins, to first order from where the free motion ends (C is a smooth distance).
+        value_now = value_free - float(self._gradient @ (self._end_pose - self._positions))
+        if value_now < self._margin:
+            self.violations += 1
+            goal = value_now + min(ERROR_REDUCTION * (goal - value_now), MAX_ERROR_REDUCTION_VELOCITY * dt)
         force = None
-        if _box_violated(self._q, self._box, self._v_free, dt, self._box_targets):
+        if _build_rows(self._q, goal, value_free, self._gradient, self._v_free, dt, self._box, self._rows,
+                       self._targets):  # fmt: skip
             force = np.empty(self.spec.n_dof)
-            _solve_rows(self._box_rows, self._box_targets, self._v_free, skeleton.getAugMassMatrix(), dt,
-                        self._box_impulses, force, self._v_plus, self._v_free)  # fmt: skip
+            _solve_rows(self._rows, self._targets, self._v_free, skeleton.getAugMassMatrix(), dt, self._impulses,
+                        force, self._v_plus)  # fmt: skip
+            self.activations += self._impulses[0] > 0.0
             skeleton.setForces(tau + force)
         self._advance()
         return force
 
-    def _enforced_step(self, tau: np.ndarray, dt: float, splits_left: int) -> np.ndarray | None:
-        """One step of dt with the learned limit; returns the constraint force (DART coordinates) or None.
-
-        An impact the Newton steps cannot settle within one dt is done again in SUBSTEPS steps: each moves
-        the pose SUBSTEPS times less, well within the network's linearisation."""
-        self._skeleton.setForces(tau)
-        violations_before = self.violations
-        force, settled = self._constraint_force(dt)
-        if not settled and splits_left:
-            # The substeps start from z evaluated here, not from the last row's estimate: a short substep asks
-            # for the whole gap between its goal and its linearisation within dt / SUBSTEPS, so an estimate off
-            # by 0.1 in logit would become a kick of hundreds of rad/s (measured: a leg diverged so).
-            self.violations = violations_before
-            self._z = self._logit(self._positions)
-            self.evaluations += 1
-            self.split_steps += 1
-            self._world.setTimeStep(dt / SUBSTEPS)
-            try:
-                forces = [self._enforced_step(tau, dt / SUBSTEPS, splits_left - 1) for _ in range(SUBSTEPS)]
-            finally:
-                self._world.setTimeStep(dt)
-            return sum((f for f in forces if f is not None), np.zeros(self.spec.n_dof)) / SUBSTEPS
-        if force is not None:
-            self.activations += self._impulses[0] > 0.0
-            self._skeleton.setForces(tau + force)
-        self._advance()
-        return force
-
-    def _constraint_force(self, dt: float) -> tuple[np.ndarray | None, bool]:
-        """The LCP of a step of dt (docs/simulator.md): G^T lam / dt in DART coordinates (None if lam = 0), and
-        whether it settled (False: an impact whose Newton steps still end short of the goal). Leaves in
-        self._z the logit where the step ends."""
-        skeleton = self._skeleton
-        if self._z is None:
-            self._z = self._logit(self._positions)
-            self.evaluations += 1
-        self.violations += self._z <= 0.0
-        goal = self._goal(self._z, dt)
-        skeleton.computeForwardDynamics()
-        change = _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt,
-                              self._gradient, self._v_free, self._end_pose)  # fmt: skip
-        # Where the last step's first-order picture already misses the network here, the boundary is curved on
-        # the scale of a step: this step's solution is then checked where it ends, as at an impact.
-        predicted = self._z + change
-        z_free = self._logit(self._end_pose)
-        self.evaluations += 1
-        curved = abs(z_free - predicted) > CURVATURE_TOLERANCE
-        violated = _build_rows(self._q, goal, z_free, self._gradient, self._v_free, self._v_free, dt, self._box,
-                               self._rows, self._targets)  # fmt: skip
-        if not violated:
-            self._z = z_free  # the free motion is the step's motion
-            return None, True
-        force, mass, trial = np.empty(self.spec.n_dof), skeleton.getAugMassMatrix(), self._v_free
-        settled = True
-        for relinearisations in range(MAX_RELINEARISATIONS + 1):
-            slack, moved = _solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force,
-                                       self._v_plus, trial)  # fmt: skip
-            pushed = abs(goal + dt * slack - z_free)  # how far the impulses move z, to first order
-            trusted = moved < RELINEARISATION_TOLERANCE and pushed < PUSH_TOLERANCE and not curved
-            if trusted and not relinearisations:
-                self._z = goal + dt * slack  # the row at the velocity taken: z where the step ends
-                break
-            if moved < RELINEARISATION_TOLERANCE or relinearisations == MAX_RELINEARISATIONS:
-                # An impact's solution: see exactly where it ends. Near a steep, curved boundary (|dz/dq| up
-                # to ~200/rad with the sharper networks) even a sub-tolerance move leaves a second-order
-                # remainder of ~0.1 in logit; the evaluation there is also the next linearisation.
-                trial = self._v_plus.copy()
-                self._z = z_trial = self._logit(self._positions + dt * self._signs * trial)
-                self.evaluations += 1
-                if self._z >= self._floor(goal):
-                    break
-                if relinearisations == MAX_RELINEARISATIONS:  # an unconverged impact: substeps
-                    settled = False
-                    break
-            else:
-                # An impact moved the end pose beyond the linearisation's reach: linearise again, where this
-                # solution ends, then halfway between trial and solution (damped, so that the iteration does
-                # not flip between the two sides of a ridge of the network).
-                trial = trial + (0.5 if relinearisations else 1.0) * (self._v_plus - trial)
-                z_trial = self._logit(self._positions + dt * self._signs * trial)
-                self.evaluations += 1
-            _build_rows(self._q, goal, z_trial, self._gradient, trial, self._v_free, dt, self._box, self._rows,
-                        self._targets)  # fmt: skip
-        return force, settled
-
-    def _logit(self, q: np.ndarray) -> float:
-        """z at one pose (project coordinates), the network's one-pose path; dz/dq lands in self._gradient."""
-        z, self._gradient = self.model.logit_one(q)
-        return z
-
-    @staticmethod
-    def _floor(goal: float) -> float:
-        """The lowest z a checked step may end at: the boundary z = 0 while the goal is valid, else the goal, so
-        that steps accepted short of their goal cannot walk a violation deeper."""
-        return max(goal - TARGET_LOGIT, min(goal, 0.0))
-
-    @staticmethod
-    def _goal(z: float, dt: float) -> float:
-        """The logit a step must end at or above: the target while valid, else an error-reduction step."""
-        if z >= TARGET_LOGIT:
-            return TARGET_LOGIT
-        return z + min(ERROR_REDUCTION * (TARGET_LOGIT - z), MAX_ERROR_REDUCTION_VELOCITY * dt)
+    def _evaluate(self, q: np.ndarray) -> float:
+        """C at one pose (project coordinates), the network's one-pose path; dC/dq lands in self._gradient, and
+        the pose becomes the gradient bound's base."""
+        value, self._gradient = self.model.evaluate_one(q)
+        self._anchor[:], self._anchor_value = q, value
+        return value
 
     # -- reading --------------------------------------------------------------------------------------
     @property
@@ -664,12 +601,12 @@ class LimbSimulator:
 
     @property
     def value(self) -> float:
-        """C at the current pose, evaluated exactly on first request after a step (the step itself tracks z
-        to first order and evaluates the network where the free motion ends)."""
+        """C at the current pose, evaluated on first request after a step (a step evaluates the network where
+        its free motion ends, if at all)."""
         with self._lock:
-            if self._value_logit is None:
-                self._value_logit = self.model.logit_one(self._state.positions)[0]
-            return logistic(self._value_logit)
+            if self._value is None:
+                self._value = self.model.evaluate_one(self._state.positions)[0]
+            return self._value
 
     def joint_positions(self) -> np.ndarray:
         """(n_points, 3) body-frame points (spec.point_names) from DART's bodies, for markers."""

@@ -281,7 +281,7 @@ class Stability:
     window_max_energy: np.ndarray  # (windows,) max kinetic + potential energy per window, J above hanging at rest
     values: np.ndarray  # C at every STABILITY_SAMPLE_EVERY-th step
     activations: int
-    split_steps: int  # steps redone in substeps
+    evaluations: int  # network evaluations the simulator spent
 
     @property
     def diverged(self) -> bool:
@@ -317,7 +317,7 @@ def stability(model: LimbModel, seed: int = 0, steps: int = 100_000, windows: in
     except SimulationDiverged:
         pass
     sampled = poses[: -(-completed // STABILITY_SAMPLE_EVERY)]
-    return Stability(spec.name, steps, completed, energy, model.value(sampled), sim.activations, sim.split_steps)
+    return Stability(spec.name, steps, completed, energy, model.value(sampled), sim.activations, sim.evaluations)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -330,7 +330,7 @@ def simulator_benchmark(
     Exploration torques, drawn beforehand so that only ``step`` is timed; ``quick`` runs a tenth of the
     steps. Wall time is what a real-time loop sees; CPU time (process_time) is less disturbed by other
     processes on a shared machine. The network's share is its evaluations per step (one, more at impacts)
-    times the cost of LimbModel.logit_one timed alone, over the time of a step."""
+    times the cost of LimbModel.evaluate_one timed alone, over the time of a step."""
     steps = max(steps // 10, 1000) if quick else steps
     results = {}
     for limb in limbs:
@@ -357,7 +357,7 @@ def simulator_benchmark(
         poses = spec.sample_box(min(steps, 5000), np.random.default_rng(seed))
         wall = time.perf_counter()
         for q in poses:
-            model.logit_one(q)
+            model.evaluate_one(q)
         row["evaluation_us"] = 1e6 * (time.perf_counter() - wall) / len(poses)
         row["evaluation_share_on"] = row["evaluations_per_step_on"] * row["evaluation_us"] / row["us_per_step_on"]
         results[limb] = row
