@@ -114,13 +114,23 @@ def message_to_dict(message: Any) -> Any:
     return message
 
 
+def angle(radians: float) -> str:
+    """Radians, with degrees beside them: C and margins are distances in joint space."""
+    return f"{radians:+.4f} rad ({math.degrees(radians):+.2f}°)"
+
+
 def format_check(check: Any, velocities: dict[str, float] | None = None) -> str:
     """A LimbCheck for people: the verdict line, then one line per joint."""
-    verdict = "valid" if check.valid else ("outside the box" if not check.in_box else "INVALID")
-    lines = [f"{check.limb}: {verdict} (C = {check.value:+.4f})"]
+    if not check.in_box:
+        verdict = "outside the box"
+    elif not check.valid:
+        verdict = "INVALID"
+    else:
+        verdict = "safe" if check.safe else "valid, within the safety margin"
+    lines = [f"{check.limb}: {verdict} (C = {angle(check.value)}, safety margin {angle(check.safety_margin)})"]
     gradient = list(check.gradient) or [None] * len(check.joint_names)
     for name, position, slope in zip(check.joint_names, check.positions, gradient, strict=True):
-        line = f"  {name:<24} {position:+9.4f} rad"
+        line = f"  {name:<24} {position:+9.4f} rad ({math.degrees(position):+8.2f}°)"
         if velocities is not None:
             line += f"  {velocities.get(name, math.nan):+9.4f} rad/s"
         if slope is not None:
@@ -170,7 +180,8 @@ def run_check(client: LimitsClient, args: argparse.Namespace) -> int:
 
 
 def run_project(client: LimitsClient, args: argparse.Namespace) -> int:
-    request = ProjectPose.Request(state=joint_values(args.joints), margin=args.margin)
+    margin = [] if args.margin is None else [args.margin]
+    request = ProjectPose.Request(state=joint_values(args.joints), margin=margin)
     response = client.call("project_pose", request, args.timeout)
     body = "\n".join(format_check(check) for check in response.limbs)
     return print_answer(response, args.json, body and f"{response.message}\n{body}")
@@ -179,11 +190,11 @@ def run_project(client: LimitsClient, args: argparse.Namespace) -> int:
 def run_ik(client: LimitsClient, args: argparse.Namespace) -> int:
     request = SolveIK.Request(
         limb=args.limb, target=Point(x=args.x, y=args.y, z=args.z), initial_positions=args.initial or [],
-        enforce_limits=not args.box_only,
+        enforce_limits=not args.box_only, margin=[] if args.margin is None else [args.margin],
     )  # fmt: skip
     response = client.call("solve_ik", request, args.timeout)
-    joints = "\n".join(f"  {name:<24} {q:+9.4f} rad" for name, q in zip(response.joint_names, response.positions,
-                                                                         strict=True))  # fmt: skip
+    joints = "\n".join(f"  {name:<24} {q:+9.4f} rad ({math.degrees(q):+8.2f}°)"
+                       for name, q in zip(response.joint_names, response.positions, strict=True))  # fmt: skip
     return print_answer(response, args.json, joints and f"{args.limb}: {response.message}\n{joints}")
 
 
@@ -238,7 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     project = commands.add_parser("project", parents=[common], help="move a pose to the nearest valid one")
     project.add_argument("joints", nargs="+", metavar="name=radians")
-    project.add_argument("--margin", type=float, default=0.0, help="reach C >= margin (default 0)")
+    project.add_argument("--margin", type=float, metavar="RAD",
+                         help="reach C >= margin, radians of distance to the limit (default: each limb's safety "
+                              "margin)")
     project.set_defaults(run=run_project)
 
     ik = commands.add_parser("ik", parents=[common], help="inverse kinematics of a limb to a point (limb frame, m)")
@@ -247,6 +260,8 @@ def build_parser() -> argparse.ArgumentParser:
         ik.add_argument(axis, type=float, help=f"target {axis}, m, limb frame: the wrist of an arm, the heel of a leg")
     ik.add_argument("--initial", type=float, nargs="+", metavar="RAD", help="start pose (default: neutral)")
     ik.add_argument("--box-only", action="store_true", help="ignore the learned limits (box limits only)")
+    ik.add_argument("--margin", type=float, metavar="RAD",
+                    help="keep C >= margin, radians (default: the limb's safety margin)")
     ik.set_defaults(run=run_ik)
 
     watch = commands.add_parser("watch", parents=[common], help="echo the simulated joint_states with C per limb")

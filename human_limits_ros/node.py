@@ -34,10 +34,10 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
 from .ik import solve_ik
 from .limbs import get_limb
-from .messages import describe_checks, float_array, limb_check
+from .messages import describe_checks, float_array, limb_check, radians_and_degrees
 from .model import LimbModel, ModelError, load_limb_model, valid
 from .parameters import PARAMETERS, PARAMETERS_BY_NAME, Settings
-from .projection import project_to_valid
+from .projection import check_margin, project_to_valid
 from .simulation import Simulation
 
 NODE_NAME = "human_limits"
@@ -63,6 +63,12 @@ def answers_bad_input(handler: Callable) -> Callable:
         return response
 
     return callback
+
+
+def requested_margin(margin: Sequence[float], model: LimbModel) -> float:
+    """A request's optional margin (radians; empty = the limb's safety margin), checked: ValueError if it is not
+    finite or means nothing (projection.MARGIN_RANGE)."""
+    return check_margin(margin[0] if len(margin) else model.default_margin)
 
 
 class StartupError(RuntimeError):
@@ -141,6 +147,7 @@ class HumanLimitsNode(Node):
         poses = settings.joint_map.split(request.state.name, request.state.position)
         response.limbs = self._limb_checks(settings, poses, request.with_gradient)
         response.valid = all(check.valid for check in response.limbs)
+        response.safe = all(check.safe for check in response.limbs)
         response.success, response.message = True, describe_checks(response.limbs)
 
     @answers_bad_input
@@ -162,6 +169,8 @@ class HumanLimitsNode(Node):
         response.values = float_array(values)
         response.in_box = in_box.tolist()
         response.valid = valid_poses.tolist()
+        response.safety_margin = model.default_margin
+        response.safe = (in_box & (values >= model.default_margin)).tolist()
         if request.with_gradient:
             response.gradients = float_array(gradients)
         response.success = True
@@ -171,7 +180,8 @@ class HumanLimitsNode(Node):
     def _project_pose(self, settings: Settings, request: ProjectPose.Request, response: ProjectPose.Response) -> None:
         state = request.state
         poses = settings.joint_map.split(state.name, state.position)
-        projections = {limb: project_to_valid(self.models[limb], q[None], request.margin) for limb, q in poses.items()}
+        margins = {limb: requested_margin(request.margin, self.models[limb]) for limb in poses}
+        projections = {limb: project_to_valid(self.models[limb], q[None], margins[limb]) for limb, q in poses.items()}
         projected = {limb: projection.positions[0] for limb, projection in projections.items()}
         response.projected = JointState(
             header=state.header, name=list(state.name), velocity=state.velocity, effort=state.effort,
@@ -182,8 +192,9 @@ class HumanLimitsNode(Node):
         failed = [limb for limb, projection in projections.items() if not projection.success[0]]
         response.success = not failed
         response.message = (
-            f"no pose with C >= {request.margin:g} found near the given one for {', '.join(failed)}; "
-            if failed else f"moved {response.distance:.4f} rad; "
+            "no pose at the margin found near the given one for "
+            + ", ".join(f"{limb} (C >= {radians_and_degrees(margins[limb])})" for limb in failed) + "; "
+            if failed else f"moved {response.distance:.4f} rad ({np.degrees(response.distance):.2f}°); "
         ) + describe_checks(response.limbs)  # fmt: skip
 
     @answers_bad_input
@@ -201,23 +212,25 @@ class HumanLimitsNode(Node):
                 raise ValueError(f"{spec.name}: initial_positions must hold {spec.n_dof} values ({names}) or none, "
                                  f"got {initial.size}")  # fmt: skip
             initial = initial[None]
+        margin = requested_margin(request.margin, model)
         solution = solve_ik(
             model, target, initial, enforce_limits=request.enforce_limits, lengths=settings.bone_lengths[spec.name],
-            margin=settings.ik_margin, restarts=settings.ik_restarts,
+            margin=margin, restarts=settings.ik_restarts,
         )  # fmt: skip
+        response.margin = margin if request.enforce_limits else 0.0
         response.joint_names = list(settings.joint_map.names(spec.name))
         response.positions = float_array(solution.positions[0])
         response.reach_error = float(solution.reach_error[0])
         response.value = float(solution.value[0])
         response.valid = bool(solution.valid[0])
         reached = response.reach_error <= settings.ik_tolerance
-        response.success = reached and (response.valid or not request.enforce_limits)
+        response.success = reached and (response.value >= margin or not request.enforce_limits)
         validity = "valid" if response.valid else "outside the learned limits"
         response.message = (
             f"{spec.end_effector} within {response.reach_error * 1000:.1f} mm of the target" if reached
             else f"target not reached: the closest {'valid ' if request.enforce_limits else ''}pose found "
                  f"leaves the {spec.end_effector} {response.reach_error:.3f} m away"
-        ) + f"; pose {validity} (C = {response.value:+.4f})"  # fmt: skip
+        ) + f"; pose {validity} (C = {radians_and_degrees(response.value)})"  # fmt: skip
 
     def destroy_node(self) -> None:
         if self.simulation:

@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-from .ik import PAPER_MARGIN
 from .joint_map import JointMap
 from .limbs import LIMBS, LimbSpec, get_limb
+from .projection import MARGIN_RANGE
 from .sim import CORRELATION_TIME, EXPLORATION_TORQUE
 
 MARKER_RATE = 30.0  # Hz at most: RViz and Foxglove need no more, and MarkerArrays are big
@@ -143,8 +143,6 @@ def _parameter_table() -> tuple[ParameterSpec, ...]:
                       read_only=True),
         ParameterSpec("max_batch_size", 100_000, "Most poses one check_batch request may hold; more are refused.",
                       Interval(1, integer=True)),
-        ParameterSpec("ik.margin", PAPER_MARGIN, "solve_ik with enforce_limits keeps C >= margin (the paper: 0.02).",
-                      Interval(0.0, 0.5, high_open=True)),
         ParameterSpec("ik.tolerance", 0.01, "solve_ik succeeds when its end point is this close to the target (m).",
                       POSITIVE),
         ParameterSpec("ik.restarts", 8, "solve_ik starts from the given pose plus restarts-1 valid poses of the box.",
@@ -161,7 +159,11 @@ def _parameter_table() -> tuple[ParameterSpec, ...]:
         ParameterSpec("simulate.gravity", [0.0, -9.81, 0.0], "Gravity in the body frame (m/s^2); +y is up.",
                       Interval(), count=3, read_only=True),
         ParameterSpec("simulate.enforce_learned_limits", True,
-                      "Hold the simulated limbs valid, C > 0 (false: box limits only); ~/set_enforcement sets it too."),
+                      "Hold the simulated limbs at C >= simulate.margin (false: box limits only); ~/set_enforcement "
+                      "sets it too."),
+        ParameterSpec("simulate.margin", 0.0,
+                      "The C (radians of distance to the learned limit) the simulated limbs are held at or above.",
+                      Interval(*MARGIN_RANGE, unit="rad")),
         ParameterSpec("simulate.max_effort", 200.0, "effort_command values beyond +-max_effort (N m) are rejected.",
                       POSITIVE),
         ParameterSpec("simulate.frame_id", "human_limits_body",
@@ -204,6 +206,7 @@ class SimulationSettings:
     publish_rate: float
     gravity: tuple[float, ...]
     enforce_learned_limits: bool
+    margin: float  # radians of C the limbs are held at or above
     max_effort: float
     frame_id: str
     initial_positions: Mapping[str, np.ndarray]
@@ -220,7 +223,6 @@ class Settings:
     joint_map: JointMap
     network_directory: str | None
     max_batch_size: int
-    ik_margin: float
     ik_tolerance: float
     ik_restarts: int
     bone_lengths: Mapping[str, np.ndarray]
@@ -239,7 +241,6 @@ class Settings:
             joint_map=joint_map,
             network_directory=value["network_directory"] or None,
             max_batch_size=value["max_batch_size"],
-            ik_margin=value["ik.margin"],
             ik_tolerance=value["ik.tolerance"],
             ik_restarts=value["ik.restarts"],
             bone_lengths={limb: np.asarray(value[f"ik.bone_lengths.{limb}"], dtype=float) for limb in limbs},
@@ -268,6 +269,7 @@ def _simulation_settings(value: Mapping[str, Any], joint_map: JointMap) -> Simul
         publish_rate=value["simulate.publish_rate"],
         gravity=tuple(value["simulate.gravity"]),
         enforce_learned_limits=value["simulate.enforce_learned_limits"],
+        margin=value["simulate.margin"],
         max_effort=value["simulate.max_effort"],
         frame_id=value["simulate.frame_id"],
         initial_positions=initial,

@@ -27,7 +27,7 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from .limbs import get_limb
-from .messages import float_array
+from .messages import float_array, radians_and_degrees
 from .model import LimbModel
 from .parameters import MARKER_RATE, SimulationSettings
 from .sim import LimbSimulator, RandomTorque, SimulationDiverged
@@ -59,7 +59,8 @@ class Simulation:
         self.limbs = {
             limb: _SimulatedLimb(
                 simulator=LimbSimulator(limb, dt=settings.dt, model=models[limb], gravity=settings.gravity,
-                                            enforce_learned_limits=settings.enforce_learned_limits),
+                                        enforce_learned_limits=settings.enforce_learned_limits,
+                                        margin=settings.margin),
                 command=np.zeros(get_limb(limb).n_dof),
             )
             for limb in settings.limbs
@@ -84,6 +85,7 @@ class Simulation:
             previous, self.settings = self.settings, settings
             for index, (limb, simulated) in enumerate(self.limbs.items()):
                 simulated.simulator.enforce_learned_limits = settings.enforce_learned_limits
+                simulated.simulator.margin = settings.margin
                 changed = previous.correlation_time != settings.correlation_time or not np.array_equal(
                     previous.amplitudes[limb], settings.amplitudes[limb]
                 )
@@ -186,7 +188,8 @@ class Simulation:
                     marker.pose.orientation.w = 1.0
                     markers.markers.append(marker)
                 label = Marker(type=Marker.TEXT_VIEW_FACING, action=Marker.ADD, ns=limb, id=2 * len(self.limbs) + index,
-                               text=f"{limb} C = {value:+.3f}", color=colour, lifetime=Duration(sec=1))  # fmt: skip
+                               text=f"{limb} C = {np.degrees(value):+.1f}°", color=colour,
+                               lifetime=Duration(sec=1))  # fmt: skip
                 label.header.frame_id, label.header.stamp = self.settings.frame_id, stamp
                 label.pose.position = points[-1]
                 label.pose.orientation.w = 1.0
@@ -203,6 +206,8 @@ class Simulation:
                 simulator = simulated.simulator
                 fields = {
                     "C": f"{value:.6f}",
+                    "C_deg": f"{np.degrees(value):.3f}",
+                    "margin": f"{simulator.margin:.6f}",
                     "valid": str(valid),
                     "violations": str(simulator.violations),
                     "activations": str(simulator.activations),
@@ -215,7 +220,7 @@ class Simulation:
                 message.status.append(DiagnosticStatus(
                     level=DiagnosticStatus.OK if valid else DiagnosticStatus.WARN,
                     name=f"{self._node.get_name()}: {limb}", hardware_id=limb,
-                    message=f"{'valid' if valid else 'outside the learned limits'} (C = {value:+.3f})",
+                    message=f"{'valid' if valid else 'outside the learned limits'} (C = {radians_and_degrees(value)})",
                     values=[KeyValue(key=key, value=text) for key, text in fields.items()],
                 ))  # fmt: skip
         self._diagnostics.publish(message)

@@ -8,9 +8,15 @@ string[] joint_names
 float64[] positions
 # True if positions lie inside the limb's training box (the box constraint).
 bool in_box
-# Constraint value C(q), in [-0.5, 0.5]; positive inside the learned limits.
+# C(q): the signed distance from the pose to the learned limit, in radians of joint space (Euclidean over
+# the limb's joints, full-circle joints on the circle); positive inside the limits.
 float64 value
 # True if the pose is valid: in_box and value > 0.
 bool valid
-# Gradient dC/dq (per radian), in joint_names order; empty unless asked for.
+# The limb's safety margin, radians: poses with C >= it are valid by the training data at least 99 % of the
+# time (the model card's margin survey).
+float64 safety_margin
+# True if the pose is safe: in_box and value >= safety_margin.
+bool safe
+# Gradient dC/dq (radians of C per radian), in joint_names order; empty unless asked for.
 float64[] gradient

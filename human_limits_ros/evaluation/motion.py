@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..ik import PAPER_MARGIN, end_point, solve_ik
+from ..ik import end_point, solve_ik
 from ..kinematics import forward_kinematics
 from ..limbs import LimbSpec
 from ..model import LimbModel
@@ -289,7 +289,7 @@ def render_ik(ctx: EvalContext, results: dict[str, dict], figures: FigureWriter)
     )
     return (
         "Reaching the wrist (arm) or heel (leg) to random targets with `solve_ik`, with the learned limits as a "
-        f"hard constraint (C ≥ {PAPER_MARGIN:g}, as in the paper) or with the box limits only. Valid: by the network "
+        "hard constraint (C ≥ the limb's safety margin) or with the box limits only. Valid: by the network "
         f"/ by the oracle itself. Reach error in cm; reached: within {100 * REACHED:.0f} cm.\n\n"
         + table(
             [
