@@ -1,9 +1,12 @@
-"""Train a limb network on oracle labels (Algorithm 1) and write it with its model card.
+"""Train a limb network C(q), the signed distance to the oracle's limit, and write it with its model card.
 
-``human-limits-train --limb left_arm`` generates balanced data, trains an MLP
-with torch on the CPU, measures it on a fresh balanced test set and on uniform
-samples of the box, and writes ``<limb>.npz``, ``<limb>.json`` (the model card)
-and ``<limb>.curve.csv`` (the learning curve) into the output directory.
+``human-limits-train --limb left_arm`` draws balanced poses (Algorithm 1), estimates the oracle's signed
+distance at each (distance_labels), and fits an MLP in torch to it (Huber), with a classification term on
+C/tau for the sign and an eikonal term that keeps |dC/dq| near 1 on training and box-uniform poses. It then
+measures the network on fresh draws (classification, |dC/dq|, the margin survey whose safety margin goes
+into the card) and writes ``<limb>.npz``, ``<limb>.json`` and ``<limb>.curve.csv``. ``--paper`` trains the
+paper's formulation instead (3x128 tanh on its angle encoding, sigmoid output, 400k samples, binary cross
+-entropy). The loss and the measured reasons for it: docs/distance.md and networks/RATIONALE.md.
 """
 
 from __future__ import annotations
@@ -19,54 +22,72 @@ from pathlib import Path
 
 import numpy as np
 
-from .features import BIN_CHANNELS, FEATURE_SETS, FRAME_SOFTENING, FeatureMap, fourier_projection
+from .distance_labels import MAX_DISTANCE, RaySearch, signed_distance
+from .features import BIN_CHANNELS, FEATURE_SETS, FRAME_SOFTENING, fourier_projection
 from .limbs import LIMBS, LimbSpec, get_limb
-from .model import SHIPPED_NETWORKS, LimbModel, ModelError, load_limb_model, save_limb_model
+from .margins import gradient_measures, survey_margins
+from .model import DISTANCE, OUTPUTS, SHIPPED_NETWORKS, SIGMOID, LimbModel, load_limb_model, save_limb_model
 from .oracle import PosePrior, PosePriorError, poseprior_hashes
-from .sampling import LabelledPoses, balanced_poses, boundary_poses, uniform_labelled
+from .sampling import LabelledPoses, balanced_poses, uniform_labelled
 
-# Measured at 300k per category: the frames features gave the leg +0.4 points and the arm +0.1, not
-# worth a frame that turns over where the upper arm points sideways, a common pose; the bins gave the
-# arm +0.8 (96.1 -> 96.9 % before calibration).
-DEFAULT_FEATURES = {"arm": "angles+directions+fourier+bins", "leg": "angles+directions+frames+fourier"}
+DEFAULT_FEATURES = {"arm": "angles+directions+fourier+bins", "leg": "angles+directions+frames+fourier+bins+bins2"}
+RATIONALE = "RATIONALE.md"  # why the networks are built so, beside the cards (copied beside trained ones)
+GRADIENT_BOUND_PERCENTILE = 99.99  # of |dC/dq| over box and test poses: the card's bound for the simulator
+PAPER_SAMPLES = 400_000  # the paper: "400,000 samples in total"
+CALIBRATION_RECALL = 0.955  # the target asks >= 95 % of each class; half a point of room for fresh data
+CALIBRATION_SHIFTS_DEG = np.linspace(-3.0, 3.0, 121)
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """What decides a training run; recorded in the model card."""
 
-    per_category: int = 800_000
-    epochs: int = 24
+    per_category: int = 1_000_000
+    epochs: int = 20
     batch_size: int = 2048
+    uniform_batch: int = 1024  # box-uniform poses per step for the eikonal term
     learning_rate: float = 4e-3
-    weight_decay: float = 0.0
     hidden: tuple[int, ...] = (128, 128, 128)
     activation: str = "tanh"
+    output: str = DISTANCE
     features: str | None = None  # None: DEFAULT_FEATURES of the limb's kind
     fourier_features: int = 48
     fourier_scale: float = 3.0
     frame_softening: float = FRAME_SOFTENING
     bin_channels: int = BIN_CHANNELS
-    balance_classes: bool = True  # weigh valid samples by n_invalid / n_valid in the loss
-    boundary_samples: int = 0  # extra poses straddling the oracle's boundary (see sampling.boundary_poses)
-    boundary_jitter_deg: float = 2.0
+    distance_weight: float = 1.0  # Huber on (C - d) / huber_deg
+    huber_deg: float = 1.0
+    sign_weight: float = 0.5  # binary cross-entropy on C / sign_scale (the logit for SIGMOID)
+    sign_scale_deg: float = 1.0
+    eikonal_weight: float = 3.0  # (|dC/dq| - 1)^2
+    balance_classes: bool = True  # weigh valid samples by n_invalid / n_valid in the sign and distance terms
+    calibrate: bool = True  # shift C so that balanced data are classified best (calibrated_shift)
+    random_rays: int = 24  # the distance search's random directions (distance_labels.RaySearch)
     seed: int = 0
-    calibrate: bool = True  # shift the output bias to the most accurate threshold (calibrated_bias_shift)
     test_per_category: int = 50_000
     uniform_test: int = 200_000
+    survey_uniform: int = 400_000  # margins.survey_margins sizes
+    survey_perturbed: int = 100_000
+    survey_interior: int = 20_000
 
     @classmethod
     def quick(cls, seed: int = 0) -> TrainConfig:
-        """A small end-to-end run (CI): a few thousand samples, two epochs."""
-        return cls(
-            per_category=2_000, epochs=2, batch_size=256, test_per_category=2_000, uniform_test=10_000, seed=seed
-        )
+        """A small end-to-end run (CI): a few thousand samples, two epochs, small surveys."""
+        return cls(per_category=2_000, epochs=2, batch_size=256, uniform_batch=128, test_per_category=2_000,
+                   uniform_test=10_000, random_rays=4, seed=seed, survey_uniform=20_000, survey_perturbed=5_000,
+                   survey_interior=1_000)  # fmt: skip
 
+    @classmethod
+    def paper(cls, spec: LimbSpec, seed: int = 0) -> TrainConfig:
+        """Jiang & Liu's own formulation: 3x128 tanh on the angle encoding, sigmoid output, 400k samples, 30
+        epochs of binary cross-entropy, no distance or eikonal terms."""
+        return cls(per_category=-(-PAPER_SAMPLES // (len(spec.oracle_bones) + 1)), epochs=30, output=SIGMOID,
+                   features="angles", distance_weight=0.0, sign_weight=1.0, sign_scale_deg=float(np.degrees(1.0)),
+                   eikonal_weight=0.0, calibrate=False, seed=seed)  # fmt: skip
 
-CALIBRATION_RECALL = 0.955  # the issue asks >= 95 % of each class; half a point of room for fresh data
-CALIBRATION_SHIFTS = np.linspace(-2.0, 2.0, 801)  # logit units
-
-RATIONALE = "RATIONALE.md"  # why the networks are built so, beside the cards (copied beside trained ones)
+    @property
+    def distance(self) -> bool:
+        return self.output == DISTANCE
 
 
 def classification_metrics(model: LimbModel, data: LabelledPoses) -> dict:
@@ -95,159 +116,21 @@ def classification_metrics(model: LimbModel, data: LabelledPoses) -> dict:
     }
 
 
-def calibrated_bias_shift(model: LimbModel, validation: LabelledPoses, min_recall: float = CALIBRATION_RECALL) -> float:
-    """The shift of the output bias that maximises accuracy on a validation set, both recalls >= min_recall.
+def calibrated_shift(model: LimbModel, validation: LabelledPoses, min_recall: float = CALIBRATION_RECALL) -> float:
+    """The constant (radians) added to C that classifies a validation set best with both recalls >= min_recall.
 
-    The loss weighs the valid class up so that both recalls come out alike; this moves the threshold
-    back to where the balanced data are classified best (0 if no shift keeps both recalls).
-    """
-    logit = model.logit(validation.poses, gradient=False)[0]
-    valid = validation.valid
+    C is a distance, so the shift moves the learned boundary by as much, everywhere; 0 if no shift keeps both
+    recalls."""
+    value = model.value(validation.poses)
+    truth = validation.valid
     best, best_accuracy = 0.0, -1.0
-    for shift in CALIBRATION_SHIFTS:
-        predicted = logit + shift > 0.0  # z > 0: C > 0
-        recalls = (np.mean(predicted[valid]), np.mean(~predicted[~valid]))
-        accuracy = float(np.mean(predicted == valid))
+    for shift in np.radians(CALIBRATION_SHIFTS_DEG):
+        predicted = value + shift > 0.0
+        recalls = (np.mean(predicted[truth]), np.mean(~predicted[~truth]))
+        accuracy = float(np.mean(predicted == truth))
         if min(recalls) >= min_recall and accuracy > best_accuracy + 1e-12:
             best, best_accuracy = float(shift), accuracy
     return best
-
-
-def _calibration_set(oracle: PosePrior, spec: LimbSpec, config: TrainConfig) -> LabelledPoses:
-    """Balanced poses from a stream of their own, so calibration leaves every other draw of a run as it was."""
-    return balanced_poses(oracle, spec, config.test_per_category, np.random.default_rng([config.seed, 1]))
-
-
-def _bin_table_module(rows: int, channels: int):
-    """The ``bins`` features in torch, as features._bin_features computes them: a trainable (rows, 2 rows,
-    channels) table, read by quadratic B-splines at the bone's (azimuth, elevation), times cos^2(elevation)."""
-    import torch
-
-    class BinTable(torch.nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.table = torch.nn.Parameter(0.01 * torch.randn(rows, 2 * rows, channels))
-            self.width = np.pi / rows
-
-        @staticmethod
-        def _spline(position):
-            middle = torch.floor(position + 0.5)
-            t = position - middle
-            return torch.stack([0.5 * (0.5 - t) ** 2, 0.75 - t * t, 0.5 * (0.5 + t) ** 2], 1), middle.long()
-
-        def forward(self, bone):
-            """(N, channels) features of unit bone vectors (N, 3) in the oracle's frame."""
-            radius = torch.hypot(bone[:, 0], bone[:, 1])
-            azimuth, elevation = torch.atan2(bone[:, 1], bone[:, 0]), torch.atan2(bone[:, 2], radius)
-            wa, ia = self._spline((azimuth + np.pi) / self.width - 0.5)
-            we, ie = self._spline((elevation + 0.5 * np.pi) / self.width - 0.5)
-            out = 0.0
-            for e in range(3):
-                row = torch.clamp(ie + e - 1, 0, rows - 1)
-                for a in range(3):
-                    out = out + (wa[:, a] * we[:, e])[:, None] * self.table[row, (ia + a - 1) % (2 * rows)]
-            return out * (radius * radius)[:, None]
-
-    return BinTable()
-
-
-def _fit(
-    spec: LimbSpec,
-    train: LabelledPoses,
-    test: LabelledPoses,
-    config: TrainConfig,
-    projection: np.ndarray | None,
-    reference: np.ndarray | None,
-    bin_frame: np.ndarray | None,
-    bin_rows: int,
-    progress: bool,
-):
-    """Adam on binary cross-entropy; returns layer arrays, the bins table (None without) and the learning
-    curve rows. The fixed features are computed once; the bins table trains with the layers."""
-    import torch
-    from tqdm import tqdm
-
-    torch.manual_seed(config.seed)
-
-    fixed_features = config.features.removesuffix("+bins")
-    feature_map = FeatureMap(spec, fixed_features, projection, reference, config.frame_softening)
-    first_bone = FeatureMap(spec, "directions")
-
-    def inputs(data: LabelledPoses):
-        """float32 fixed features and, for the bins, the first bone in the oracle's frame (N, 3), computed in
-        chunks into one array each, so millions of poses fit in memory."""
-        out = np.empty((len(data.poses), feature_map.size), dtype=np.float32)
-        bone = np.empty((len(data.poses), 3 if bin_frame is not None else 0), dtype=np.float32)
-        for i in range(0, len(data.poses), 100_000):
-            out[i : i + 100_000] = feature_map(data.poses[i : i + 100_000])[0]
-            if bin_frame is not None:
-                bone[i : i + 100_000] = first_bone(data.poses[i : i + 100_000])[0][:, :3] @ bin_frame.T
-        return torch.from_numpy(out), torch.from_numpy(bone)
-
-    (x, bone), (x_test, bone_test) = inputs(train), inputs(test)
-    y = torch.tensor(train.valid, dtype=torch.float32)
-    y_test = torch.tensor(test.valid, dtype=torch.float32)
-    activation = {"tanh": torch.nn.Tanh}[config.activation]
-    channels = config.bin_channels if bin_frame is not None else 0
-    layers, width = [], x.shape[1] + channels
-    for size in config.hidden:
-        layers += [torch.nn.Linear(width, size), activation()]
-        width = size
-    net = torch.nn.Sequential(*layers, torch.nn.Linear(width, 1))
-    parameters = list(net.parameters())
-    if channels:
-        bins = _bin_table_module(bin_rows, channels)
-        parameters += list(bins.parameters())
-
-        def forward(features, bones):
-            return net(torch.cat([features, bins(bones)], 1))[:, 0]
-    else:
-
-        def forward(features, _bones):
-            return net(features)[:, 0]
-
-    steps_per_epoch = max(1, len(x) // config.batch_size)
-    optimiser = torch.optim.AdamW(parameters, lr=config.learning_rate, weight_decay=config.weight_decay)
-    schedule = torch.optim.lr_scheduler.OneCycleLR(
-        optimiser, max_lr=config.learning_rate, total_steps=config.epochs * steps_per_epoch
-    )
-    # Weigh the valid class up to the invalid classes' count, so both recalls come out alike.
-    balance = torch.tensor(float((~train.valid).sum()) / max(1, int(train.valid.sum())))
-    loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=balance if config.balance_classes else None)
-    generator = torch.Generator().manual_seed(config.seed)
-    curve = []
-    bar = tqdm(total=config.epochs * steps_per_epoch, desc=f"train {spec.name}", unit="batch", disable=not progress)
-    for epoch in range(1, config.epochs + 1):
-        order = torch.randperm(len(x), generator=generator)
-        total = 0.0
-        for step in range(steps_per_epoch):
-            batch = order[step * config.batch_size : (step + 1) * config.batch_size]
-            optimiser.zero_grad()
-            loss = loss_fn(forward(x[batch], bone[batch]), y[batch])
-            loss.backward()
-            optimiser.step()
-            schedule.step()
-            total += loss.item()
-            bar.update()
-        with torch.no_grad():
-            logits = forward(x_test, bone_test)
-            test_loss = float(loss_fn(logits, y_test))
-            test_accuracy = float(((logits > 0) == (y_test > 0.5)).float().mean())
-        curve.append(
-            {
-                "epoch": epoch,
-                "train_loss": total / steps_per_epoch,
-                "test_loss": test_loss,
-                "test_accuracy": test_accuracy,
-            }
-        )
-        bar.set_postfix(loss=f"{test_loss:.4f}", acc=f"{test_accuracy:.4f}")
-    bar.close()
-    linear = [m for m in net if isinstance(m, torch.nn.Linear)]
-    weights = [m.weight.detach().double().numpy().T.copy() for m in linear]
-    biases = [m.bias.detach().double().numpy().copy() for m in linear]
-    table = bins.table.detach().double().numpy().copy() if channels else None
-    return weights, biases, table, curve
 
 
 @dataclass(frozen=True)
@@ -255,109 +138,159 @@ class _Draws:
     """Every random draw of a training run, in the order one seeded stream makes them."""
 
     train: LabelledPoses
+    distance: np.ndarray | None  # (N,) the oracle's estimated signed distance of the training poses
     test: LabelledPoses  # fresh draws: never seen in training
     uniform: LabelledPoses
     projection: np.ndarray | None
 
 
-def _draws(oracle: PosePrior, spec: LimbSpec, config: TrainConfig) -> _Draws:
+def _draws(oracle: PosePrior, spec: LimbSpec, config: TrainConfig, progress: bool) -> _Draws:
     rng = np.random.default_rng(config.seed)
     train = balanced_poses(oracle, spec, config.per_category, rng)
-    if config.boundary_samples:
-        extra = boundary_poses(
-            oracle, spec, train, config.boundary_samples, np.radians(config.boundary_jitter_deg), rng
-        )
-        train = LabelledPoses(
-            np.concatenate([train.poses, extra.poses]), np.concatenate([train.categories, extra.categories])
-        )
     test = balanced_poses(oracle, spec, config.test_per_category, rng)
     uniform = uniform_labelled(oracle, spec, config.uniform_test, rng)
-    projection = (
-        fourier_projection(spec, config.fourier_features, config.fourier_scale, rng)
-        if "fourier" in config.features.split("+")
-        else None
-    )
-    return _Draws(train, test, uniform, projection)
-
-
-def train_limb(
-    spec: LimbSpec,
-    oracle: PosePrior,
-    config: TrainConfig,
-    output: Path,
-    left_networks: Path | None = None,
-    progress: bool = True,
-) -> LimbModel:
-    """Generate data, train, calibrate, measure and write the network of one limb; returns it loaded back.
-
-    For a right limb, the left network in ``left_networks`` (if there, when training ends) is
-    measured on the same test sets as its mirror image, for the model card.
-    """
-    config = dataclasses.replace(config, features=config.features or DEFAULT_FEATURES[spec.kind])
-    started = time.perf_counter()
-    draws = _draws(oracle, spec, config)
     parts = config.features.split("+")
-    reference = oracle.frame_reference(spec) if "frames" in parts else None
+    projection = None
+    if "fourier" in parts:
+        projection = fourier_projection(spec, config.fourier_features, config.fourier_scale, rng)
+    distance = None
+    if config.distance:
+        started = time.perf_counter()
+        search = RaySearch(config.random_rays, ((0.3, config.random_rays // 2), (0.12, config.random_rays // 2)))
+        distance, verdict = signed_distance(oracle, spec, train.poses, np.random.default_rng([config.seed, 2]), search)
+        assert np.array_equal(verdict, train.valid)
+        if progress:
+            print(f"{spec.name}: distances of {len(distance):,} poses in {time.perf_counter() - started:.0f} s",
+                  file=sys.stderr)  # fmt: skip
+    return _Draws(train, distance, test, uniform, projection)
+
+
+def _fit(spec: LimbSpec, oracle: PosePrior, draws: _Draws, config: TrainConfig, progress: bool):
+    """AdamW with a one-cycle schedule on the loss of the module docstring; returns the trained torch features
+    and MLP, and the learning curve."""
+    import torch
+    from tqdm import tqdm
+
+    from .torch_features import TorchFeatures
+
+    torch.manual_seed(config.seed)
+    parts = config.features.split("+")
+    reference = oracle.frame_reference(spec) if ("frames" in parts or "bins2" in parts) else None
     bin_frame = oracle.bin_frame(spec) if "bins" in parts else None
-    bin_rows = round(180.0 / oracle.bin_deg)  # the oracle's elevation bins
-    weights, biases, table, curve = _fit(
-        spec, draws.train, draws.test, config, draws.projection, reference, bin_frame, bin_rows, progress
-    )
+    features = TorchFeatures(spec, config.features, draws.projection, reference, config.frame_softening, bin_frame,
+                             round(180.0 / oracle.bin_deg), config.bin_channels, config.seed).float()  # fmt: skip
+    width = features(torch.zeros(1, spec.n_dof)).shape[1]
+    activation = {"tanh": torch.nn.Tanh}[config.activation]
+    layers = []
+    for size in config.hidden:
+        layers += [torch.nn.Linear(width, size), activation()]
+        width = size
+    mlp = torch.nn.Sequential(*layers, torch.nn.Linear(width, 1))
+
+    def network(q):
+        return mlp(features(q))[:, 0]
+
+    x = torch.tensor(draws.train.poses, dtype=torch.float32)
+    y = torch.tensor(draws.train.valid, dtype=torch.float32)
+    target = torch.tensor(draws.distance, dtype=torch.float32) if draws.distance is not None else None
+    x_test, y_test = torch.tensor(draws.test.poses, dtype=torch.float32), draws.test.valid
+    lower, upper = torch.tensor(spec.lower, dtype=torch.float32), torch.tensor(spec.upper, dtype=torch.float32)
+    steps_per_epoch = max(1, len(x) // config.batch_size)
+    parameters = list(mlp.parameters()) + list(features.parameters())
+    optimiser = torch.optim.AdamW(parameters, lr=config.learning_rate, weight_decay=0.0)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=config.learning_rate,
+                                                   total_steps=config.epochs * steps_per_epoch)  # fmt: skip
+    balance = torch.tensor(float((~draws.train.valid).sum()) / max(1, int(draws.train.valid.sum())))
+    sign_loss = torch.nn.BCEWithLogitsLoss(pos_weight=balance if config.balance_classes else None)
+    scale, huber, floor = np.radians(config.sign_scale_deg), np.radians(config.huber_deg), float(MAX_DISTANCE)
+    generator = torch.Generator().manual_seed(config.seed)
+    curve = []
+    bar = tqdm(total=config.epochs * steps_per_epoch, desc=f"train {spec.name}", unit="batch", disable=not progress)
+    for epoch in range(1, config.epochs + 1):
+        order = torch.randperm(len(x), generator=generator)
+        totals = {"sign": 0.0, "distance": 0.0, "eikonal": 0.0}
+        for step in range(steps_per_epoch):
+            batch = order[step * config.batch_size : (step + 1) * config.batch_size]
+            q = x[batch]
+            if config.eikonal_weight:
+                box = lower + (upper - lower) * torch.rand(config.uniform_batch, spec.n_dof, generator=generator)
+                q = torch.cat([q, box]).requires_grad_(True)
+            value = network(q)
+            labelled = value[: len(batch)]
+            terms = {"sign": sign_loss(labelled / scale, y[batch])}
+            if target is not None:
+                goal = target[batch]
+                far = goal.abs() >= floor  # "at least this far": one-sided
+                error = torch.where(far, torch.relu(floor - torch.sign(goal) * labelled), labelled - goal) / huber
+                weight = torch.where(y[batch] > 0.5, balance, torch.ones_like(goal)) if config.balance_classes else 1.0
+                loss = torch.nn.functional.huber_loss(error, torch.zeros_like(error), delta=1.0, reduction="none")
+                terms["distance"] = (weight * loss).mean()
+            if config.eikonal_weight:
+                (gradient,) = torch.autograd.grad(value.sum(), q, create_graph=True)
+                terms["eikonal"] = ((gradient.norm(dim=1) - 1.0) ** 2).mean()
+            weights = {"sign": config.sign_weight, "distance": config.distance_weight,
+                       "eikonal": config.eikonal_weight}  # fmt: skip
+            loss = sum(weights[name] * term for name, term in terms.items())
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            schedule.step()
+            for name, term in terms.items():
+                totals[name] += term.item()
+            bar.update()
+        with torch.no_grad():
+            accuracy = float(np.mean((network(x_test).numpy() > 0.0) == y_test))
+        curve.append({"epoch": epoch, **{f"train_{k}": v / steps_per_epoch for k, v in totals.items()},
+                      "test_accuracy": accuracy})  # fmt: skip
+        bar.set_postfix(acc=f"{accuracy:.4f}")
+    bar.close()
+    return features, mlp, curve
+
+
+def _exported(spec: LimbSpec, config: TrainConfig, features, mlp, projection: np.ndarray | None) -> LimbModel:
+    """The trained torch modules as a LimbModel (float64 arrays, the compiled features)."""
+    import torch
+
+    linear = [m for m in mlp if isinstance(m, torch.nn.Linear)]
+
+    def array(tensor):
+        return None if tensor is None else tensor.detach().double().numpy().copy()
+
+    parts = config.features.split("+")
+    return LimbModel(
+        spec, config.features, config.activation, tuple(m.weight.detach().double().numpy().T.copy() for m in linear),
+        tuple(array(m.bias) for m in linear), {}, output=config.output, projection=projection,
+        reference=array(features.reference) if ("frames" in parts or "bins2" in parts) else None,
+        frame_softening=config.frame_softening, bin_frame=array(features.bin_frame) if "bins" in parts else None,
+        bin_table=array(features.table), bin_table2=array(features.table2),
+    )  # fmt: skip
+
+
+def train_limb(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: Path,
+               left_networks: Path | None = None, progress: bool = True) -> LimbModel:  # fmt: skip
+    """Draw, fit, measure and write the network of one limb; returns it loaded back.
+
+    For a right limb, the left network in ``left_networks`` (if there, when training ends) is measured on the
+    same test sets as its mirror image, for the model card."""
+    config = dataclasses.replace(config, features=config.features or DEFAULT_FEATURES[spec.kind])
+    if config.output not in OUTPUTS or config.features not in FEATURE_SETS:
+        raise ValueError(f"unknown output {config.output!r} or features {config.features!r}")
+    started = time.perf_counter()
+    draws = _draws(oracle, spec, config, progress)
+    features, mlp, curve = _fit(spec, oracle, draws, config, progress)
+    model = _exported(spec, config, features, mlp, draws.projection)
+    shift = 0.0
+    if config.calibrate:  # on balanced draws of a stream of their own
+        shift = calibrated_shift(model, balanced_poses(oracle, spec, config.test_per_category,
+                                                       np.random.default_rng([config.seed, 1])))  # fmt: skip
+        model = dataclasses.replace(model, biases=(*model.biases[:-1], model.biases[-1] + shift))
     output.mkdir(parents=True, exist_ok=True)
     with (output / f"{spec.name}.curve.csv").open("w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=list(curve[0]))
         writer.writeheader()
         writer.writerows(curve)
-    model = LimbModel(
-        spec, config.features, config.activation, tuple(weights), tuple(biases), {}, draws.projection, reference,
-        config.frame_softening, bin_frame, table,
-    )  # fmt: skip
-    return _finish(model, oracle, config, draws, output, left_networks, time.perf_counter() - started)
-
-
-def calibrate_trained(name: str, directory: Path, oracle: PosePrior, left_networks: Path | None = None) -> LimbModel:
-    """Calibrate a network trained with ``calibrate`` off, as if the run had calibrated it.
-
-    The run's draws are replayed from its card's settings (checked against the stored Fourier projection),
-    so the card's metrics are measured on the same test sets a calibrating run would have used.
-    """
-    model = load_limb_model(name, directory)
-    recorded = model.card["training"]
-    config = TrainConfig(
-        **{
-            field.name: (tuple(recorded[field.name]) if field.name == "hidden" else recorded[field.name])
-            for field in dataclasses.fields(TrainConfig)
-            if field.name in recorded
-        }
-        | {"calibrate": True}
-    )
-    if recorded.get("calibrate"):
-        raise ValueError(f"{name}: already calibrated (output bias shift {recorded['output_bias_shift']})")
-    draws = _draws(oracle, model.spec, config)
-    if draws.projection is not None and not np.array_equal(draws.projection, model.projection):
-        raise ValueError(f"{name}: replaying the card's settings does not give its Fourier projection")
-    return _finish(model, oracle, config, draws, directory, left_networks, recorded["wall_time_s"])
-
-
-def _finish(
-    model: LimbModel,
-    oracle: PosePrior,
-    config: TrainConfig,
-    draws: _Draws,
-    output: Path,
-    left_networks: Path | None,
-    elapsed: float,
-) -> LimbModel:
-    """Calibrate (if configured), measure on the test sets, write the network and its card."""
-    spec, shift = model.spec, 0.0
-    if config.calibrate:
-        shift = calibrated_bias_shift(model, _calibration_set(oracle, spec, config))
-        biases = (*model.biases[:-1], model.biases[-1] + shift)
-        model = dataclasses.replace(model, biases=biases)
-    metrics = {
-        "balanced_test": classification_metrics(model, draws.test),
-        "uniform_test": classification_metrics(model, draws.uniform),
-    }
+    metrics = {"balanced_test": classification_metrics(model, draws.test),
+               "uniform_test": classification_metrics(model, draws.uniform)}  # fmt: skip
     left = f"left_{spec.kind}"
     if spec.side == "right" and left_networks is not None and (left_networks / f"{left}.json").is_file():
         # The left network evaluated on this limb: features are canonical, so this is its mirror image.
@@ -366,14 +299,24 @@ def _finish(
             "balanced_test": classification_metrics(mirrored, draws.test),
             "uniform_test": classification_metrics(mirrored, draws.uniform),
         }
-    card = {
+    # Fresh streams of their own for the measures of C as a distance, so they do not move any draw above.
+    card: dict = {}
+    if config.distance:
+        measures = gradient_measures(model.evaluate, spec, np.random.default_rng([config.seed, 3]))
+        norms = np.concatenate([np.linalg.norm(model.evaluate(q)[1], axis=1) for q in
+                                (draws.uniform.poses, draws.test.poses)])  # fmt: skip
+        survey = survey_margins(model.value, oracle, spec, np.random.default_rng([config.seed, 4]),
+                                config.survey_uniform, config.survey_perturbed, config.survey_interior)  # fmt: skip
+        bound = float(np.ceil(20.0 * np.percentile(norms, GRADIENT_BOUND_PERCENTILE)) / 20.0)  # up, to 0.05
+        card = {"gradient": measures, "safety_margin": survey.as_dict(), "gradient_bound": bound}
+    card |= {
         "training": {
             **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
             "samples": len(draws.train.poses),
             "categories": len(spec.oracle_bones) + 1,
             "oracle_side_bones": list(spec.oracle_bones),
-            "wall_time_s": round(elapsed, 1),
-            "output_bias_shift": shift,
+            "wall_time_s": round(time.perf_counter() - started, 1),
+            "output_shift": shift,
         },
         "poseprior_sha256": poseprior_hashes(oracle.path),
         "metrics": metrics,
@@ -382,7 +325,8 @@ def _finish(
     }
     save_limb_model(
         output, spec, model.feature_set, model.activation, list(model.weights), list(model.biases), card,
-        model.projection, model.reference, model.frame_softening, model.bin_frame, model.bin_table,
+        model.projection, model.reference, model.frame_softening, model.bin_frame, model.bin_table, model.bin_table2,
+        model.output,
     )  # fmt: skip
     if not (output / RATIONALE).exists():
         shutil.copy2(SHIPPED_NETWORKS / RATIONALE, output / RATIONALE)
@@ -398,23 +342,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--mirror-from", type=Path, help="where the left networks are, to measure them mirrored (default: --output)"
     )
-    parser.add_argument("--quick", action="store_true", help="a small run: a few thousand samples, two epochs")
+    modes = parser.add_mutually_exclusive_group()
+    modes.add_argument("--quick", action="store_true", help="a small run: a few thousand samples, two epochs")
+    modes.add_argument("--paper", action="store_true", help="the paper's formulation (sigmoid classifier, 400k)")
     parser.add_argument("--per-category", type=int, help="balanced samples per category (K)")
     parser.add_argument("--epochs", type=int)
     parser.add_argument("--features", choices=FEATURE_SETS)
     parser.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths")
     parser.add_argument("--fourier-features", type=int, help="number of random Fourier features")
     parser.add_argument("--fourier-scale", type=float, help="standard deviation of the Fourier projection")
-    parser.add_argument("--frame-softening", type=float, help="soft normalisation of the frames features")
-    parser.add_argument("--boundary-samples", type=int, help="extra poses straddling the boundary")
-    parser.add_argument("--no-calibration", action="store_true", help="keep the output bias as trained")
-    parser.add_argument(
-        "--calibrate-trained", action="store_true",
-        help="calibrate the networks in --output that were trained with --no-calibration, without retraining",
-    )  # fmt: skip
+    parser.add_argument("--eikonal-weight", type=float, help="weight of the (|dC/dq| - 1)^2 term")
+    parser.add_argument("--random-rays", type=int, help="random directions of the distance search")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-    config = TrainConfig.quick(args.seed) if args.quick else TrainConfig(seed=args.seed)
+    try:
+        oracle = PosePrior(args.poseprior)
+        names = list(LIMBS) if args.limb == "all" else [get_limb(args.limb).name]
+    except (PosePriorError, ValueError) as error:
+        print(f"human-limits-train: {error}", file=sys.stderr)
+        return 2
     overrides = {
         "per_category": args.per_category,
         "epochs": args.epochs,
@@ -422,32 +368,23 @@ def main(argv: list[str] | None = None) -> int:
         "hidden": tuple(args.hidden) if args.hidden else None,
         "fourier_features": args.fourier_features,
         "fourier_scale": args.fourier_scale,
-        "boundary_samples": args.boundary_samples,
-        "frame_softening": args.frame_softening,
-        "calibrate": False if args.no_calibration else None,
+        "eikonal_weight": args.eikonal_weight,
+        "random_rays": args.random_rays,
     }
-    config = TrainConfig(**(asdict(config) | {k: v for k, v in overrides.items() if v is not None}))
-    try:
-        oracle = PosePrior(args.poseprior)
-        names = list(LIMBS) if args.limb == "all" else [get_limb(args.limb).name]
-    except (PosePriorError, ValueError) as error:
-        print(f"human-limits-train: {error}", file=sys.stderr)
-        return 2
     left_networks = args.mirror_from or args.output
     for name in sorted(names, key=lambda n: not n.startswith("left")):  # left first, for the mirror check
-        if args.calibrate_trained:
-            try:
-                model = calibrate_trained(name, args.output, oracle, left_networks)
-            except (ValueError, ModelError) as error:
-                print(f"human-limits-train: {error}", file=sys.stderr)
-                return 2
-        else:
-            model = train_limb(get_limb(name), oracle, config, args.output, left_networks, not args.no_progress)
+        spec = get_limb(name)
+        base = TrainConfig.quick(args.seed) if args.quick else TrainConfig.paper(spec, args.seed) if args.paper \
+            else TrainConfig(seed=args.seed)  # fmt: skip
+        config = dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
+        model = train_limb(spec, oracle, config, args.output, left_networks, not args.no_progress)
         test = model.card["metrics"]["balanced_test"]
+        margin = model.safety_margin
         print(
             f"{name}: balanced accuracy {test['accuracy']:.4f} (recall valid {test['recall_valid']:.4f}, "
-            f"invalid {test['recall_invalid']:.4f}), uniform accuracy "
-            f"{model.card['metrics']['uniform_test']['accuracy']:.4f} -> {args.output / (name + '.npz')}"
+            f"invalid {test['recall_invalid']:.4f}), safety margin "
+            f"{'none' if margin is None else f'{margin:.4f} rad ({np.degrees(margin):.1f}°)'} "
+            f"-> {args.output / (name + '.npz')}"
         )
     return 0
 
