@@ -23,7 +23,6 @@
       right_leg: [right_hip_z, right_hip_x, right_hip_y, right_knee, right_ankle_x, right_ankle_y]
 
     ik:
-      margin: 0.02      # with enforce_limits the answer keeps C >= margin, in [0, 0.5)
       tolerance: 0.01   # m: success when the wrist/heel is this close to the target
       restarts: 8       # starts: the given pose plus restarts-1 valid poses spread over the box
       bone_lengths:     # m, root to tip: upper arm, forearm / thigh, shank, foot
@@ -39,6 +38,7 @@
       publish_rate: 100.0           # Hz, joint_states; markers at up to 30 Hz, diagnostics at 1 Hz
       gravity: [0.0, -9.81, 0.0]    # m/s^2, body frame, +y up (start only)
       enforce_learned_limits: true  # false = box limits only; ~/set_enforcement sets this too
+      margin: 0.0                   # rad: the simulated limbs are held at C >= margin, in [-0.0873, 0.5236]
       max_effort: 200.0             # N m: ~/effort_command values beyond it are rejected
       frame_id: human_limits_body   # frame of ~/markers
       initial_positions:            # rad, q order, inside the training box: start and ~/reset

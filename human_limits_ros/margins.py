@@ -88,7 +88,7 @@ class MarginSurvey:
     def as_dict(self) -> dict:
         rows = [
             {
-                "margin_deg": float(np.degrees(m)),
+                "margin_deg": float(np.round(np.degrees(m), 9)),
                 "uniform_precision": _number(self.uniform_precision[i]),
                 "uniform_selected": int(self.uniform_selected[i]),
                 "perturbed_precision": _number(self.perturbed_precision[i]),

@@ -18,12 +18,13 @@ import numpy as np
 from .kinematics import check_poses
 from .model import LimbModel
 
-MAX_ITERATIONS = 8  # batched evaluations of the poses still short, per pass
+MAX_ITERATIONS = 6  # batched evaluations of the poses still short, per pass
 MAX_STEP = 0.35  # radians per iteration: within the reach of one linearisation of a distance
+STALLED = 0.25  # a step that closes less than this share of the gap to the margin has met a local maximum
 OVERSHOOT = np.radians(0.1)  # aimed past the margin, so that round-off does not land just short of it
 MARGIN_RANGE = (np.radians(-5.0), np.radians(30.0))  # margins that mean something (radians)
 ANCHOR_CLEARANCE = np.radians(3.0)  # the anchors lie this far beyond the margin
-SEGMENT_POINTS = 33  # poses tried on the segment to an anchor
+SEGMENT_POINTS = 8  # poses tried on the segment to an anchor
 
 
 def check_margin(margin: float) -> float:
@@ -61,22 +62,33 @@ def joint_distance(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray
     return np.linalg.norm(difference, axis=-1)
 
 
-def _newton(model: LimbModel, q: np.ndarray, active: np.ndarray, margin: float) -> int:
-    """Newton steps towards C = margin + OVERSHOOT for the poses ``active`` (in place); poses evaluated."""
+def _newton(model: LimbModel, q: np.ndarray, active: np.ndarray, margin: float) -> tuple[int, np.ndarray]:
+    """Newton steps towards C = margin + OVERSHOOT for the poses ``active`` (in place); returns the poses
+    evaluated and those that stalled short of the margin (a local maximum of C, or still short at the end).
+
+    At a face of the box the gradient's outward part is dropped, so the steps slide along the face."""
     spec, evaluated = model.spec, 0
-    for _ in range(MAX_ITERATIONS):
+    stalled, previous = [], np.full(len(q), -np.inf)
+    for iteration in range(MAX_ITERATIONS):
         if not active.size:
             break
         value, grad = model.evaluate(q[active])
         evaluated += len(active)
         short = value < margin
-        active, value, grad = active[short], value[short], grad[short]
+        active, value, grad, gap_before = active[short], value[short], grad[short], margin - previous[active[short]]
+        stuck = (value - previous[active] < STALLED * gap_before) | (iteration == MAX_ITERATIONS - 1)
+        stalled.append(active[stuck])
+        active, value, grad = active[~stuck], value[~stuck], grad[~stuck]
+        previous[active] = value
+        here = q[active]
+        outward = ((here <= spec.lower) & (grad < 0)) | ((here >= spec.upper) & (grad > 0))
+        grad = np.where(outward & ~spec.periodic, 0.0, grad)
         norm2 = np.maximum(np.sum(grad * grad, axis=1), 1e-12)
         step = ((margin + OVERSHOOT - value) / norm2)[:, None] * grad
         length = np.linalg.norm(step, axis=1)
         step *= np.minimum(1.0, MAX_STEP / np.maximum(length, 1e-12))[:, None]
-        q[active] = spec.clip_to_box(q[active] + step)
-    return evaluated
+        q[active] = spec.clip_to_box(here + step)
+    return evaluated, np.concatenate(stalled) if stalled else np.zeros(0, dtype=int)
 
 
 def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float = 0.0) -> Projection:
@@ -85,21 +97,18 @@ def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float = 0.0) -> P
     q0 = check_poses(spec, q0)
     margin = check_margin(margin)
     q = spec.clip_to_box(q0)
-    evaluated = _newton(model, q, np.arange(len(q)), margin)
-    value = model.value(q)
-    evaluated += len(q)
-    stuck = np.flatnonzero(value < margin)
+    evaluated, stuck = _newton(model, q, np.arange(len(q)), margin)
     if stuck.size:
         anchors = valid_anchors(model, margin)
         nearest = anchors[np.argmin(joint_distance(model, q0[stuck, None], anchors[None]), axis=1)]
-        fractions = np.linspace(0.0, 1.0, SEGMENT_POINTS)
+        fractions = np.linspace(0.0, 1.0, SEGMENT_POINTS + 1)[1:]
         line = q[stuck, None] + fractions[None, :, None] * (nearest - q[stuck])[:, None]
         reached = model.value(line.reshape(-1, spec.n_dof)).reshape(len(stuck), -1) >= margin
         evaluated += line.shape[0] * line.shape[1]
         q[stuck] = line[np.arange(len(stuck)), np.argmax(reached, axis=1)]  # the anchor itself reaches it
-        evaluated += _newton(model, q, stuck, margin)
-        value[stuck] = model.value(q[stuck])
-        evaluated += len(stuck)
+        evaluated += _newton(model, q, stuck, margin)[0]
+    value = model.value(q)
+    evaluated += len(q)
     return Projection(
         positions=q,
         value=value,

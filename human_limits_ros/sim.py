@@ -36,6 +36,11 @@ MAX_ERROR_REDUCTION_VELOCITY = 1.0
 # A step whose free motion ends, by the gradient bound, at least this far beyond the margin cannot meet the
 # learned limit: it runs with the box rows alone and evaluates no network (docs/simulator.md).
 SKIP_CLEARANCE = np.radians(0.5)
+# An impulse that moves the step's end this far from where the row was linearised (at tens of rad/s) is
+# linearised again halfway along its move and solved once more: C's curvature over the move would otherwise
+# leave up to a degree (measured at twice the exploration torques, 46 rad/s: -0.9 degrees; relinearised at the
+# impulse's end -1.5 on a leg at 80 rad/s, halfway -0.36; docs/simulator.md).
+RELINEARISATION_MOVE = np.radians(0.25)
 # Relative compliance on the LCP diagonal: keeps the active rows' system regular when the learned row is
 # (nearly) parallel to a box row, and changes a well-posed answer by one part in 10^9 (DART's CFM too).
 CONSTRAINT_FORCE_MIXING = 1e-9
@@ -186,14 +191,15 @@ class _Box(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def _build_rows(q, goal, value_free, gradient_free, v_free, dt, box, rows, targets):  # pragma: no cover - compiled
-    """The learned row linearised where the free motion ends, G v+ >= G v_free + (goal - C(q_f)) / dt, and the
-    box rows' targets (their G is fixed). Returns whether v_free violates any row: if not, lam = 0."""
-    free = 0.0
+def _build_rows(q, goal, value_at, gradient_at, v_at, v_free, dt, box, rows, targets):  # pragma: no cover - compiled
+    """The learned row linearised where velocity v_at ends the step, G v+ >= G v_at + (goal - C(q + dt v_at)) / dt,
+    and the box rows' targets (their G is fixed). Returns whether v_free violates any row: if not, lam = 0."""
+    at, free = 0.0, 0.0
     for j in range(q.shape[0]):
-        rows[0, j] = gradient_free[j] * box.signs[j]
+        rows[0, j] = gradient_at[j] * box.signs[j]
+        at += rows[0, j] * v_at[j]
         free += rows[0, j] * v_free[j]
-    targets[0] = free + (goal - value_free) / dt
+    targets[0] = at + (goal - value_at) / dt
     box_violated = _box_violated(q, box, v_free, dt, targets[1:])  # fills the targets
     return box_violated or free < targets[0]
 
@@ -564,11 +570,17 @@ class LimbSimulator:
             self.violations += 1
             goal = value_now + min(ERROR_REDUCTION * (goal - value_now), MAX_ERROR_REDUCTION_VELOCITY * dt)
         force = None
-        if _build_rows(self._q, goal, value_free, self._gradient, self._v_free, dt, self._box, self._rows,
-                       self._targets):  # fmt: skip
-            force = np.empty(self.spec.n_dof)
-            _solve_rows(self._rows, self._targets, self._v_free, skeleton.getAugMassMatrix(), dt, self._impulses,
-                        force, self._v_plus)  # fmt: skip
+        if _build_rows(self._q, goal, value_free, self._gradient, self._v_free, self._v_free, dt, self._box,
+                       self._rows, self._targets):  # fmt: skip
+            force, mass = np.empty(self.spec.n_dof), skeleton.getAugMassMatrix()
+            _solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force, self._v_plus)
+            if dt * np.abs(self._v_plus - self._v_free).max() > RELINEARISATION_MOVE:
+                v_at = 0.5 * (self._v_free + self._v_plus)
+                value_at = self._evaluate(self._positions + dt * self._signs * v_at)
+                self.evaluations += 1
+                _build_rows(self._q, goal, value_at, self._gradient, v_at, self._v_free, dt, self._box, self._rows,
+                            self._targets)  # fmt: skip
+                _solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force, self._v_plus)
             self.activations += self._impulses[0] > 0.0
             skeleton.setForces(tau + force)
         self._advance()

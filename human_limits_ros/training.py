@@ -247,8 +247,10 @@ def _fit(spec: LimbSpec, oracle: PosePrior, draws: _Draws, config: TrainConfig, 
     return features, mlp, curve
 
 
-def _exported(spec: LimbSpec, config: TrainConfig, features, mlp, projection: np.ndarray | None) -> LimbModel:
-    """The trained torch modules as a LimbModel (float64 arrays, the compiled features)."""
+def _exported(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, features, mlp,
+              projection: np.ndarray | None) -> LimbModel:  # fmt: skip
+    """The trained torch modules as a LimbModel (float64 arrays, the compiled features; the fixed arrays as
+    drawn, not their float32 copies in the torch features)."""
     import torch
 
     linear = [m for m in mlp if isinstance(m, torch.nn.Linear)]
@@ -260,8 +262,8 @@ def _exported(spec: LimbSpec, config: TrainConfig, features, mlp, projection: np
     return LimbModel(
         spec, config.features, config.activation, tuple(m.weight.detach().double().numpy().T.copy() for m in linear),
         tuple(array(m.bias) for m in linear), {}, output=config.output, projection=projection,
-        reference=array(features.reference) if ("frames" in parts or "bins2" in parts) else None,
-        frame_softening=config.frame_softening, bin_frame=array(features.bin_frame) if "bins" in parts else None,
+        reference=oracle.frame_reference(spec) if ("frames" in parts or "bins2" in parts) else None,
+        frame_softening=config.frame_softening, bin_frame=oracle.bin_frame(spec) if "bins" in parts else None,
         bin_table=array(features.table), bin_table2=array(features.table2),
     )  # fmt: skip
 
@@ -278,7 +280,7 @@ def train_limb(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: P
     started = time.perf_counter()
     draws = _draws(oracle, spec, config, progress)
     features, mlp, curve = _fit(spec, oracle, draws, config, progress)
-    model = _exported(spec, config, features, mlp, draws.projection)
+    model = _exported(spec, oracle, config, features, mlp, draws.projection)
     shift = 0.0
     if config.calibrate:  # on balanced draws of a stream of their own
         shift = calibrated_shift(model, balanced_poses(oracle, spec, config.test_per_category,

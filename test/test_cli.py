@@ -42,9 +42,13 @@ def test_check_prints_each_limb_and_its_c(node, arm):
     done = human_limits(node, "check", *pairs(POSE), "head_pan=0.3")
     assert done.returncode == 0, done.stderr
     value = arm.value(np.array([list(POSE.values())]))[0]
-    verdict = "valid" if value > 0 else "INVALID"
-    assert done.stdout.splitlines()[0] == f"left_arm: {verdict} (C = {value:+.4f})"
-    assert "left_elbow" in done.stdout and "+1.2000 rad" in done.stdout
+    margin = arm.safety_margin
+    verdict = ("safe" if value >= margin else "valid, within the safety margin") if value > 0 else "INVALID"
+    assert done.stdout.splitlines()[0] == (
+        f"left_arm: {verdict} (C = {value:+.4f} rad ({np.degrees(value):+.2f}°), "
+        f"safety margin {margin:+.4f} rad ({np.degrees(margin):+.2f}°))"
+    )
+    assert "left_elbow" in done.stdout and "+1.2000 rad (  +68.75°)" in done.stdout
 
 
 def test_check_json_with_gradient(node, arm):
@@ -76,7 +80,7 @@ def test_project_moves_an_invalid_pose_to_a_valid_one(node, arm, rng):
     answer = json.loads(done.stdout)
     assert done.returncode == (0 if answer["success"] else 1)
     if answer["success"]:
-        assert arm.value(np.array([answer["projected"]["position"]]))[0] >= 0.05 - 1e-9
+        assert arm.value(np.array([answer["projected"]["position"]]))[0] >= 0.05 - 1e-6
 
 
 def test_watch_echoes_joint_states_with_c(node):

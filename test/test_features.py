@@ -9,11 +9,14 @@ from human_limits_ros.oracle import _spherical_bins
 def feature_map(name: str, feature_set: str, rng) -> FeatureMap:
     spec = LIMBS[name]
     projection = fourier_projection(spec, 16, 3.0, rng) if "fourier" in feature_set else None
-    reference = rng.normal(size=3) if "frames" in feature_set else None
-    bins = "bins" in feature_set
+    parts = feature_set.split("+")
+    reference = rng.normal(size=3) if ("frames" in parts or "bins2" in parts) else None
+    bins = "bins" in parts
     bin_frame = np.linalg.qr(rng.normal(size=(3, 3)))[0] if bins else None
     bin_table = rng.normal(size=(60, 120, BIN_CHANNELS)) if bins else None
-    return FeatureMap(spec, feature_set, projection, reference, bin_frame=bin_frame, bin_table=bin_table)
+    bin_table2 = rng.normal(size=(60, 120, BIN_CHANNELS)) if "bins2" in parts else None
+    return FeatureMap(spec, feature_set, projection, reference, bin_frame=bin_frame, bin_table=bin_table,
+                      bin_table2=bin_table2)
 
 
 @pytest.mark.parametrize("name", list(LIMBS))
@@ -141,3 +144,55 @@ def test_a_bin_table_of_a_wrong_shape_is_refused():
     with pytest.raises(ValueError, match=r"a bin table must have shape \(rows, 2 \* rows, channels\)"):
         FeatureMap(LIMBS["left_arm"], "angles+directions+fourier+bins", np.zeros((6, 4)), bin_frame=np.eye(3),
                    bin_table=np.zeros((60, 60, 8)))  # fmt: skip
+
+
+@pytest.mark.parametrize("name", list(LIMBS))
+@pytest.mark.parametrize("feature_set", FEATURE_SETS)
+def test_training_computes_the_features_the_model_ships(name, feature_set, rng):
+    """Training fits through torch_features, the model evaluates features.py: the same values and pullbacks."""
+    import torch
+
+    from human_limits_ros.torch_features import TorchFeatures
+
+    shipped = feature_map(name, feature_set, rng)
+    trained = TorchFeatures(shipped.spec, feature_set, shipped.projection if "fourier" in feature_set else None,
+                            shipped.reference, shipped.softening, shipped.bin_frame).double()  # fmt: skip
+    with torch.no_grad():
+        for table, values in ((trained.table, shipped.bin_table), (trained.table2, shipped.bin_table2)):
+            if table is not None:
+                table.copy_(torch.from_numpy(values))
+    q = shipped.spec.sample_box(500, rng)
+    values, pullback = shipped(q, pullback=True)
+    poses = torch.tensor(q, requires_grad=True)
+    torch_values = trained(poses)
+    weights = rng.normal(size=values.shape)
+    (torch_pullback,) = torch.autograd.grad((torch_values * torch.from_numpy(weights)).sum(), poses)
+    np.testing.assert_allclose(torch_values.detach().numpy(), values, atol=1e-9)
+    np.testing.assert_allclose(torch_pullback.numpy(), pullback(weights), atol=1e-7 * (1 + np.abs(values).max()))
+
+
+@pytest.mark.parametrize("name", ["left_leg", "right_leg"])
+def test_bins2_read_the_oracles_bin_of_the_second_bone(name, oracle, rng):
+    """As for bins: a linear table reads back, rounded, the second bone's oracle bin (the shank's, which picks
+    the foot's plane and box), where the frame built from the first bone is defined."""
+    spec = LIMBS[name]
+    q = spec.sample_box(4000, rng)
+    rows = round(180.0 / oracle.bin_deg)
+    table = np.stack(np.meshgrid(np.arange(2 * rows), np.arange(rows)), axis=-1).astype(float)
+    values = FeatureMap(spec, "angles+directions+frames+fourier+bins+bins2",
+                        np.zeros((3 * len(spec.segment_directions), 1)), oracle.frame_reference(spec),
+                        bin_frame=oracle.bin_frame(spec), bin_table=table, bin_table2=table)(q)[0][:, -2:]  # fmt: skip
+    _, local = oracle.local_bones(oracle.place_limb(spec, q), spec.oracle_bones)
+    second = spec.oracle_bones[1]
+    bone = local[second] / np.linalg.norm(local[second], axis=1, keepdims=True)
+    if spec.side == "right":  # the features' frame is the mirror image's: its second axis the other way
+        bone[:, 1] = -bone[:, 1]  # (the bins' azimuth edges are symmetric, so the table still sees the oracle's)
+    first = -FeatureMap(spec, "directions")(q)[0][:, :3]
+    s2 = np.sum(np.cross(oracle.frame_reference(spec), first) ** 2, axis=1)
+    weight = (bone[:, 0] ** 2 + bone[:, 1] ** 2) * s2
+    position = values / weight[:, None]
+    expected = np.stack(_spherical_bins(bone, oracle.bin_deg), axis=1)
+    inner = (expected[:, 0] > 1) & (expected[:, 0] < 2 * rows - 2) & (expected[:, 1] > 1) & (expected[:, 1] < rows - 2)
+    inner &= s2 > 0.01  # the frame defined, away from the first bone along the reference
+    assert inner.mean() > 0.5
+    np.testing.assert_array_equal(np.floor(position[inner] + 0.5), expected[inner])

@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 
 from human_limits_ros.limbs import LIMBS
-from human_limits_ros.model import SHIPPED_NETWORKS, ModelError, load_limb_model
+from human_limits_ros.model import DISTANCE, SHIPPED_NETWORKS, SIGMOID, ModelError, load_limb_model
 
 
 def float64_value(model, q: np.ndarray) -> np.ndarray:
-    """C of the stored (float64) weights: a plain reference forward pass."""
+    """C of the stored (float64) weights: a plain reference forward pass, with the card's output."""
     hidden = model.features(q)[0]
     for weight, bias in zip(model.weights[:-1], model.biases[:-1], strict=True):
         hidden = np.tanh(hidden @ weight + bias)
-    logit = (hidden @ model.weights[-1] + model.biases[-1])[:, 0]
-    return 1.0 / (1.0 + np.exp(-logit)) - 0.5
+    output = (hidden @ model.weights[-1] + model.biases[-1])[:, 0]
+    return output if model.output == DISTANCE else 1.0 / (1.0 + np.exp(-output)) - 0.5
 
 
 @pytest.fixture(scope="module", params=list(LIMBS))
@@ -33,14 +33,21 @@ def test_shipped_model_describes_its_limb(model):
         assert (SHIPPED_NETWORKS / beside).is_file(), beside
 
 
-def test_values_lie_in_range_and_gradient_is_exact(model, rng):
+def test_shipped_networks_are_distances_with_a_safety_margin_and_a_gradient_bound(model):
+    assert model.output == DISTANCE
+    assert 0.0 < model.safety_margin <= np.radians(10.0)
+    assert model.default_margin == model.safety_margin
+    assert 1.0 <= model.lipschitz <= 5.0
+
+
+def test_values_are_radians_and_the_gradient_is_exact(model, rng):
     spec = model.spec
     q = spec.sample_box(300, rng)
     value, grad = model.evaluate(q)
     assert value.shape == (300,) and grad.shape == (300, spec.n_dof)
-    assert np.all(np.abs(value) <= 0.5) and np.all(np.isfinite(grad))
-    # The layers run in float32 (as trained), whose round-off, amplified by gradients of up to ~50, swamps
-    # finite differences; so difference the same network in float64 (its stored weights) instead.
+    assert np.all(np.abs(value) < 2 * np.pi) and np.all(np.isfinite(grad))
+    # The layers run in float32 (as trained), whose round-off swamps finite differences of a step small
+    # enough for the curvature; so difference the same network in float64 (its stored weights) instead.
     step = 1e-6
     for dof in range(spec.n_dof):
         delta = np.zeros(spec.n_dof)
@@ -49,14 +56,33 @@ def test_values_lie_in_range_and_gradient_is_exact(model, rng):
         np.testing.assert_allclose(grad[:, dof], numeric, rtol=1e-3, atol=1e-4)
 
 
-def test_is_valid_needs_the_box_and_positive_c(model, rng):
+def test_is_valid_needs_the_box_and_c_beyond_the_margin(model, rng):
     spec = model.spec
     q = spec.sample_box(2000, rng)
-    np.testing.assert_array_equal(model.is_valid(q), model.value(q) > 0)
+    value = model.value(q)
+    np.testing.assert_array_equal(model.is_valid(q), value > 0)
+    np.testing.assert_array_equal(model.is_valid(q, margin=model.safety_margin), value > model.safety_margin)
+    assert model.is_valid(q, margin=model.safety_margin).sum() < model.is_valid(q).sum()
     bounded = int(np.flatnonzero(~spec.periodic)[0])
     outside = q.copy()
     outside[:, bounded] = spec.upper[bounded] + 0.1
     assert not model.is_valid(outside).any()
+
+
+def test_the_papers_sigmoid_output_loads_and_evaluates(network_copy, rng):
+    """A card saying 'sigmoid(logit) - 0.5' makes C the paper's: sigmoid of the same network, minus a half."""
+    card = json.loads((network_copy / "left_arm.json").read_text())
+    card["architecture"]["output"] = SIGMOID
+    (network_copy / "left_arm.json").write_text(json.dumps(card))
+    paper, distance = load_limb_model("left_arm", network_copy), load_limb_model("left_arm")
+    q = paper.spec.sample_box(100, rng)
+    (c, grad), (z, z_grad) = paper.evaluate(q), distance.evaluate(q)
+    sigmoid = 1.0 / (1.0 + np.exp(-z))
+    np.testing.assert_allclose(c, sigmoid - 0.5, atol=1e-12)
+    np.testing.assert_allclose(grad, (sigmoid * (1 - sigmoid))[:, None] * z_grad, atol=1e-12)
+    single = paper.evaluate_one(q[0])
+    np.testing.assert_allclose(single[0], c[0], atol=1e-6)
+    assert paper.output == SIGMOID
 
 
 def test_single_pose_path_equals_the_batch_path(model, rng):
@@ -66,8 +92,11 @@ def test_single_pose_path_equals_the_batch_path(model, rng):
     value, grad = model.evaluate(q)
     for i in range(len(q)):
         single_value, single_grad = model.evaluate(q[i : i + 1])
+        one_value, one_grad = model.evaluate_one(q[i])
         np.testing.assert_allclose(single_value, value[i : i + 1], atol=1e-6)
         np.testing.assert_allclose(single_grad, grad[i : i + 1], atol=1e-5 * (1 + np.abs(grad[i]).max()))
+        np.testing.assert_allclose(one_value, value[i], atol=1e-6)
+        np.testing.assert_allclose(one_grad, grad[i], atol=1e-5 * (1 + np.abs(grad[i]).max()))
 
 
 @pytest.mark.parametrize(
@@ -111,6 +140,14 @@ def test_card_for_another_limb_is_refused(network_copy):
     card["limb"] = "right_arm"
     (network_copy / "left_arm.json").write_text(json.dumps(card))
     with pytest.raises(ModelError, match="card is for limb 'right_arm'"):
+        load_limb_model("left_arm", network_copy)
+
+
+def test_unknown_output_is_refused(network_copy):
+    card = json.loads((network_copy / "left_arm.json").read_text())
+    card["architecture"]["output"] = "softmax"
+    (network_copy / "left_arm.json").write_text(json.dumps(card))
+    with pytest.raises(ModelError, match="output 'softmax'"):
         load_limb_model("left_arm", network_copy)
 
 

@@ -225,8 +225,8 @@ def test_parameter_clients_see_the_ranges(client):
         assert bool(described[spec.name].floating_point_range or described[spec.name].integer_range) == bool(
             spec.values
         ), spec.name
-    margin = described["ik.margin"].floating_point_range[0]
-    assert (margin.from_value, margin.to_value, margin.step) == (0.0, 0.5, 0.0)
+    margin = described["simulate.margin"].floating_point_range[0]
+    assert (margin.from_value, margin.to_value, margin.step) == pytest.approx((-0.0873, 0.5236, 0.0), abs=1e-4)
     restarts = described["ik.restarts"].integer_range[0]
     assert (restarts.from_value, restarts.to_value, restarts.step) == (1, 64, 1)
     assert described["simulate.dt"].floating_point_range[0].to_value == 0.01
@@ -237,18 +237,18 @@ def test_parameter_clients_see_the_ranges(client):
 @pytest.mark.parametrize(
     ("values", "reason"),
     [
-        ({"ik.margin": 0.7}, "parameter ik.margin: must be in [0, 0.5), got 0.7"),
+        ({"simulate.margin": 0.7}, "parameter simulate.margin: must be in [-0.0872665, 0.523599] rad, got 0.7"),
         ({"max_batch_size": 0}, "parameter max_batch_size: must be an integer >= 1"),
         ({"simulate.publish_rate": 0.0}, "parameter simulate.publish_rate: must be in [1, 1000] Hz"),
         ({"joints.left_arm": list(LIMBS["right_arm"].dof_names)}, "used twice: right_shoulder_z"),
-        ({"ik.margin": 0.5}, "parameter ik.margin: must be in [0, 0.5), got 0.5"),  # an open end of the range
+        ({"simulate.max_effort": 0.0}, "parameter simulate.max_effort: must be > 0 and finite, got 0.0"),  # open end
         ({"ik.restarts": 65}, "parameter ik.restarts: must be an integer in [1, 64], got 65"),
         ({"ik.bone_lengths.left_leg": [0.4, -0.4, 0.2]},
          "ik.bone_lengths.left_leg: must be 3 numbers, each > 0 and finite"),
         ({"simulate.initial_positions.left_arm": [0.0, 0.0, 2.0, 0.5]}, "outside the training box in left_shoul"),
         ({"simulate.exploration.amplitude.left_arm": [1.0, -1.0, 1.0, 1.0]}, "must be 4 numbers, each >= 0 and"),
         ({"simulate.max_effort": math.inf}, "parameter simulate.max_effort: must be > 0 and finite, got inf"),
-        ({"ik.margin": "high"}, "Wrong parameter type"),
+        ({"simulate.margin": "high"}, "Wrong parameter type"),
         ({"limbs": ["left_arm"]}, "read-only"),
     ],
 )
@@ -360,15 +360,29 @@ def test_project_pose_matches_the_library_and_keeps_the_rest(client, models, rng
     valid = candidates[leg.value(candidates) > 0.1][0]
     state = pose_state({"left_arm": invalid, "right_leg": valid}, extra={"head_pan": 0.3})
     state.velocity = [0.5] * len(state.name)
-    answer = client.call("project_pose", ProjectPose.Request(state=state, margin=0.05))
-    expected = project_to_valid(arm, invalid[None], 0.05)
+    margin = np.radians(3.0)
+    answer = client.call("project_pose", ProjectPose.Request(state=state, margin=[margin]))
+    expected = project_to_valid(arm, invalid[None], margin)
     assert answer.success == bool(expected.success[0]), answer.message
     projected = dict(zip(answer.projected.name, answer.projected.position, strict=True))
     np.testing.assert_allclose([projected[name] for name in ARM.dof_names], expected.positions[0], atol=1e-12)
     np.testing.assert_array_equal([projected[name] for name in leg.spec.dof_names], valid)  # valid: unchanged
     assert projected["head_pan"] == 0.3 and list(answer.projected.velocity) == list(state.velocity)
     assert answer.distance == pytest.approx(expected.distance[0], abs=1e-12)
-    assert all(check.value >= 0.05 for check in answer.limbs)
+    assert all(check.value >= margin for check in answer.limbs)
+
+
+def test_project_pose_defaults_to_each_limbs_safety_margin(client, models, rng):
+    arm, leg = models["left_arm"], models["right_leg"]
+    poses = {"left_arm": arm.spec.sample_box(500, rng), "right_leg": leg.spec.sample_box(500, rng)}
+    invalid = {limb: q[models[limb].value(q) < 0][0] for limb, q in poses.items()}
+    answer = client.call("project_pose", ProjectPose.Request(state=pose_state(invalid)))
+    assert answer.success, answer.message
+    for check in answer.limbs:
+        assert check.safety_margin == pytest.approx(models[check.limb].safety_margin)
+        assert check.safe and check.value >= check.safety_margin - 1e-6
+        expected = project_to_valid(models[check.limb], invalid[check.limb][None], models[check.limb].safety_margin)
+        np.testing.assert_allclose(check.positions, expected.positions[0], atol=1e-12)
 
 
 def test_solve_ik_matches_the_library(client, models, rng):
@@ -381,7 +395,8 @@ def test_solve_ik_matches_the_library(client, models, rng):
     expected = solve_ik(model, target[None])
     np.testing.assert_allclose(answer.positions, expected.positions[0], atol=1e-9)
     assert answer.reach_error == pytest.approx(expected.reach_error[0], abs=1e-9)
-    assert answer.valid and answer.value >= 0.02 - 1e-9
+    assert answer.margin == pytest.approx(model.safety_margin)  # the default: the limb's safety margin
+    assert answer.valid and answer.value >= model.safety_margin - 1e-6
     assert answer.success == (answer.reach_error <= 0.01), answer.message
 
 
@@ -426,10 +441,12 @@ BAD_REQUESTS = {
     "empty batch": ("check_batch", CheckBatch.Request(limb="left_arm"), "got 0"),
     "batch nan": ("check_batch", CheckBatch.Request(limb="left_arm", positions=[0.1] * 4 + [0.1, 0.1, 0.1, NAN]),
                   "hold NaN or inf (first: pose 1, left_elbow = NaN)"),
-    "margin": ("project_pose", ProjectPose.Request(state=pose_state({"left_arm": ARM.neutral}), margin=0.6),
-               "margin must lie in (-0.5, 0.5), got 0.6"),
-    "margin nan": ("project_pose", ProjectPose.Request(state=pose_state({"left_arm": ARM.neutral}), margin=NAN),
-                   "margin must lie in (-0.5, 0.5), got nan"),
+    "margin": ("project_pose", ProjectPose.Request(state=pose_state({"left_arm": ARM.neutral}), margin=[0.6]),
+               "margin must be a finite number of radians in [-0.0873, 0.5236] ([-5°, 30°]), got 0.6"),
+    "margin nan": ("project_pose", ProjectPose.Request(state=pose_state({"left_arm": ARM.neutral}), margin=[NAN]),
+                   "margin must be a finite number of radians in [-0.0873, 0.5236] ([-5°, 30°]), got nan"),
+    "margin negative": ("solve_ik", SolveIK.Request(limb="left_arm", enforce_limits=True, margin=[-1.0]),
+                        "margin must be a finite number of radians"),
     "project partial": ("project_pose", ProjectPose.Request(state=JointState(name=["left_elbow"], position=[0.1])),
                         "left_arm: joints only partly present"),
     "ik limb": ("solve_ik", SolveIK.Request(limb=""), "unknown limb ''"),
@@ -523,8 +540,8 @@ def test_markers_draw_the_limb_in_the_body_frame(client):
     points = np.array([[p.x, p.y, p.z] for p in strip.points])
     np.testing.assert_allclose(points[0], ARM.root, atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(np.diff(points, axis=0), axis=1), ARM.segment_lengths, atol=1e-6)
-    value = float(label.text.rsplit("=", 1)[1])
-    if abs(value) > 0.001:  # the label rounds C
+    value = float(label.text.rsplit("=", 1)[1].rstrip("°"))
+    if abs(value) > 0.1:  # the label rounds C to a tenth of a degree
         assert (strip.color.g > strip.color.r) == (value > 0)  # valid is green, invalid red
     assert label.color == strip.color
 
@@ -533,7 +550,7 @@ def test_diagnostics_report_c_and_violations(client):
     topic = Topic(client, DiagnosticArray, "/diagnostics")
     status = next(s for s in topic.next(timeout=3.0).status if s.name == "human_limits: left_arm")
     values = {item.key: item.value for item in status.values}
-    assert -0.5 <= float(values["C"]) <= 0.5
+    assert float(values["C_deg"]) == pytest.approx(np.degrees(float(values["C"])), abs=1e-3)
     assert int(values["violations"]) >= 0 and values["enforce_learned_limits"] == "True"
 
 

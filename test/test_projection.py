@@ -1,8 +1,14 @@
+"""project_to_valid on the shipped distance networks, its answers judged by the oracle on fresh seeds."""
+
 import numpy as np
 import pytest
 
+from human_limits_ros.margins import perturbed_valid_poses
 from human_limits_ros.model import load_limb_model
-from human_limits_ros.projection import project_to_valid
+from human_limits_ros.projection import joint_distance, project_to_valid
+from human_limits_ros.sampling import oracle_valid
+
+ORACLE_VALID = 0.99  # issue 11: projections at the safety margin are oracle-valid at least this often
 
 
 @pytest.fixture(scope="module", params=["left_arm", "right_leg"])
@@ -10,35 +16,51 @@ def model(request):
     return load_limb_model(request.param)
 
 
-def test_invalid_poses_move_to_valid_ones(model, rng):
+def test_invalid_poses_move_to_the_margin(model, rng):
     spec = model.spec
-    q = spec.sample_box(200, rng)
-    invalid = q[model.value(q) < 0][:60]
-    result = project_to_valid(model, invalid, margin=0.05)
-    assert result.success.mean() > 0.9
+    q = spec.sample_box(2000, rng)
+    invalid = q[model.value(q) < 0][:300]
+    margin = model.safety_margin
+    result = project_to_valid(model, invalid, margin)
+    assert result.success.mean() >= 0.995
     ok = result.success
-    assert np.all(model.value(result.positions[ok]) >= 0.05)
-    assert spec.in_box(result.positions[ok]).all()
-    np.testing.assert_allclose(result.distance, np.linalg.norm(result.positions - invalid, axis=1))
+    assert np.all(model.value(result.positions[ok]) >= margin) and spec.in_box(result.positions).all()
+    np.testing.assert_allclose(result.distance, joint_distance(model, result.positions, invalid))
+    assert result.evaluations <= 10  # issue 11: at most 10 batched evaluations of the N poses
 
 
-def test_valid_poses_come_back_unchanged(model, rng):
-    spec = model.spec
-    q = spec.sample_box(500, rng)
-    valid = q[model.value(q) >= 0.1][:50]
-    result = project_to_valid(model, valid, margin=0.1)
-    np.testing.assert_array_equal(result.positions, valid)
-    assert result.success.all() and np.all(result.distance == 0)
-
-
-def test_projection_is_local(model, rng):
-    """A pose just outside the boundary lands near it, not at some far valid pose."""
+def test_a_distance_is_the_way_there(model, rng):
+    """C is a distance: a pose at C = -d moves about d + margin (the way along dC/dq), never much further."""
     spec = model.spec
     q = spec.sample_box(4000, rng)
     value = model.value(q)
-    near = q[(value < 0) & (value > -0.1)][:40]
-    result = project_to_valid(model, near)
-    assert np.median(result.distance[result.success]) < 0.3
+    near = (value < 0) & (value > -np.radians(5.0))
+    result = project_to_valid(model, q[near][:200], 0.0)
+    moved, expected = result.distance[result.success], -value[near][:200][result.success]
+    assert np.median(moved / expected) < 1.3 and np.percentile(moved / expected, 90) < 2.0
+
+
+def test_poses_at_the_margin_come_back_unchanged(model, rng):
+    spec = model.spec
+    q = spec.sample_box(2000, rng)
+    margin = model.safety_margin
+    at_margin = q[model.value(q) >= margin][:100]
+    result = project_to_valid(model, at_margin, margin)
+    np.testing.assert_array_equal(result.positions, at_margin)
+    assert result.success.all() and np.all(result.distance == 0)
+
+
+def test_projections_at_the_safety_margin_are_valid_by_the_oracle(model, oracle):
+    """Fresh seeds: uniform invalid poses and perturbed valid ones, projected, then judged by the oracle."""
+    rng = np.random.default_rng(20261216)
+    spec = model.spec
+    q = spec.sample_box(20_000, rng)
+    uniform_invalid = q[~oracle_valid(oracle, spec, q)][:3000]
+    perturbed = perturbed_valid_poses(oracle, spec, 3000, rng)
+    for poses in (uniform_invalid, perturbed):
+        result = project_to_valid(model, poses, model.safety_margin)
+        assert result.success.all()
+        assert oracle_valid(oracle, spec, result.positions).mean() >= ORACLE_VALID
 
 
 def test_outside_the_box_is_brought_inside(model):
@@ -50,6 +72,7 @@ def test_outside_the_box_is_brought_inside(model):
     assert result.success[0] and spec.in_box(result.positions)[0]
 
 
-def test_margin_out_of_range_is_refused(model):
-    with pytest.raises(ValueError, match="margin"):
-        project_to_valid(model, model.spec.neutral[None], margin=0.7)
+@pytest.mark.parametrize("margin", [np.nan, np.inf, -0.2, 0.7])
+def test_margins_that_mean_nothing_are_refused(model, margin):
+    with pytest.raises(ValueError, match="margin must be a finite number of radians"):
+        project_to_valid(model, model.spec.neutral[None], margin=margin)

@@ -19,7 +19,7 @@ from human_limits_ros.sim import (
 )
 from human_limits_ros.sim_experiments import random_valid_poses
 
-TOLERANCE = -0.02  # the lowest C the learned constraint may leave (the paper: none invalid)
+TOLERANCE = -np.radians(0.5)  # issue 11: no step ends below the margin by more (C is radians)
 NO_GRAVITY = (0.0, 0.0, 0.0)
 LCP_LIMIT_SLACK = 1e-8  # rad: the simulator's box rows (learned limit on or off), exact up to their 1e-9 compliance
 
@@ -135,7 +135,34 @@ def test_learned_limits_hold_under_strong_random_torques_and_box_only_does_not(m
         assert box_excess(sim.spec, results[enforce][0]) <= LCP_LIMIT_SLACK
     assert results[True][1].min() >= TOLERANCE
     assert np.mean(results[False][1] < 0.0) > 0.2
-    assert results[False][1].min() < -0.1
+    assert results[False][1].min() < -np.radians(10.0)
+
+
+@pytest.mark.parametrize("limb", ["right_arm", "left_leg"])
+def test_the_margin_is_held_and_far_from_it_no_network_is_evaluated(models, limb):
+    """With margin = the safety margin, random torques never take C below it by more than half a degree; the
+    steps the gradient bound keeps clear of the margin evaluate no network."""
+    model = models(limb)
+    start = random_valid_poses(model, 1, np.random.default_rng(13), margin=model.safety_margin + 0.1)[0]
+    sim = LimbSimulator(limb, model=model, margin=model.safety_margin)
+    sim.reset(start)
+    _, values = run_random_torques(sim, 4000, scale=1.0, seed=17)
+    assert values.min() >= model.safety_margin + TOLERANCE
+    assert sim.evaluations < sim.steps and sim.activations > 0
+    resting = LimbSimulator(limb, model=model, margin=model.safety_margin, gravity=NO_GRAVITY)
+    resting.reset(start)
+    for _ in range(200):  # at rest far inside: the bound keeps every step clear
+        resting.step(np.zeros(resting.spec.n_dof))
+    assert resting.evaluations == 0
+
+
+def test_the_margin_can_be_changed_but_not_to_nan(models):
+    sim = LimbSimulator("left_arm", model=models("left_arm"))
+    sim.margin = 0.1
+    assert sim.margin == 0.1
+    with pytest.raises(ValueError, match="margin must be finite"):
+        sim.margin = float("nan")
+    assert sim.margin == 0.1
 
 
 def push_into_invalid(model: LimbModel, start: np.ndarray, magnitude: float) -> np.ndarray:
@@ -217,7 +244,7 @@ def _step_positions(sim: LimbSimulator, torque: np.ndarray) -> np.ndarray:
 
 
 def test_an_invalid_start_is_pushed_back_gently(models, rng):
-    """Error reduction: from C = -0.1 the limb is valid again within half a second, without a kick."""
+    """Error reduction: from C = -0.1 rad the limb is valid again within half a second, without a kick."""
     model = models("left_leg")
     poses = model.spec.sample_box(4000, rng)
     start = poses[np.argmin(np.abs(model.value(poses) + 0.1))]

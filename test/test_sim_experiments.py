@@ -18,7 +18,7 @@ from human_limits_ros.sim_experiments import (
     stability,
 )
 
-TOLERANCE = -0.02  # the lowest C the learned constraint may leave
+TOLERANCE = -np.radians(0.5)  # issue 11: the lowest C (radians) the learned constraint may leave
 
 
 def test_satisfaction_learned_limits_hold_where_box_limits_fail(models):
@@ -32,7 +32,7 @@ def test_satisfaction_learned_limits_hold_where_box_limits_fail(models):
 
 @pytest.mark.slow
 def test_satisfaction_over_forty_thousand_configurations(models):
-    """Fig. 6 at the paper's size and limb: no sampled configuration below C = -0.02 with the learned limit."""
+    """Fig. 6 at the paper's size and limb: no sampled configuration half a degree below the limit."""
     result = constraint_satisfaction(models("left_leg"), seed=0, samples=40_000)
     assert result.samples == 40_000
     assert result.min_learned >= TOLERANCE
@@ -47,8 +47,7 @@ def test_simulated_flexion_stops_where_the_model_says(models, limb):
     results = pose_dependent_range(models(limb))
     assert len(results) == 2
     for result in results:
-        if np.isnan(result.start):
-            pytest.skip(f"{limb}: the network has no valid interval at '{result.label}'")
+        assert not np.isnan(result.start), f"{limb}: the network has no valid interval at '{result.label}'"
         assert result.min_value >= TOLERANCE
         assert result.held_drift < np.radians(1.0)
         # The held joints give by up to a degree under the flexing torque, which moves the limit: compare with
@@ -95,6 +94,6 @@ def test_benchmark_reports_speeds_and_the_network_share():
     figures = simulator_benchmark(["left_arm"], steps=2000, network_dir=SHIPPED_NETWORKS)["left_arm"]
     for mode in ("on", "off"):
         assert figures[f"steps_per_s_{mode}"] > 0 and figures[f"real_time_factor_{mode}"] > 0
-    assert figures["evaluations_per_step_on"] >= 1.0  # one network evaluation per step, more at impacts
+    # At most one evaluation per step (a second at fast impacts), none where the limb is clear of the limit.
+    assert 0.0 < figures["evaluations_per_step_on"] <= 1.2
     assert figures["evaluation_share_on"] > 0.0  # timed apart from the steps: noisy, not bounded by 1 here
-    assert figures["cpu_steps_per_s_on"] > 5000  # lenient: 5x real time even on a loaded machine

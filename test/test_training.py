@@ -1,16 +1,24 @@
 """A small training end to end (CI): real oracle labels, real torch, a loadable network and card."""
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
-from human_limits_ros.features import BIN_CHANNELS, FeatureMap
 from human_limits_ros.limbs import LIMBS
-from human_limits_ros.model import load_limb_model, sha256_file
+from human_limits_ros.model import DISTANCE, SIGMOID, load_limb_model, sha256_file
 from human_limits_ros.oracle import poseprior_hashes
-from human_limits_ros.training import DEFAULT_FEATURES, TrainConfig, _bin_table_module, main
+from human_limits_ros.sampling import LabelledPoses
+from human_limits_ros.training import (
+    DEFAULT_FEATURES,
+    PAPER_SAMPLES,
+    TrainConfig,
+    calibrated_shift,
+    main,
+    train_limb,
+)
 
 
 @pytest.fixture(scope="module")
@@ -48,13 +56,15 @@ def test_each_kind_gets_its_default_features(trained, oracle):
     np.testing.assert_array_equal(leg.reference, oracle.frame_reference(leg.spec))
     assert leg.frame_softening == TrainConfig().frame_softening
     assert leg.card["training"]["features"] == DEFAULT_FEATURES["leg"]
+    assert leg.bin_table.shape == leg.bin_table2.shape == (60, 120, TrainConfig().bin_channels)
 
 
 def test_learning_curve_is_saved_beside(trained):
     with (trained / "left_arm.curve.csv").open() as file:
         rows = list(csv.DictReader(file))
     assert [int(r["epoch"]) for r in rows] == [1, 2]
-    assert all(0 < float(r["test_loss"]) < 1 for r in rows)
+    assert all(0.5 < float(r["test_accuracy"]) <= 1 for r in rows)
+    assert all(float(r["train_distance"]) > 0 and float(r["train_eikonal"]) >= 0 for r in rows)
 
 
 def test_same_seed_same_weights(trained, tmp_path):
@@ -69,46 +79,42 @@ def test_missing_tables_are_one_clear_error(tmp_path, capsys):
     assert "jointAngleModel_v2.mat not found" in capsys.readouterr().err
 
 
-def test_calibration_moves_the_output_bias_only(trained, tmp_path):
-    assert main(["--limb", "left_arm", "--quick", "--seed", "7", "--output", str(tmp_path), "--no-progress",
-                 "--no-calibration"]) == 0  # fmt: skip
-    calibrated, raw = load_limb_model("left_arm", trained), load_limb_model("left_arm", tmp_path)
-    shift = calibrated.card["training"]["output_bias_shift"]
-    assert raw.card["training"]["output_bias_shift"] == 0.0 and not raw.card["training"]["calibrate"]
-    np.testing.assert_array_equal(calibrated.biases[-1], raw.biases[-1] + shift)
-    for a, b in zip(calibrated.weights, raw.weights, strict=True):
-        np.testing.assert_array_equal(a, b)
-    metrics = calibrated.card["metrics"]["balanced_test"]
-    assert min(metrics["recall_valid"], metrics["recall_invalid"]) > 0.5
+def test_a_quick_distance_network_has_the_cards_distance_sections(trained):
+    """The card of a distance network: the gradient measures, its bound and the margin survey (a quick run
+    is too small to be safe at any margin; the survey says so rather than inventing one)."""
+    model = load_limb_model("left_arm", trained)
+    card = model.card
+    assert model.output == DISTANCE and card["architecture"]["output"] == DISTANCE
+    assert card["gradient_bound"] >= card["gradient"]["percentiles_1_5_50_95_99"][-1]
+    survey = card["safety_margin"]
+    assert [row["margin_deg"] for row in survey["candidates"]] == [0.5, 1, 2, 3, 4, 5, 6, 8, 10]
+    assert survey["samples"]["uniform"] == TrainConfig.quick().survey_uniform
+    assert model.safety_margin == survey["safety_margin_rad"]
 
 
-def test_calibrating_a_trained_network_equals_a_calibrating_run(trained, tmp_path):
-    """The replay of a run's draws: the card and the weights come out as if the run had calibrated."""
-    arguments = ["--limb", "left_arm", "--quick", "--seed", "7", "--output", str(tmp_path), "--no-progress"]
-    assert main([*arguments, "--no-calibration"]) == 0
-    assert main([*arguments, "--calibrate-trained"]) == 0
-    replayed, calibrated = load_limb_model("left_arm", tmp_path), load_limb_model("left_arm", trained)
-    np.testing.assert_array_equal(replayed.biases[-1], calibrated.biases[-1])
-    without_time = [{k: v for k, v in m.card["training"].items() if k != "wall_time_s"} for m in (replayed, calibrated)]
-    assert without_time[0] == without_time[1]
-    assert replayed.card["metrics"] == calibrated.card["metrics"]
-    assert main([*arguments, "--calibrate-trained"]) == 2  # once only
+def test_the_calibration_rule_on_values_with_a_known_answer(oracle, rng):
+    """C = (distance to the plane q2 = 1 rad) - 0.02 rad, on labels valid where q2 < 1: the best shift is the
+    0.02 rad back (within the grid's step)."""
+    spec = LIMBS["left_arm"]
+    poses = spec.sample_box(20_000, rng)
+    truth = poses[:, 1] < 1.0
+    labelled = LabelledPoses(poses, np.where(truth, 0, 1))
+
+    class Plane:
+        def value(self, q):
+            return 1.0 - q[:, 1] - 0.02
+
+    assert calibrated_shift(Plane(), labelled) == pytest.approx(0.02, abs=np.radians(0.05))
+    assert calibrated_shift(Plane(), labelled, min_recall=1.01) == 0.0  # no shift keeps both: none
 
 
-@pytest.mark.parametrize("name", ["left_arm", "right_arm"])
-def test_the_trained_bin_table_computes_what_the_shipped_features_compute(name, oracle, rng):
-    """Training reads the bins table in torch, the model in compiled numpy: the same features of a table."""
-    import torch
-
-    spec = LIMBS[name]
-    bin_frame = oracle.bin_frame(spec)
-    module = _bin_table_module(60, BIN_CHANNELS)
-    module.table.data = torch.from_numpy(rng.normal(size=(60, 120, BIN_CHANNELS)))
-    q = spec.sample_box(2000, rng)
-    bone = FeatureMap(spec, "directions")(q)[0][:, :3] @ bin_frame.T
-    with torch.no_grad():
-        trained = module(torch.from_numpy(bone)).numpy()
-    table = module.table.detach().double().numpy()
-    shipped = FeatureMap(spec, "angles+directions+fourier+bins", np.zeros((6, 1)), bin_frame=bin_frame,
-                         bin_table=table)(q)[0][:, -BIN_CHANNELS:]  # fmt: skip
-    np.testing.assert_allclose(trained, shipped, atol=1e-9)
+def test_paper_formulation_is_the_papers(oracle, tmp_path):
+    """--paper: 3x128 tanh on the angle encoding, a sigmoid output, 400k samples, no distance terms."""
+    config = TrainConfig.paper(LIMBS["left_arm"])
+    assert (config.hidden, config.features, config.output, config.epochs) == ((128, 128, 128), "angles", SIGMOID, 30)
+    assert 3 * config.per_category >= PAPER_SAMPLES and config.distance_weight == config.eikonal_weight == 0.0
+    quick_paper = dataclasses.replace(config, per_category=2_000, epochs=2, test_per_category=2_000, uniform_test=5_000)
+    model = train_limb(LIMBS["left_arm"], oracle, quick_paper, tmp_path, progress=False)
+    assert model.output == SIGMOID and model.safety_margin is None
+    value = model.value(model.spec.sample_box(100, np.random.default_rng(0)))
+    assert np.all(np.abs(value) < 0.5)
