@@ -8,8 +8,10 @@ its target:
   CheckBatch of 10,000 poses with gradients (<= 100 ms);
 - in-process: one pose with gradient, median (<= 30 us); 100k poses with
   gradients (>= 200k poses/s); the oracle's own labels/s;
-- the simulator's figures (``sim_experiments.simulator_benchmark``) and the
-  jitter of the node's joint_states as a subscriber sees it.
+- the simulator's figures (``sim_experiments.simulator_benchmark``: >= 20x real
+  time, the enforced step <= 2x the box-only step of the same run) and the
+  jitter of the node's joint_states as a subscriber sees it;
+- projection of 10,000 invalid poses beside one batched evaluation of them (<= 10x).
 Node and client share this machine's cores, so DDS figures include contention.
 """
 
@@ -34,11 +36,14 @@ from .messages import float_array
 from .model import load_limb_model
 from .oracle import PosePrior, default_poseprior_dir, poseprior_available
 from .parameters import PARAMETERS_BY_NAME
+from .projection import project_to_valid
 from .sim_experiments import simulator_benchmark
 from .testing import NodeProcess, private_domain_id
 from .timing import timings
 
 BENCH_LIMB = PARAMETERS_BY_NAME["simulate.limbs"].default[0]  # the limb the default configuration simulates
+ENFORCED_RATIO_TARGET = 2.0  # issue 11: the enforced step at most twice the box-only step of the same run
+PROJECTION_RATIO_TARGET = 10.0  # issue 11: projecting N poses costs at most 10 batched evaluations of them
 PUBLISH_RATE = PARAMETERS_BY_NAME["simulate.publish_rate"].default
 
 
@@ -119,13 +124,37 @@ def bench_simulator(network_directory: str | None, quick: bool) -> list[Figure |
     progress("in-process: sim_experiments.simulator_benchmark")
     steps = 2_000 if quick else 20_000
     results = simulator_benchmark(list(LIMBS), steps, network_dir=network_directory)
-    return [
-        Figure(f"{limb} {name} ({steps:,} steps)", figures[name], "", REAL_TIME_TARGET, at_least=True)
-        if name == "real_time_factor_on"
-        else Figure(f"{limb} {name}", figures[name], "")
-        for limb, figures in results.items()
-        for name in SIMULATOR_FIGURES
-    ]
+    rows: list[Figure | str] = []
+    for limb, figures in results.items():
+        rows += [
+            Figure(f"{limb} {name} ({steps:,} steps)", figures[name], "", REAL_TIME_TARGET, at_least=True)
+            if name == "real_time_factor_on"
+            else Figure(f"{limb} {name}", figures[name], "")
+            for name in SIMULATOR_FIGURES
+        ]
+        ratio = figures["us_per_step_on"] / figures["us_per_step_off"]
+        rows.append(Figure(f"{limb} enforced step / box-only step, same run", ratio, "x", ENFORCED_RATIO_TARGET))
+    return rows
+
+
+def bench_projection(network_directory: str | None, quick: bool) -> list[Figure]:
+    """project_to_valid of uniform invalid poses, timed beside one batched evaluation (with gradient) of them."""
+    progress("in-process: project_to_valid")
+    figures = []
+    for limb in LIMBS:
+        model = load_limb_model(limb, network_directory)
+        poses = random_poses(model.spec, 40_000, seed=5)
+        invalid = poses[model.value(poses) < 0.0][: 2_000 if quick else 10_000]
+        evaluation = np.median(timings(lambda q=invalid, m=model: m.evaluate(q), 3, warmup=1))
+        projection = np.median(timings(lambda q=invalid, m=model: project_to_valid(m, q, m.default_margin), 3,
+                                       warmup=1))  # fmt: skip
+        figures += [
+            Figure(f"{limb} projection of {len(invalid):,} invalid poses", len(invalid) / projection, "poses/s"),
+            Figure(f"{limb} batched evaluation of the same poses", len(invalid) / evaluation, "poses/s"),
+            Figure(f"{limb} projection / batched evaluation, same run", projection / evaluation, "x",
+                   PROJECTION_RATIO_TARGET),
+        ]  # fmt: skip
+    return figures
 
 
 def bench_services(client: LimitsClient, quick: bool) -> dict[str, list[Figure]]:
@@ -189,6 +218,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     in_process = bench_in_process(args.network_directory or None, args.quick)
     oracle = bench_oracle(args.quick)
     simulator = bench_simulator(args.network_directory or None, args.quick)
+    projection = bench_projection(args.network_directory or None, args.quick)
     os.environ.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # before init
     progress(f"starting human_limits_node on ROS_DOMAIN_ID={domain_id}")
     parameters = {"network_directory": args.network_directory} if args.network_directory else {}
@@ -209,6 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     missed += print_section(f"100,000 {BENCH_LIMB} poses with gradients", in_process["large"])
     missed += print_section("the oracle's own labels", oracle)
     missed += print_section("simulator", simulator)
+    missed += print_section("projection to the safety margin", projection)
     missed += print_section("joint_states published by the node's simulator", joint_states)
     print("all targets met" if not missed else f"targets missed: {len(missed)}")
     return 0

@@ -1,11 +1,11 @@
-"""One human limb in DART, held inside its learned joint limits, C(q) > 0 (Jiang & Liu, ICRA 2018).
+"""One human limb in DART, held inside its learned joint limits, C(q) >= margin (Jiang & Liu, ICRA 2018).
 
 The limb hangs from a torso welded to the world, with joints that reproduce ``kinematics`` exactly and
 segment inertias after de Leva (1996). Each step solves one small LCP outside DART over the learned row
-(on the network's logit, linearised where the free motion ends, speculative) and the box rows, exactly
-by pivoting, and applies the impulse as a generalised force; steps at impacts, on curved boundaries or
-with large pushes are checked where they end and, if short, redone in substeps. The scheme and its
-measured reasons: docs/simulator.md; the dartpy facts it relies on: docs/dartpy.md.
+(on C, the signed distance to the limit, linearised where the free motion ends, speculative) and the box
+rows, exactly by pivoting, and applies the impulse as a generalised force. Far from the limit, by the
+card's bound on |dC/dq|, a step evaluates no network. The scheme and its measured reasons:
+docs/simulator.md; the dartpy facts it relies on: docs/dartpy.md.
 """
 
 from __future__ import annotations
