@@ -6,7 +6,9 @@ names in q order (the limb table's ``dof_names`` unless remapped) and turns a
 name/value list, the content of a sensor_msgs/JointState, into one array per
 limb and back. Malformed input is a ``ValueError`` naming the problem; the only
 thing passed over is joints of no served limb, which a robot's full joint
-state legitimately carries.
+state legitimately carries. Here a limb's joints are its q; ``urdf_joints.UrdfJointMap``
+overrides the conversions for a URDF's joints, so that callers go through ``to_limb``,
+``from_limb`` and ``judge`` alike for both.
 """
 
 from __future__ import annotations
@@ -17,7 +19,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .ik import end_point, solve_ik
+from .kinematics import check_poses
 from .limbs import get_limb
+from .model import LimbModel, valid
+from .projection import joint_distance, project_to_valid
+
+
+@dataclass(frozen=True)
+class Judgement:
+    """A limb's poses judged: q (N, n_dof), in_box, C (N,) and dC/d(the map's joints) (N, n_joints) or None."""
+
+    limb: str
+    q: np.ndarray
+    in_box: np.ndarray
+    value: np.ndarray
+    gradient: np.ndarray | None
+    margin: float  # the limb's safety margin (radians)
+
+    @property
+    def valid(self) -> np.ndarray:
+        return valid(self.in_box, self.value)
+
+    @property
+    def safe(self) -> np.ndarray:
+        return self.in_box & (self.value >= self.margin)
 
 
 @dataclass(frozen=True)
@@ -103,6 +129,10 @@ class JointMap:
             )
         return arrays
 
+    def subset(self, limbs: Sequence[str]) -> JointMap:
+        """The map of some of its limbs."""
+        return JointMap.build(limbs, {limb: self.names(limb) for limb in limbs})
+
     def join(self, arrays: Mapping[str, np.ndarray]) -> tuple[list[str], np.ndarray]:
         """Names and concatenated values of the given limbs, in the order given: the reverse of ``split``."""
         names = [name for limb in arrays for name in self.names(limb)]
@@ -115,6 +145,89 @@ class JointMap:
         for limb, array in arrays.items():
             updated[[index[name] for name in self.names(limb)]] = array
         return updated
+
+
+    # -- the limb's coordinates: here the joints are q itself (urdf_joints.UrdfJointMap maps a URDF's) ------
+    def to_limb(self, limb: str, values: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """q (N, n_dof) of the limb's joint values (N, n_joints), and J = dq/d(joint values) (N, n_dof, n_joints),
+        None where it is the identity (as here)."""
+        return check_poses(get_limb(limb), np.atleast_2d(np.asarray(values, dtype=float))), None
+
+    def from_limb(self, limb: str, q: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
+        """The joint values (N, n_joints) of poses q (N, n_dof); ``seed`` (N, n_joints) the values to start from."""
+        return np.array(q, dtype=float)
+
+    def held(self, limb: str) -> tuple[str, ...]:
+        """The limb's DOFs the joints cannot move, held at the limb's neutral value (none here)."""
+        return ()
+
+    def distance(self, model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(N,) the distance between joint values (N, n_joints): here projection.joint_distance."""
+        return joint_distance(model, np.atleast_2d(a), np.atleast_2d(b))
+
+    def limb_model(self, model: LimbModel) -> LimbModel:
+        """The model that projection and IK search with: C over what the joints can move (here the model)."""
+        return model
+
+    def judge(self, model: LimbModel, values: np.ndarray, with_gradient: bool = False) -> Judgement:
+        """In box, C and (with_gradient) dC/d(joint values) = dC/dq J by the chain rule, for (N, n_joints) values."""
+        q, jac = self.to_limb(model.name, values, jacobian=with_gradient)
+        value, gradient = model.evaluate(q, gradient=with_gradient)
+        if with_gradient and jac is not None:
+            gradient = np.einsum("ni,nij->nj", gradient, jac)
+        return Judgement(limb=model.name, q=q, in_box=model.spec.in_box(q), value=value, gradient=gradient,
+                         margin=model.default_margin)  # fmt: skip
+
+    def joint_motion(self, limb: str, q: np.ndarray, velocity: np.ndarray, torque: np.ndarray,
+                     seed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """Positions, velocities and efforts in the joints of one simulated pose (n_dof,): here as they are."""
+        return q, velocity, torque
+
+    def limb_torque(self, limb: str, values: np.ndarray, efforts: np.ndarray) -> np.ndarray:
+        """The torque (n_dof,) in q of efforts in the joints (n_joints,) at joint values ``values``: here the same."""
+        return efforts
+
+
+@dataclass(frozen=True)
+class JointProjection:
+    """Poses projected to C >= margin, in the map's joints."""
+
+    values: np.ndarray  # (N, n_joints)
+    judgement: Judgement  # of ``values``
+    success: np.ndarray  # (N,) in the box with C >= margin at ``values``
+    distance: np.ndarray  # (N,) radians moved, in the map's joints
+
+
+def project_joints(model: LimbModel, joint_map: JointMap, values: np.ndarray, margin: float) -> JointProjection:
+    """``projection.project_to_valid`` of joint values (N, n_joints), back in the joints (from_limb seeded with the
+    values themselves); the answer judged as given, so a pose the joints cannot reach says so."""
+    values = np.atleast_2d(np.asarray(values, dtype=float))
+    q, _ = joint_map.to_limb(model.name, values, jacobian=False)
+    projected = project_to_valid(joint_map.limb_model(model), q, margin)
+    answer = joint_map.from_limb(model.name, projected.positions, seed=values)
+    judged = joint_map.judge(model, answer)
+    return JointProjection(values=answer, judgement=judged, success=judged.in_box & (judged.value >= margin),
+                           distance=joint_map.distance(model, answer, values))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class JointIK:
+    values: np.ndarray  # (n_joints,)
+    judgement: Judgement  # of ``values``, one pose
+    reach_error: float  # metres, of ``values``
+
+
+def solve_joints_ik(model: LimbModel, joint_map: JointMap, target: np.ndarray, initial: np.ndarray | None,
+                    enforce_limits: bool, lengths: np.ndarray, margin: float, restarts: int) -> JointIK:  # fmt: skip
+    """``ik.solve_ik`` for one target (3,) from joint values ``initial`` (n_joints,) or None (the neutral pose),
+    back in the joints (from_limb seeded with ``initial``); the answer judged and its reach measured as given."""
+    first = None if initial is None else joint_map.to_limb(model.name, initial, jacobian=False)[0]
+    solution = solve_ik(joint_map.limb_model(model), np.atleast_2d(target), first, enforce_limits=enforce_limits,
+                        lengths=lengths, margin=margin, restarts=restarts)  # fmt: skip
+    answer = joint_map.from_limb(model.name, solution.positions, seed=initial)
+    judged = joint_map.judge(model, answer)
+    point, _ = end_point(model, judged.q, lengths, jacobian=False)
+    return JointIK(values=answer[0], judgement=judged, reach_error=float(np.linalg.norm(point[0] - target)))
 
 
 def _repeated(items: Sequence[str]) -> list[str]:

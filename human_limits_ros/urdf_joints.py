@@ -1,0 +1,192 @@
+"""URDF-named limbs: a JointMap whose joints are a URDF human's, for the node and ``human-limits audit``.
+
+``urdf_joint_map`` builds one from a URDF (its text or a path) and a links file (the format of
+config/ros4hri_links.yaml, ``{id}`` substituted): each limb's joints are those of its ``urdf.UrdfLimb``,
+``to_limb`` gives q and J = dq/dq_urdf, ``judge`` chains dC/dq into dC/dq_urdf, ``from_limb`` goes back.
+A DOF the URDF lacks is held at the limb's neutral value: projection and IK search with a ``HeldModel``,
+C over the DOFs the URDF can move. ``for_body`` renames the joints for another ROS4HRI body (the body id
+ends every joint name); bodies differ in size only, which the map, built on segment directions, does not
+see. No ROS here. docs/urdf.md.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .joint_map import JointMap, _repeated
+from .kinematics import check_poses
+from .limbs import LimbSpec, get_limb
+from .model import LimbModel
+from .urdf import UrdfLimb, load_links
+
+ROS4HRI_LINKS = "ros4hri_links.yaml"
+PACKAGE = "human_limits_ros"
+# ROS4HRI (REP-155): a tracked body's joint state, and what this package publishes beside it.
+BODY_TOPIC = re.compile(r"^/humans/bodies/([A-Za-z0-9_]+)/joint_states$")
+
+
+def body_topic(body_id: str, leaf: str = "joint_states") -> str:
+    return f"/humans/bodies/{body_id}/{leaf}"
+
+
+def shipped_config(name: str) -> Path:
+    """A file of the package's config/: beside the package in the repository (an editable install), else in the
+    install prefix's share/human_limits_ros/config (colcon installs it there)."""
+    here = Path(__file__).resolve().parent
+    candidates = [here.parent / "config" / name]
+    candidates += [prefix / "share" / PACKAGE / "config" / name for prefix in here.parents]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise ValueError(f"the package's config/{name} is not installed (looked beside {here} and in share/{PACKAGE})")
+
+
+@dataclass(frozen=True, eq=False)
+class HeldModel:
+    """A limb's model with some DOFs held at the limb's neutral value, the ones a URDF lacks: C of the pose with
+    those DOFs at neutral, their gradient zero. What projection and IK search with, so that they move only
+    what the URDF can set. Evaluates as LimbModel does (spec, evaluate, value, default_margin)."""
+
+    model: LimbModel
+    held: tuple[int, ...]  # indices into q
+
+    @property
+    def spec(self) -> LimbSpec:
+        return self.model.spec
+
+    @property
+    def name(self) -> str:
+        return self.model.name
+
+    @property
+    def default_margin(self) -> float:
+        return self.model.default_margin
+
+    def evaluate(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        fixed = check_poses(self.spec, q).copy()
+        fixed[:, self.held] = self.spec.neutral[list(self.held)]
+        value, grad = self.model.evaluate(fixed, gradient=gradient)
+        if gradient:
+            grad = grad.copy()
+            grad[:, self.held] = 0.0
+        return value, grad
+
+    def value(self, q: np.ndarray) -> np.ndarray:
+        return self.evaluate(q, gradient=False)[0]
+
+
+@functools.cache
+def held_model(model: LimbModel, held: tuple[int, ...]) -> HeldModel:
+    """One HeldModel per model and held DOFs, so that projection's anchor poses are drawn once for it."""
+    return HeldModel(model, held)
+
+
+@dataclass(frozen=True)
+class UrdfJointMap(JointMap):
+    """Served limbs, each with the joints of a URDF that move it (``maps``); ``body_id``: the id that ends every
+    joint name, "" if the names carry none."""
+
+    maps: Mapping[str, UrdfLimb] = field(default_factory=dict)
+    body_id: str = ""
+
+    @classmethod
+    def from_maps(cls, maps: Mapping[str, UrdfLimb], body_id: str = "") -> UrdfJointMap:
+        if not maps:
+            raise ValueError("no limbs to serve")
+        repeated = _repeated([name for limb_map in maps.values() for name in limb_map.joint_names])
+        if repeated:
+            users = {name: [limb for limb, m in maps.items() if name in m.joint_names] for name in repeated}
+            raise ValueError("URDF joints read by two limbs: " + ", ".join(
+                f"{name} ({', '.join(limbs)})" for name, limbs in users.items()))  # fmt: skip
+        return cls(joints={limb: m.joint_names for limb, m in maps.items()}, maps=dict(maps), body_id=body_id)
+
+    def subset(self, limbs: Sequence[str]) -> UrdfJointMap:
+        return UrdfJointMap.from_maps({limb: self._map(limb) for limb in limbs}, self.body_id)
+
+    def for_body(self, body_id: str) -> UrdfJointMap:
+        """The same limbs for the body ``body_id``: every joint name's ending ``self.body_id`` replaced by it."""
+        self.check_renamable()
+        cut = len(self.body_id)
+        joints = {limb: tuple(name[:-cut] + body_id for name in names) for limb, names in self.joints.items()}
+        return UrdfJointMap(joints=joints, maps=self.maps, body_id=body_id)
+
+    def check_renamable(self) -> None:
+        """ValueError unless every joint name ends in the body id (what ``for_body`` replaces)."""
+        if not self.body_id:
+            raise ValueError("the body id the URDF was expanded with is not given: its joint names cannot be renamed "
+                             "per body")  # fmt: skip
+        other = [name for names in self.joints.values() for name in names if not name.endswith(self.body_id)]
+        if other:
+            raise ValueError(f"joint names that do not end in the body id {self.body_id!r}: {', '.join(other)}")
+
+    def _map(self, limb: str) -> UrdfLimb:
+        self.names(limb)  # an unserved limb gets its message
+        return self.maps[limb]
+
+    def to_limb(self, limb: str, values: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        return self._map(limb).to_limb(np.atleast_2d(np.asarray(values, dtype=float)), jacobian=jacobian)
+
+    def from_limb(self, limb: str, q: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
+        return self._map(limb).from_limb(np.atleast_2d(np.asarray(q, dtype=float)), seed)
+
+    def held(self, limb: str) -> tuple[str, ...]:
+        return self._map(limb).held
+
+    def distance(self, model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(N,) Euclidean distance of joint values, continuous joints on the circle."""
+        limb_map = self._map(model.name)
+        circular = np.isinf(limb_map.lower) & np.isinf(limb_map.upper)
+        difference = np.atleast_2d(a) - np.atleast_2d(b)
+        difference = np.where(circular, (difference + np.pi) % (2.0 * np.pi) - np.pi, difference)
+        return np.linalg.norm(difference, axis=-1)
+
+    def limb_model(self, model: LimbModel) -> LimbModel | HeldModel:
+        held = self.held(model.name)
+        return held_model(model, tuple(model.spec.dof_names.index(name) for name in held)) if held else model
+
+    def joint_motion(self, limb: str, q: np.ndarray, velocity: np.ndarray, torque: np.ndarray,
+                     seed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """URDF joint values of q (from_limb from ``seed``), the least-squares joint velocities of q's velocity
+        (J⁺ q̇: zero for inert joints) and the efforts that do the torque's work (Jᵀ τ)."""
+        values = self.from_limb(limb, q, seed)[0]
+        _, jac = self.to_limb(limb, values)
+        return values, np.linalg.pinv(jac[0]) @ velocity, jac[0].T @ torque
+
+    def limb_torque(self, limb: str, values: np.ndarray, efforts: np.ndarray) -> np.ndarray:
+        """The torque in q whose work is closest to the joint efforts' at ``values``: τ = (Jᵀ)⁺ efforts."""
+        _, jac = self.to_limb(limb, values)
+        return np.linalg.pinv(jac[0].T) @ efforts
+
+
+def urdf_joint_map(urdf: str | os.PathLike, links_file: str | os.PathLike | None, limbs: Sequence[str],
+                   body_id: str = "") -> UrdfJointMap:  # fmt: skip
+    """The limbs' map from a URDF (XML text or a path) and a links file (None: ROS4HRI's, config/ros4hri_links.yaml)
+    with ``{id}`` = ``body_id``. ValueError of one line naming the problem."""
+    path = Path(links_file) if links_file else shipped_config(ROS4HRI_LINKS)
+    if not path.is_file():
+        raise ValueError(f"links file {path} not found")
+    if "{id}" in path.read_text() and not body_id:
+        raise ValueError(f"the links file {path} names links by body id ({{id}}): give the id the URDF was expanded "
+                         f"with")  # fmt: skip
+    config = load_links(path, **({"id": body_id} if body_id else {}))
+    missing = [limb for limb in limbs if limb not in config.limbs]
+    if missing:
+        raise ValueError(f"the links file {path} has no {', '.join(missing)} (it has {', '.join(config.limbs)})")
+    text = urdf if isinstance(urdf, str) and urdf.lstrip().startswith("<") else _read(urdf)
+    return UrdfJointMap.from_maps({get_limb(limb).name: config.limb_map(text, limb) for limb in limbs}, body_id)
+
+
+def _read(path: str | os.PathLike) -> str:
+    if not Path(path).is_file():
+        raise ValueError(f"URDF file {path} not found (give an expanded URDF: xacro files need xacro first)")
+    try:
+        return Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"URDF file {path}: not readable ({error})") from None
