@@ -15,14 +15,16 @@ find_package(ament_cmake_python REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(geometry_msgs REQUIRED)
 find_package(sensor_msgs REQUIRED)
+find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/LimbCheck.msg"
+  "msg/BodyLimits.msg"
   "srv/CheckPose.srv"
   "srv/CheckBatch.srv"
   "srv/ProjectPose.srv"
   "srv/SolveIK.srv"
-  DEPENDENCIES geometry_msgs sensor_msgs
+  DEPENDENCIES geometry_msgs sensor_msgs std_msgs
 )
 ament_export_dependencies(rosidl_default_runtime)
 

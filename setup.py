@@ -13,7 +13,8 @@ setup(
     packages=find_packages(include=["human_limits_ros", "human_limits_ros.*"]),
     package_data={"human_limits_ros": ["networks/*.npz", "networks/*.json", "networks/*.csv", "networks/*.md"]},
     install_requires=[
-        "numpy", "scipy", "numba", "threadpoolctl", "torch", "tqdm", "matplotlib", "pyyaml", "pin", "dartpy"
+        "numpy", "scipy", "numba", "threadpoolctl", "torch", "tqdm", "matplotlib", "pyyaml", "pin", "dartpy",
+        "rosbags",
     ],
     extras_require={"test": ["pytest", "pytest-timeout", "hypothesis", "xacro", "ruff", "colcon-common-extensions"]},
     zip_safe=False,
