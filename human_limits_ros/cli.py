@@ -33,6 +33,7 @@ import rclpy
 from geometry_msgs.msg import Point
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
@@ -41,6 +42,10 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 DEFAULT_NODE = "/human_limits"
 SERVICES = {"check_pose": CheckPose, "check_batch": CheckBatch, "project_pose": ProjectPose, "solve_ik": SolveIK}
 EXIT_REFUSED, EXIT_UNAVAILABLE = 1, 3  # 2: a bad command line (argparse)
+# rmw_fastrtps (Jazzy) sends every response of a service to all of its clients, and a client keeps only its
+# newest 10 unread ones by default: under load it would lose its own answer among the others'.
+SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)  # fmt: skip
 
 
 class NodeUnavailable(RuntimeError):
@@ -63,7 +68,7 @@ class LimitsClient:
     def __init__(self, node: str = DEFAULT_NODE, client_name: str | None = None) -> None:
         self.target = qualified_name(node)
         self.node: Node = rclpy.create_node(client_name or f"human_limits_cli_{os.getpid()}")
-        self._clients = {name: self.node.create_client(kind, f"{self.target}/{name}")
+        self._clients = {name: self.node.create_client(kind, f"{self.target}/{name}", qos_profile=SERVICE_QOS)
                          for name, kind in SERVICES.items()}  # fmt: skip
         self._executor = SingleThreadedExecutor()
         self._executor.add_node(self.node)

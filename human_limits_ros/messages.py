@@ -1,19 +1,20 @@
 """ROS messages from library results: float64[] fields filled in one copy, and a limb's check as a LimbCheck.
 
-A pose is valid by the project's one rule (``model.valid``): inside the training box and C(q) > 0; safe
-when C(q) >= the limb's safety margin too. C is in radians (docs/distance.md); people also read degrees.
+A pose is valid by the project's one rule (``model.valid``, applied by ``joint_map.Judgement``): inside the
+training box and C(q) > 0; safe when C(q) >= the limb's safety margin too. C is in radians (docs/distance.md);
+people also read degrees.
 """
 
 from __future__ import annotations
 
 import array
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
 from human_limits_ros.msg import LimbCheck
 
-from .model import LimbModel, valid
+from .joint_map import JointMap, Judgement
 
 
 def float_array(values: np.ndarray) -> array.array:
@@ -23,16 +24,15 @@ def float_array(values: np.ndarray) -> array.array:
     return converted
 
 
-def limb_check(model: LimbModel, names: Sequence[str], q: np.ndarray, with_gradient: bool) -> LimbCheck:
-    """The LimbCheck of one pose (n_dof,) of a limb."""
-    value, gradient = model.evaluate(q[None], gradient=with_gradient)
-    in_box = bool(model.spec.in_box(q))
-    margin = model.default_margin
+def limb_check(judgement: Judgement, names: Sequence[str], positions: np.ndarray, index: int = 0) -> LimbCheck:
+    """The LimbCheck of pose ``index`` of a judgement (``JointMap.judge``), whose joint values (n_joints,) are
+    ``positions`` under ``names``: the limb's own q, or a URDF's joints."""
+    gradient = judgement.gradient
     return LimbCheck(
-        limb=model.name, joint_names=list(names), positions=float_array(q), in_box=in_box,
-        value=float(value[0]), valid=bool(valid(in_box, value[0])), safety_margin=margin,
-        safe=bool(in_box and value[0] >= margin),
-        gradient=float_array(gradient[0]) if with_gradient else array.array("d"),
+        limb=judgement.limb, joint_names=list(names), positions=float_array(positions),
+        in_box=bool(judgement.in_box[index]), value=float(judgement.value[index]),
+        valid=bool(judgement.valid[index]), safety_margin=judgement.margin, safe=bool(judgement.safe[index]),
+        gradient=float_array(gradient[index]) if gradient is not None else array.array("d"),
     )  # fmt: skip
 
 
@@ -53,3 +53,16 @@ def describe_checks(checks: Sequence[LimbCheck]) -> str:
     """One line for people: each limb's verdict and C."""
     return "; ".join(f"{check.limb} {check_verdict(check)} (C = {radians_and_degrees(check.value)})"
                      for check in checks)  # fmt: skip
+
+
+def held_note(joint_map: JointMap, limbs: Iterable[str]) -> str:
+    """For people: the DOFs of these limbs that the joints cannot move (a URDF's legs without ankles), if any."""
+    held = [name for limb in limbs for name in joint_map.held(limb)]
+    return f"; held at the neutral pose (no URDF joint moves them): {', '.join(held)}" if held else ""
+
+
+def urdf_joints_line(joint_map: JointMap) -> str:
+    """For the log: each limb's URDF joints, and what it holds."""
+    return "; ".join(f"{limb}: {', '.join(joint_map.names(limb))}"
+                     + (f" (holds {', '.join(joint_map.held(limb))})" if joint_map.held(limb) else "")
+                     for limb in joint_map.limbs)  # fmt: skip

@@ -6,8 +6,9 @@ start and on every change; a callback reads the snapshot current when it starts,
 tears a request. Services ``~/check_pose``, ``~/check_batch``, ``~/project_pose``, ``~/solve_ik`` run
 any number at once (a reentrant group on a multi-threaded executor); bad input is answered with
 success=false and a message naming the problem. With ``simulate.enabled`` the simulation
-(``simulation``) publishes joint_states. Every message uses the names of the joint mapping
-(``joints.<limb>``), so a robot with remapped names only ever sees its own URDF names.
+(``simulation``) publishes joint_states; with ``bodies.enabled`` tracked bodies are judged (``bodies``).
+Every message uses the joint map's names: ``joints.<limb>``, or with ``urdf.*`` a URDF's joints, whose
+values the library maps to each limb's q and back (``urdf_joints``; docs/urdf.md).
 
 Run: ``human_limits_node --ros-args --params-file config/human_limits.yaml``.
 """
@@ -32,12 +33,13 @@ from sensor_msgs.msg import JointState
 from human_limits_ros.msg import LimbCheck
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
-from .ik import solve_ik
+from .bodies import Bodies
+from .joint_map import JointMap, project_joints, solve_joints_ik
 from .limbs import get_limb
-from .messages import describe_checks, float_array, limb_check, radians_and_degrees
-from .model import LimbModel, ModelError, load_limb_model, valid
+from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
+from .model import LimbModel, ModelError, load_limb_model
 from .parameters import PARAMETERS, PARAMETERS_BY_NAME, Settings
-from .projection import check_margin, project_to_valid
+from .projection import check_margin
 from .simulation import Simulation
 
 NODE_NAME = "human_limits"
@@ -102,9 +104,14 @@ class HumanLimitsNode(Node):
             self.simulation = Simulation(self, simulation, self.models) if simulation else None
         except (ValueError, RuntimeError) as error:  # the simulator refuses a network (e.g. no valid pose)
             raise StartupError(f"simulator: {error}") from None
+        self.bodies = Bodies(self, self.settings.bodies, self.models) if self.settings.bodies else None
+        if self.settings.urdf:
+            joints = urdf_joints_line(self.settings.joint_map)
+            self.get_logger().info(f"joints of the URDF {self.settings.urdf}: {joints}")
         served = ", ".join(self.settings.joint_map.limbs)
         simulated = ", ".join(self.settings.simulation.limbs) if self.settings.simulation else "nothing"
-        self.get_logger().info(f"serving {served}; simulating {simulated}")
+        tracked = "; tracking /humans/bodies/*/joint_states" if self.bodies else ""
+        self.get_logger().info(f"serving {served}; simulating {simulated}{tracked}")
 
     # -- parameters -----------------------------------------------------------------------------------
     def describe_parameter(self, name: str) -> ParameterDescriptor:
@@ -138,91 +145,93 @@ class HumanLimitsNode(Node):
             raise ValueError(f"limb {limb!r} is not served by this node; served: {', '.join(settings.joint_map.limbs)}")
         return self.models[limb]
 
-    def _limb_checks(self, settings: Settings, poses: Mapping[str, np.ndarray], with_gradient: bool) -> list[LimbCheck]:
-        return [limb_check(self.models[limb], settings.joint_map.names(limb), q, with_gradient)
-                for limb, q in poses.items()]  # fmt: skip
+    def _limb_checks(self, joint_map: JointMap, values: Mapping[str, np.ndarray], with_gradient: bool
+                     ) -> list[LimbCheck]:  # fmt: skip
+        """One LimbCheck per limb of joint values (n_joints,) in the map's joints."""
+        return [limb_check(joint_map.judge(self.models[limb], v[None], with_gradient), joint_map.names(limb), v)
+                for limb, v in values.items()]  # fmt: skip
 
     @answers_bad_input
     def _check_pose(self, settings: Settings, request: CheckPose.Request, response: CheckPose.Response) -> None:
-        poses = settings.joint_map.split(request.state.name, request.state.position)
-        response.limbs = self._limb_checks(settings, poses, request.with_gradient)
+        joint_map = settings.joint_map
+        values = joint_map.split(request.state.name, request.state.position)
+        response.limbs = self._limb_checks(joint_map, values, request.with_gradient)
         response.valid = all(check.valid for check in response.limbs)
         response.safe = all(check.safe for check in response.limbs)
-        response.success, response.message = True, describe_checks(response.limbs)
+        response.success, response.message = True, describe_checks(response.limbs) + held_note(joint_map, values)
 
     @answers_bad_input
     def _check_batch(self, settings: Settings, request: CheckBatch.Request, response: CheckBatch.Response) -> None:
         model = self._model(settings, request.limb)
-        n_dof = model.spec.n_dof
+        names = settings.joint_map.names(model.name)
         positions = np.asarray(request.positions, dtype=float)  # array.array: one copy through the buffer protocol
-        if positions.size == 0 or positions.size % n_dof:
-            raise ValueError(f"{model.name}: positions must hold N x {n_dof} values (N >= 1, row-major), "
-                             f"got {positions.size}")  # fmt: skip
-        count = positions.size // n_dof
+        if positions.size == 0 or positions.size % len(names):
+            raise ValueError(f"{model.name}: positions must hold N x {len(names)} values (N >= 1, row-major, columns "
+                             f"{', '.join(names)}), got {positions.size}")  # fmt: skip
+        count = positions.size // len(names)
         if count > settings.max_batch_size:
             raise ValueError(f"batch of {count} poses exceeds max_batch_size = {settings.max_batch_size}")
-        poses = positions.reshape(count, n_dof)
-        values, gradients = model.evaluate(poses, gradient=request.with_gradient)
-        in_box = model.spec.in_box(poses)
-        valid_poses = valid(in_box, values)
-        response.joint_names = list(settings.joint_map.names(model.name))
-        response.values = float_array(values)
-        response.in_box = in_box.tolist()
+        judged = settings.joint_map.judge(model, positions.reshape(count, len(names)), request.with_gradient)
+        valid_poses = judged.valid
+        response.joint_names = list(names)
+        response.values = float_array(judged.value)
+        response.in_box = judged.in_box.tolist()
         response.valid = valid_poses.tolist()
-        response.safety_margin = model.default_margin
-        response.safe = (in_box & (values >= model.default_margin)).tolist()
+        response.safety_margin = judged.margin
+        response.safe = judged.safe.tolist()
         if request.with_gradient:
-            response.gradients = float_array(gradients)
+            response.gradients = float_array(judged.gradient)
         response.success = True
-        response.message = f"{count} poses: {int(valid_poses.sum())} valid, {int((~in_box).sum())} outside the box"
+        response.message = (f"{count} poses: {int(valid_poses.sum())} valid, {int((~judged.in_box).sum())} outside "
+                            f"the box")  # fmt: skip
 
     @answers_bad_input
     def _project_pose(self, settings: Settings, request: ProjectPose.Request, response: ProjectPose.Response) -> None:
-        state = request.state
-        poses = settings.joint_map.split(state.name, state.position)
-        margins = {limb: requested_margin(request.margin, self.models[limb]) for limb in poses}
-        projections = {limb: project_to_valid(self.models[limb], q[None], margins[limb]) for limb, q in poses.items()}
-        projected = {limb: projection.positions[0] for limb, projection in projections.items()}
+        state, joint_map = request.state, settings.joint_map
+        values = joint_map.split(state.name, state.position)
+        margins = {limb: requested_margin(request.margin, self.models[limb]) for limb in values}
+        projections = {limb: project_joints(self.models[limb], joint_map, v, margins[limb])
+                       for limb, v in values.items()}  # fmt: skip
+        projected = {limb: projection.values[0] for limb, projection in projections.items()}
         response.projected = JointState(
             header=state.header, name=list(state.name), velocity=state.velocity, effort=state.effort,
-            position=float_array(settings.joint_map.replace(state.name, state.position, projected)),
+            position=float_array(joint_map.replace(state.name, state.position, projected)),
         )  # fmt: skip
-        response.limbs = self._limb_checks(settings, projected, with_gradient=False)
+        response.limbs = [limb_check(projection.judgement, joint_map.names(limb), projected[limb])
+                          for limb, projection in projections.items()]  # fmt: skip
         response.distance = float(np.sqrt(sum(projection.distance[0] ** 2 for projection in projections.values())))
         failed = [limb for limb, projection in projections.items() if not projection.success[0]]
         response.success = not failed
+        reachable = " that the URDF's joints reach" if settings.urdf else ""
         response.message = (
-            "no pose at the margin found near the given one for "
+            f"no pose at the margin{reachable} found near the given one for "
             + ", ".join(f"{limb} (C >= {radians_and_degrees(margins[limb])})" for limb in failed) + "; "
             if failed else f"moved {response.distance:.4f} rad ({np.degrees(response.distance):.2f}°); "
-        ) + describe_checks(response.limbs)  # fmt: skip
+        ) + describe_checks(response.limbs) + held_note(joint_map, values)  # fmt: skip
 
     @answers_bad_input
     def _solve_ik(self, settings: Settings, request: SolveIK.Request, response: SolveIK.Response) -> None:
         model = self._model(settings, request.limb)
-        spec = model.spec
-        target = np.array([[request.target.x, request.target.y, request.target.z]])
+        spec, joint_map = model.spec, settings.joint_map
+        names = joint_map.names(spec.name)
+        target = np.array([request.target.x, request.target.y, request.target.z])
         if not np.all(np.isfinite(target)):
-            raise ValueError(f"target must be finite, got {target[0].tolist()}")
+            raise ValueError(f"target must be finite, got {target.tolist()}")
         initial = None
         if len(request.initial_positions):
             initial = np.asarray(request.initial_positions, dtype=float)
-            if initial.shape != (spec.n_dof,):
-                names = ", ".join(settings.joint_map.names(spec.name))
-                raise ValueError(f"{spec.name}: initial_positions must hold {spec.n_dof} values ({names}) or none, "
-                                 f"got {initial.size}")  # fmt: skip
-            initial = initial[None]
+            if initial.shape != (len(names),):
+                raise ValueError(f"{spec.name}: initial_positions must hold {len(names)} values ({', '.join(names)}) "
+                                 f"or none, got {initial.size}")  # fmt: skip
         margin = requested_margin(request.margin, model)
-        solution = solve_ik(
-            model, target, initial, enforce_limits=request.enforce_limits, lengths=settings.bone_lengths[spec.name],
-            margin=margin, restarts=settings.ik_restarts,
-        )  # fmt: skip
+        solution = solve_joints_ik(model, joint_map, target, initial, request.enforce_limits,
+                                   settings.bone_lengths[spec.name], margin, settings.ik_restarts)  # fmt: skip
         response.margin = margin if request.enforce_limits else 0.0
-        response.joint_names = list(settings.joint_map.names(spec.name))
-        response.positions = float_array(solution.positions[0])
-        response.reach_error = float(solution.reach_error[0])
-        response.value = float(solution.value[0])
-        response.valid = bool(solution.valid[0])
+        response.joint_names = list(names)
+        response.positions = float_array(solution.values)
+        response.reach_error = solution.reach_error
+        response.value = float(solution.judgement.value[0])
+        response.valid = bool(solution.judgement.valid[0])
         reached = response.reach_error <= settings.ik_tolerance
         response.success = reached and (response.value >= margin or not request.enforce_limits)
         validity = "valid" if response.valid else "outside the learned limits"
@@ -231,10 +240,13 @@ class HumanLimitsNode(Node):
             else f"target not reached: the closest {'valid ' if request.enforce_limits else ''}pose found "
                  f"leaves the {spec.end_effector} {response.reach_error:.3f} m away"
         ) + f"; pose {validity} (C = {radians_and_degrees(response.value)})"  # fmt: skip
+        response.message += held_note(joint_map, [spec.name])
 
     def destroy_node(self) -> None:
         if self.simulation:
             self.simulation.stop()
+        if self.bodies:
+            self.bodies.stop()
         super().destroy_node()
 
 

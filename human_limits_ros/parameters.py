@@ -10,6 +10,7 @@ Why the node checks ranges itself rather than rclpy: docs/parameters.md.
 from __future__ import annotations
 
 import array
+import functools
 import math
 import sys
 from collections.abc import Callable, Mapping
@@ -23,6 +24,7 @@ from .joint_map import JointMap
 from .limbs import LIMBS, LimbSpec, get_limb
 from .projection import MARGIN_RANGE
 from .sim import CORRELATION_TIME, EXPLORATION_TORQUE
+from .urdf_joints import ROS4HRI_LINKS, UrdfJointMap, urdf_joint_map
 
 MARKER_RATE = 30.0  # Hz at most: RViz and Foxglove need no more, and MarkerArrays are big
 LARGEST_INTEGER = 2**63 - 1  # a ROS integer parameter is int64
@@ -147,6 +149,27 @@ def _parameter_table() -> tuple[ParameterSpec, ...]:
                       POSITIVE),
         ParameterSpec("ik.restarts", 8, "solve_ik starts from the given pose plus restarts-1 valid poses of the box.",
                       Interval(1, 64, integer=True)),
+        ParameterSpec("urdf.file", "",
+                      "A URDF file of the human model (expanded, not xacro); with it every message uses the URDF's "
+                      "joint names and values (docs/urdf.md). Empty: no URDF, the joints.<limb> names.",
+                      read_only=True),
+        ParameterSpec("urdf.robot_description", "", "The URDF's XML text, instead of urdf.file.", read_only=True),
+        ParameterSpec("urdf.links_file", "",
+                      f"The links of each limb in the URDF (the format of config/{ROS4HRI_LINKS}); empty = ROS4HRI's, "
+                      f"config/{ROS4HRI_LINKS}.", read_only=True),
+        ParameterSpec("urdf.id", "",
+                      "The value of {id} in the links file: the body id the URDF was expanded with (ROS4HRI: xacro "
+                      "id:=<id>), which ends its joint names.", read_only=True),
+        ParameterSpec("bodies.enabled", False,
+                      "Judge ROS4HRI's tracked bodies: /humans/bodies/<id>/joint_states in, "
+                      "/humans/bodies/<id>/joint_limits out; needs the URDF of one body (urdf.*).", read_only=True),
+        ParameterSpec("bodies.project", False,
+                      "Also publish /humans/bodies/<id>/joint_states_valid: the state projected to the safety margin.",
+                      read_only=True),
+        ParameterSpec("bodies.with_gradient", False, "Fill the gradient dC/dq_urdf of each joint_limits LimbCheck."),
+        ParameterSpec("bodies.discovery_period", 1.0,
+                      "How often the ROS graph is searched for bodies that appear or leave (s).",
+                      Interval(0.05, 60.0, unit="s"), read_only=True),
         ParameterSpec("simulate.enabled", True, "Run the real-time simulation of simulate.limbs.", read_only=True),
         ParameterSpec("simulate.limbs", ["left_arm"], "Limbs to simulate (each must be served).",
                       requirement=limb_list, accept=_limb_list, read_only=True),
@@ -217,16 +240,25 @@ class SimulationSettings:
 
 
 @dataclass(frozen=True)
+class BodySettings:
+    project: bool
+    with_gradient: bool
+    discovery_period: float
+
+
+@dataclass(frozen=True)
 class Settings:
     """Everything the callbacks read, validated as a whole; replaced, never mutated."""
 
-    joint_map: JointMap
+    joint_map: JointMap  # a urdf_joints.UrdfJointMap when a URDF is given
+    urdf: str  # where the URDF came from, for people ("" none)
     network_directory: str | None
     max_batch_size: int
     ik_tolerance: float
     ik_restarts: int
     bone_lengths: Mapping[str, np.ndarray]
     simulation: SimulationSettings | None
+    bodies: BodySettings | None
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any]) -> Settings:
@@ -237,15 +269,56 @@ class Settings:
             joint_map = JointMap.build(limbs, {limb: value[f"joints.{limb}"] for limb in limbs})
         except ValueError as error:
             raise ValueError(f"parameters joints.*: {error}") from None
+        urdf, joint_map = _urdf_settings(value, limbs, joint_map)
         return cls(
             joint_map=joint_map,
+            urdf=urdf,
             network_directory=value["network_directory"] or None,
             max_batch_size=value["max_batch_size"],
             ik_tolerance=value["ik.tolerance"],
             ik_restarts=value["ik.restarts"],
             bone_lengths={limb: np.asarray(value[f"ik.bone_lengths.{limb}"], dtype=float) for limb in limbs},
             simulation=_simulation_settings(value, joint_map) if value["simulate.enabled"] else None,
+            bodies=_body_settings(value, joint_map) if value["bodies.enabled"] else None,
         )
+
+
+def _urdf_settings(value: Mapping[str, Any], limbs: tuple[str, ...], joint_map: JointMap) -> tuple[str, JointMap]:
+    """Where the URDF comes from and the map of its joints; without a URDF, "" and the joints.* map."""
+    file, text = value["urdf.file"], value["urdf.robot_description"]
+    if file and text:
+        raise ValueError("parameters urdf.file and urdf.robot_description: give one URDF, not both")
+    if not (file or text):
+        stray = [name for name in ("urdf.links_file", "urdf.id") if value[name]]
+        if stray:
+            raise ValueError(f"parameter {stray[0]}: set without a URDF (urdf.file or urdf.robot_description)")
+        return "", joint_map
+    renamed = [f"joints.{limb}" for limb in limbs if tuple(value[f"joints.{limb}"]) != get_limb(limb).dof_names]
+    if renamed:
+        raise ValueError(f"parameter {renamed[0]}: with a URDF the joint names are the URDF's; leave joints.* unset")
+    try:
+        urdf_map = _urdf_map(file, text, value["urdf.links_file"], value["urdf.id"], limbs)
+    except ValueError as error:
+        raise ValueError(f"parameters urdf.*: {error}") from None
+    return (file or "urdf.robot_description"), urdf_map
+
+
+@functools.lru_cache(maxsize=4)
+def _urdf_map(file: str, text: str, links_file: str, body_id: str, limbs: tuple[str, ...]) -> JointMap:
+    """Built once: the URDF parameters are read only, and every parameter change validates all of them."""
+    return urdf_joint_map(file or text, links_file or None, limbs, body_id)
+
+
+def _body_settings(value: Mapping[str, Any], joint_map: JointMap) -> BodySettings:
+    if not isinstance(joint_map, UrdfJointMap):
+        raise ValueError("parameter bodies.enabled: needs the URDF of one body (urdf.file or urdf.robot_description, "
+                         "e.g. ROS4HRI's human-tpl.xacro expanded with id:=<id>, and urdf.id)")  # fmt: skip
+    try:
+        joint_map.check_renamable()
+    except ValueError as error:
+        raise ValueError(f"parameter bodies.enabled: {error} (urdf.id)") from None
+    return BodySettings(project=value["bodies.project"], with_gradient=value["bodies.with_gradient"],
+                        discovery_period=value["bodies.discovery_period"])  # fmt: skip
 
 
 def _simulation_settings(value: Mapping[str, Any], joint_map: JointMap) -> SimulationSettings:
@@ -264,7 +337,7 @@ def _simulation_settings(value: Mapping[str, Any], joint_map: JointMap) -> Simul
         initial[limb] = q
     return SimulationSettings(
         limbs=limbs,
-        joint_map=JointMap.build(limbs, {limb: joint_map.names(limb) for limb in limbs}),
+        joint_map=joint_map.subset(limbs),
         dt=value["simulate.dt"],
         publish_rate=value["simulate.publish_rate"],
         gravity=tuple(value["simulate.gravity"]),

@@ -3,7 +3,9 @@
 A bridge between ``sim.LimbSimulator`` and ROS: ``joint_states`` (reliable, depth 10; effort = the
 torque applied in the last step), ``~/markers`` and ``/diagnostics`` out; ``~/effort_command`` (all of a
 limb's joints, by name, applied until the next command naming them, exploration torques added on top),
-``~/reset`` and ``~/set_enforcement`` (std_srvs) in. The simulator's scheme: docs/simulator.md.
+``~/reset`` and ``~/set_enforcement`` (std_srvs) in. The simulator's scheme: docs/simulator.md. With a URDF
+map the limbs stay in their own q and messages are in the URDF's joints (``JointMap.joint_motion``,
+``limb_torque``; docs/urdf.md).
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ class Simulation:
             for limb in settings.limbs
         }  # fmt: skip
         self.lagged_steps = 0
+        self._published: dict[str, np.ndarray] = {}  # each limb's joint values last published: the next seed
         self.configure(settings)
         self._reset_all()
         control = MutuallyExclusiveCallbackGroup()  # these change the simulation: one at a time
@@ -152,12 +155,17 @@ class Simulation:
                         break
 
     def _publish_joint_states(self) -> None:
-        """Positions, velocities and the torque applied in the last step (command + exploration)."""
+        """Positions, velocities and the torque applied in the last step (command + exploration), in the map's
+        joints: a URDF's from each limb's q, its last published values the seed."""
         states = {limb: simulated.simulator.state for limb, simulated in self.limbs.items()}
         joint_map = self.settings.joint_map
-        names, positions = joint_map.join({limb: state.positions for limb, state in states.items()})
-        _, velocities = joint_map.join({limb: state.velocities for limb, state in states.items()})
-        _, efforts = joint_map.join({limb: state.torque for limb, state in states.items()})
+        motion = {limb: joint_map.joint_motion(limb, state.positions, state.velocities, state.torque,
+                                               self._published.get(limb))
+                  for limb, state in states.items()}  # fmt: skip
+        self._published = {limb: values for limb, (values, _, _) in motion.items()}
+        names, positions = joint_map.join({limb: values for limb, (values, _, _) in motion.items()})
+        _, velocities = joint_map.join({limb: velocity for limb, (_, velocity, _) in motion.items()})
+        _, efforts = joint_map.join({limb: effort for limb, (_, _, effort) in motion.items()})
         message = JointState(name=names, position=float_array(positions), velocity=float_array(velocities),
                              effort=float_array(efforts))  # fmt: skip
         message.header.stamp = self._node.get_clock().now().to_msg()
@@ -237,9 +245,13 @@ class Simulation:
         except ValueError as error:
             self._node.get_logger().warning(f"effort_command rejected: {error}", throttle_duration_sec=1.0)
             return
+        joint_map = self.settings.joint_map
         with self._lock:
-            for limb, torque in efforts.items():
-                self.limbs[limb].command = torque
+            for limb, effort in efforts.items():
+                values = self._published.get(limb)
+                if values is None:
+                    values = joint_map.from_limb(limb, self.limbs[limb].simulator.state.positions)[0]
+                self.limbs[limb].command = joint_map.limb_torque(limb, values, effort)
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._reset_all()

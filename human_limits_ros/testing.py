@@ -3,7 +3,7 @@
 ``NodeProcess`` starts ``human_limits_node`` (the venv's console script, or any installed executable)
 with parameters, collects its log lines as they come and stops it with Ctrl-C. The helpers give each
 run its own ROS_DOMAIN_ID, loopback discovery and a child environment in which the ROS wheels'
-bootstrap runs again.
+bootstrap runs again; ``Recorder`` keeps a topic's messages as they arrive.
 """
 
 from __future__ import annotations
@@ -191,3 +191,36 @@ def running_node(domain_id: int, networks: Path, **options: Any) -> Iterator[Nod
         yield process
     finally:
         assert process.stop() == 0, process.output()
+
+
+class Recorder:
+    """The messages of one topic as they arrive, with their arrival time (time.monotonic()), on a node whose
+    executor spins elsewhere (LimitsClient's)."""
+
+    def __init__(self, node: Any, kind: Any, topic: str, depth: int = 100) -> None:
+        self.messages: list[tuple[float, Any]] = []
+        self._arrived = threading.Condition()
+        self.subscription = node.create_subscription(kind, topic, self._record, depth)
+
+    def _record(self, message: Any) -> None:
+        with self._arrived:
+            self.messages.append((time.monotonic(), message))
+            self._arrived.notify_all()
+
+    def wait_for(self, predicate: Any, timeout: float = 10.0) -> Any:
+        """The first message recorded (earlier ones too) for which ``predicate`` holds, or None after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        with self._arrived:
+            while True:
+                match = next((message for _, message in self.messages if predicate(message)), None)
+                remaining = deadline - time.monotonic()
+                if match is not None or remaining <= 0:
+                    return match
+                self._arrived.wait(remaining)
+
+    def next(self, timeout: float = 10.0) -> Any:
+        """The first message that arrives from now on (AssertionError if none does in time)."""
+        with self._arrived:
+            seen = len(self.messages)
+            assert self._arrived.wait_for(lambda: len(self.messages) > seen, timeout), "no message in time"
+            return self.messages[seen][1]
