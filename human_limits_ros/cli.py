@@ -4,9 +4,11 @@
     human-limits ik left_arm 0.1 -0.3 -0.2
     human-limits project left_shoulder_z=0.1 left_shoulder_x=3 left_shoulder_y=0 left_elbow=1.2
     human-limits watch
+    human-limits audit recording/ --urdf human_b1.urdf --id b1
 
-Joint names are the node's (its joints.<limb> mapping). ``--json`` prints the
-answer as JSON instead. ``watch`` echoes the simulated joint_states with C per
+Joint names are the node's (its joints.<limb> mapping, or its URDF's joints). ``--json``
+prints the answer as JSON instead. ``audit`` needs no node: it judges a rosbag2 recording
+offline (human_limits_ros.audit; exit status 2 if it cannot). ``watch`` echoes the simulated joint_states with C per
 limb, asked of the node's ~/check_pose: the node's own numbers, and a CLI that
 starts without numba or the models.
 
@@ -27,6 +29,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -274,12 +277,27 @@ def build_parser() -> argparse.ArgumentParser:
     watch.add_argument("--rate", type=float, default=10.0, help="prints per second at most; 0 = every message")
     watch.add_argument("--count", type=int, default=0, help="stop after this many prints (default: never)")
     watch.set_defaults(run=run_watch)
+
+    audit = commands.add_parser("audit", help="judge the JointState topics of a rosbag2 recording, offline (no node)")
+    audit.add_argument("recording", type=Path, help="a rosbag2 recording: its folder (or its .mcap or .db3 file)")
+    audit.add_argument("--topic", action="append", default=[],
+                       help="a JointState topic to audit (repeatable; default: every JointState topic)")
+    audit.add_argument("--urdf", help="the human model's URDF (expanded); ROS4HRI body topics need it")
+    audit.add_argument("--links", help="its links file (default: ROS4HRI's, config/ros4hri_links.yaml)")
+    audit.add_argument("--id", default="", help="the body id the URDF was expanded with ({id} of the links file)")
+    audit.add_argument("--network-directory", help="networks to use (default: the shipped ones)")
+    audit.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    audit.add_argument("--plot", type=Path, metavar="FILE.png", help="also draw C over time per limb into FILE.png")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command == "audit":  # offline: no rclpy, and numba and the models only now
+        from .audit import run_audit
+
+        return run_audit(args)
     if args.command in ("check", "project"):
         try:
             joint_values(args.joints)
