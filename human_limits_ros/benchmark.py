@@ -11,6 +11,7 @@ its target:
 - the simulator's figures (``sim_experiments.simulator_benchmark``) and the
   jitter of the node's joint_states as a subscriber sees it.
 Node and client share this machine's cores, so DDS figures include contention.
+``--bodies`` runs the tracked bodies' benchmark instead (``bench_bodies``).
 """
 
 from __future__ import annotations
@@ -18,9 +19,11 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -184,8 +187,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
     parser.add_argument("--network-directory", default="", help="networks to use (default: the shipped ones)")
+    parser.add_argument("--bodies", action="store_true",
+                        help="instead: the latency of 10 tracked ROS4HRI bodies at 30 Hz, beside a relay's")
+    parser.add_argument("--urdf", default="", help="with --bodies: ROS4HRI's model expanded for body b1 (default: "
+                        "expand human-tpl.xacro from ../shared/models with xacro)")  # fmt: skip
     args = parser.parse_args(argv)
     domain_id = private_domain_id()
+    if args.bodies:
+        from . import bench_bodies  # it uses this module's figures
+
+        with tempfile.TemporaryDirectory() as scratch:
+            return bench_bodies.main(args.urdf, args.network_directory, args.quick, domain_id, Path(scratch))
     in_process = bench_in_process(args.network_directory or None, args.quick)
     oracle = bench_oracle(args.quick)
     simulator = bench_simulator(args.network_directory or None, args.quick)

@@ -38,6 +38,7 @@ REVOLUTE = re.compile(r"JointModel(R[XYZ]|RevoluteUnaligned|RUB[XYZ]|RevoluteUnb
 LOCAL_WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 PROBES = 16  # configurations spread over the URDF's limits that the construction checks look at
 SOLVER_ITERATIONS = 100
+TRACKING_ITERATIONS = 10  # from_limb following a motion from its previous answer
 SOLVER_TOLERANCE = 1e-10  # rad: the direction residual at which Gauss-Newton stops
 REACHED = 1e-7  # rad: from_limb restarts a pose whose directions are further off than this
 RESTARTS = 8
@@ -422,45 +423,52 @@ class UrdfLimb:
         error = np.max(2.0 * np.arcsin(np.clip(gap / 2.0, 0.0, 1.0)), axis=-1)
         return error[0] if values.ndim == 1 and np.ndim(q) == 1 else error
 
-    def from_limb(self, q: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
+    def from_limb(self, q: np.ndarray, seed: np.ndarray | None = None, tracking: bool = False,
+                  within_limits: bool = True) -> np.ndarray:  # fmt: skip
         """URDF joint values (n_joints,) or (N, n_joints) whose segment directions are those of q.
 
         Damped Gauss-Newton on the direction residuals, starting at ``seed`` (default: the URDF's zero,
         clipped to its limits) and staying within the URDF's limits; a pose still off by more than 1e-7 rad
-        is solved again at 8 fixed configurations spread over the limits, and the best answer kept. Inert
-        joints keep the seed's values; held DOFs of q are ignored. Where the URDF cannot reach q (its limits,
-        its missing DOFs), the answer is the nearest directions it found: ``direction_error`` says how far.
+        is solved again at 8 fixed configurations spread over the limits, and the best answer kept. With
+        ``tracking`` (a motion followed from its previous answer, the seed) neither: at most 10 iterations.
+        ``within_limits`` false lets the joints go beyond the URDF's limits. Inert joints keep the seed's
+        values; held DOFs of q are ignored. Where the URDF cannot reach q (its limits, its missing DOFs), the
+        answer is the nearest directions it found: ``direction_error`` says how far.
         """
         q = np.asarray(q, dtype=float)
         poses = check_poses(self.spec, np.atleast_2d(q))
         target, _ = segment_directions(self.spec, poses)
         target = target[:, : len(self._frames) - 1]
         start = np.zeros(self.n_joints) if seed is None else self._joint_values(seed)
-        start = np.clip(np.broadcast_to(start, (len(poses), self.n_joints)), self.lower, self.upper)
-        solution, error = self._solve(target, start)
-        retry = np.flatnonzero(error > REACHED)
+        lower, upper = (self.lower, self.upper) if within_limits else (-np.inf, np.inf)
+        start = np.clip(np.broadcast_to(start, (len(poses), self.n_joints)), lower, upper)
+        iterations = TRACKING_ITERATIONS if tracking else SOLVER_ITERATIONS
+        solution, error = self._solve(target, start, iterations, within_limits)
+        retry = np.flatnonzero(error > REACHED) if not tracking else np.zeros(0, dtype=int)
         if len(retry):
             tried = np.tile(self._probes(RESTARTS, np.random.default_rng(1)), (len(retry), 1))
             inert = [self.joint_names.index(name) for name in self.inert]
             tried[:, inert] = np.repeat(start[retry][:, inert], RESTARTS, axis=0)
-            others, other_error = self._solve(np.repeat(target[retry], RESTARTS, axis=0), tried)
+            others, other_error = self._solve(np.repeat(target[retry], RESTARTS, axis=0), tried, SOLVER_ITERATIONS,
+                                              within_limits)  # fmt: skip
             best = np.argmin(other_error.reshape(len(retry), RESTARTS), axis=1)
             pick = np.arange(len(retry)) * RESTARTS + best
             better = other_error[pick] < error[retry]
             solution[retry[better]] = others[pick[better]]
         return solution[0] if q.ndim == 1 else solution
 
-    def _solve(self, target: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _solve(self, target: np.ndarray, start: np.ndarray, iterations: int, within_limits: bool
+               ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         """Damped Gauss-Newton (Levenberg-Marquardt) on the direction residuals within the limits: a joint at
         a limit that the gradient pushes outwards is left out of the step, the others' step is clipped."""
         free = np.array([name not in self.inert for name in self.joint_names])
-        lower, upper = self.lower[free], self.upper[free]
+        lower, upper = (self.lower[free], self.upper[free]) if within_limits else (-np.inf, np.inf)
         x = start.copy()
         directions, derivative = self.directions(x, jacobian=True)
         residual = (directions - target).reshape(len(x), -1)
         cost = np.sum(residual**2, axis=-1)
         damping = np.full(len(x), 1e-3)
-        for _ in range(SOLVER_ITERATIONS):
+        for _ in range(iterations):
             active = np.flatnonzero((cost > SOLVER_TOLERANCE**2) & (damping < 1e10))
             if not len(active):
                 break

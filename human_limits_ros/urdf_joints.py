@@ -153,9 +153,11 @@ class UrdfJointMap(JointMap):
 
     def joint_motion(self, limb: str, q: np.ndarray, velocity: np.ndarray, torque: np.ndarray,
                      seed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-        """URDF joint values of q (from_limb from ``seed``), the least-squares joint velocities of q's velocity
-        (J⁺ q̇: zero for inert joints) and the efforts that do the torque's work (Jᵀ τ)."""
-        values = self.from_limb(limb, q, seed)[0]
+        """URDF joint values of q (from_limb tracking from ``seed``, the previous answer, beyond the URDF's limits
+        where q is: the learned limits hold a simulated limb, not the URDF's box), the least-squares joint
+        velocities of q's velocity (J⁺ q̇: zero for inert joints) and the efforts that do the torque's work
+        (Jᵀ τ)."""
+        values = self._map(limb).from_limb(np.atleast_2d(q), seed, tracking=seed is not None, within_limits=False)[0]
         _, jac = self.to_limb(limb, values)
         return values, np.linalg.pinv(jac[0]) @ velocity, jac[0].T @ torque
 

@@ -197,7 +197,7 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
                 assert list(projected.name) == list(message.name)
                 out = renamed.split(projected.name, projected.position)
                 for limb, projection in projections.items():
-                    np.testing.assert_allclose(out[limb], projection.values[0], atol=1e-9)
+                    np.testing.assert_allclose(out[limb], projection.values[0], atol=1e-6)  # float32 round-off
                     judged = renamed.judge(models[limb], out[limb][None])
                     assert judged.in_box[0] and judged.value[0] >= models[limb].default_margin
                 others = [i for i, name in enumerate(message.name) if not any(name in renamed.names(limb)

@@ -461,3 +461,20 @@ def test_links_configuration_substitutes_the_body_id(tmp_path):
     (tmp_path / "bad.yaml").write_text("limbs: [1, 2]\n")
     with pytest.raises(ValueError, match="needs a mapping"):
         load_links(tmp_path / "bad.yaml")
+
+
+def test_from_limb_beyond_the_limits_and_tracking_reach_every_box_pose(request, rng):
+    """What the node's simulator publishes: poses beyond the URDF's limits reached exactly (within_limits=False),
+    and a motion followed from its previous answer (tracking)."""
+    arm = load_links(ROS4HRI_LINKS, id="b1").limb_map(request.getfixturevalue("ros4hri_urdf"), "left_arm")
+    q = LIMBS["left_arm"].sample_box(50, rng)
+    free = arm.from_limb(q, within_limits=False)
+    assert np.max(arm.direction_error(free, q)) < 1e-6
+    assert np.any((free < arm.lower) | (free > arm.upper))  # the box reaches beyond ROS4HRI's limits
+    within = arm.from_limb(q)
+    assert np.all((within >= arm.lower) & (within <= arm.upper))
+    path = q[0] + np.linspace(0.0, 1.0, 40)[:, None] * (q[1] - q[0])  # a motion across the box, 40 ticks
+    answer = arm.from_limb(path[0], within_limits=False)
+    for pose in path[1:]:
+        answer = arm.from_limb(pose, seed=answer, tracking=True, within_limits=False)
+        assert arm.direction_error(answer, pose) < 1e-6
