@@ -14,8 +14,24 @@
     # Most poses one ~/check_batch request may hold.
     max_batch_size: 100000
 
-    # Your joint names per limb, in q order. Every message uses them: services,
-    # joint_states and ~/effort_command alike.
+    # A human model's URDF (docs/urdf.md): with one, every message uses the URDF's joint
+    # names and values instead of joints.* (start only).
+    urdf:
+      file: ""                # an expanded URDF (xacro files: expand them first); "" = none
+      robot_description: ""   # or the URDF's XML text
+      links_file: ""          # each limb's links in it; "" = ROS4HRI's, config/ros4hri_links.yaml
+      id: ""                  # {id} of the links file: the body id the URDF was expanded with
+
+    # ROS4HRI tracked bodies: /humans/bodies/<id>/joint_states in, .../joint_limits out
+    # (human_limits_ros/msg/BodyLimits); needs the URDF of one body (urdf.*).
+    bodies:
+      enabled: false          # (start only)
+      project: false          # also .../joint_states_valid, the state at the safety margin (start only)
+      with_gradient: false    # fill each LimbCheck's gradient dC/dq_urdf
+      discovery_period: 1.0   # s: how often the ROS graph is searched for bodies (start only)
+
+    # Your joint names per limb, in q order, without a URDF. Every message uses them:
+    # services, joint_states and ~/effort_command alike.
     joints:
       left_arm: [left_shoulder_z, left_shoulder_x, left_shoulder_y, left_elbow]
       right_arm: [right_shoulder_z, right_shoulder_x, right_shoulder_y, right_elbow]
