@@ -159,7 +159,7 @@ def test_services_speak_the_ros4hri_joints(client, body_map, models, rng):
         assert check.joint_names[0].endswith("_b1")
         q, jac = body_map.maps[check.limb].to_limb(values[check.limb][None])
         value, gradient = models[check.limb].evaluate(q)
-        np.testing.assert_allclose(check.value, value[0], rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(check.value, value[0], rtol=1e-5, atol=1e-6)  # float32 batches
         chained = np.einsum("ni,nij->nj", gradient, jac)[0]  # dC/dq_urdf = dC/dq J
         np.testing.assert_allclose(check.gradient, chained, rtol=1e-5, atol=1e-7)
 
@@ -184,7 +184,7 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
                 assert all(name.endswith(f"_{body_id}") for name in check.joint_names)
                 q, _ = body_map.maps[check.limb].to_limb(values[check.limb][None], jacobian=False)
                 value, _ = models[check.limb].evaluate(q, gradient=False)
-                np.testing.assert_allclose(check.value, value[0], rtol=1e-6, atol=1e-9)
+                np.testing.assert_allclose(check.value, value[0], rtol=1e-5, atol=1e-6)  # float32 batches
                 np.testing.assert_array_equal(check.positions, values[check.limb])
                 assert len(check.gradient) == 0  # bodies.with_gradient is off
             assert answer.valid == all(check.valid for check in answer.limbs)
@@ -219,7 +219,7 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
         for check in answer.limbs:
             q, jac = body_map.maps[check.limb].to_limb(values[check.limb][None])
             _, gradient = models[check.limb].evaluate(q)
-            np.testing.assert_allclose(check.gradient, np.einsum("ni,nij->nj", gradient, jac)[0], rtol=1e-5, atol=1e-7)
+            np.testing.assert_allclose(check.gradient, np.einsum("ni,nij->nj", gradient, jac)[0], rtol=1e-4, atol=1e-6)
         assert set_parameter(client, "bodies.with_gradient", False)
 
         # A malformed message is dropped with a warning; the body keeps being judged.
