@@ -166,8 +166,8 @@ class HumanLimitsNode(Node):
         names = settings.joint_map.names(model.name)
         positions = np.asarray(request.positions, dtype=float)  # array.array: one copy through the buffer protocol
         if positions.size == 0 or positions.size % len(names):
-            raise ValueError(f"{model.name}: positions must hold N x {len(names)} values (N >= 1, row-major, columns "
-                             f"{', '.join(names)}), got {positions.size}")  # fmt: skip
+            raise ValueError(f"{model.name}: positions must hold N x {len(names)} values (N >= 1, row-major), got "
+                             f"{positions.size}; the columns: {', '.join(names)}")  # fmt: skip
         count = positions.size // len(names)
         if count > settings.max_batch_size:
             raise ValueError(f"batch of {count} poses exceeds max_batch_size = {settings.max_batch_size}")
