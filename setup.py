@@ -11,7 +11,13 @@ setup(
     name="human_limits_ros",
     version="0.1.0",
     packages=find_packages(include=["human_limits_ros", "human_limits_ros.*"]),
-    package_data={"human_limits_ros": ["networks/*.npz", "networks/*.json", "networks/*.csv", "networks/*.md"]},
+    package_data={
+        "human_limits_ros": [
+            *("networks/*.npz", "networks/*.json", "networks/*.csv", "networks/*.md"),
+            # the paper's formulation, which the evaluation report sets beside the shipped networks
+            *("networks/paper/*.npz", "networks/paper/*.json", "networks/paper/*.csv", "networks/paper/*.md"),
+        ]
+    },
     install_requires=[
         "numpy", "scipy", "numba", "threadpoolctl", "torch", "tqdm", "matplotlib", "pyyaml", "pin", "dartpy"
     ],
