@@ -72,8 +72,11 @@ class Satisfaction:
     limb: str
     samples: int  # per mode
     learned: np.ndarray  # (samples,) C with the learned constraint enforced (box too)
-    box_only: np.ndarray  # (samples,) C with the box limits only
+    box_only: np.ndarray  # (samples,) C with the box limits only (empty if that mode was not run)
     restarts: int  # trajectories restarted because the state diverged (both modes)
+    margin: float = 0.0  # the C the learned constraint held
+    learned_poses: np.ndarray | None = None  # (samples, n_dof) the configurations themselves
+    box_only_poses: np.ndarray | None = None
 
     @property
     def fraction_invalid_learned(self) -> float:
@@ -110,25 +113,30 @@ def _sampled_trajectories(
 
 def constraint_satisfaction(
     model: LimbModel, seed: int = 0, samples: int = 40_000, sample_every: int = 5, episode_steps: int = 20_000,
-    amplitude: Sequence[float] | None = None,
+    amplitude: Sequence[float] | None = None, margin: float = 0.0, box_only: bool = True,
 ) -> Satisfaction:  # fmt: skip
     """Random joint torques from random valid poses, the same torques and poses in both modes (Fig. 6).
 
     C is the model's own value at the sampled poses. Trajectories of episode_steps steps (dt = 1 ms)
-    start at fresh valid poses so that the samples cover the box, not one basin."""
+    start at fresh poses with C above START_MARGIN and the margin, so that the samples cover the box, not
+    one basin. The learned constraint holds C >= margin (the simulator's); ``box_only=False`` skips the run
+    with the box limits only."""
     spec = model.spec
     per_episode = episode_steps // sample_every
     episodes = -(-samples // per_episode)
     rng = np.random.default_rng(seed)
-    starts = random_valid_poses(model, episodes, rng)
+    starts = random_valid_poses(model, episodes, rng, max(START_MARGIN, margin))
     amplitude = EXPLORATION_TORQUE[spec.kind] if amplitude is None else amplitude
-    values, restarts = {}, 0
-    for enforce in (True, False):
-        sim = LimbSimulator(spec.name, model=model, enforce_learned_limits=enforce)
+    poses, restarts = {}, 0
+    for enforce in (True, False) if box_only else (True,):
+        sim = LimbSimulator(spec.name, model=model, enforce_learned_limits=enforce, margin=margin)
         torques = [RandomTorque(spec, amplitude, CORRELATION_TIME, seed=(seed, e)) for e in range(episodes)]
-        poses, restarted = _sampled_trajectories(sim, starts, torques, samples, sample_every, episode_steps)
-        values[enforce], restarts = model.value(poses), restarts + restarted
-    return Satisfaction(spec.name, len(values[True]), values[True], values[False], restarts)
+        poses[enforce], restarted = _sampled_trajectories(sim, starts, torques, samples, sample_every, episode_steps)
+        restarts += restarted
+    values = {enforce: model.value(q) for enforce, q in poses.items()}
+    empty = np.zeros(0)
+    return Satisfaction(spec.name, len(values[True]), values[True], values.get(False, empty), restarts, margin,
+                        poses[True], poses.get(False))  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------------------
