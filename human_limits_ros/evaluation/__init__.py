@@ -1,9 +1,10 @@
 """The evaluation report (``human-limits-eval``): the networks against the oracle, in simulation and in IK.
 
-Sections live in their own modules (accuracy, motion, ranges, gradients, timing); ``report`` runs them and
-writes the folder. BLAS is kept to one thread unless the caller chose otherwise: the report's many small
-matrix products (IK steps, one-pose queries) are fastest so, and many times slower with threaded BLAS on a
-machine whose cores are busy with other work. This only takes effect before numpy is first imported.
+Sections live in their own modules (accuracy, distance, gradients, verdicts, motion, ranges, timing);
+``report`` runs them and writes the folder. BLAS is kept to one thread unless the caller chose otherwise:
+the report's many small matrix products (IK steps, one-pose queries) are fastest so, and many times slower
+with threaded BLAS on a machine whose cores are busy with other work. This only takes effect before numpy
+is first imported.
 """
 
 import os

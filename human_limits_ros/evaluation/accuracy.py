@@ -152,7 +152,7 @@ def render_learning_curves(ctx: EvalContext, results: dict[str, dict], figures: 
             axis.plot(curve["epoch"], curve["train_loss"], label="train loss", color=LEARNED_COLOUR)
             axis.plot(curve["epoch"], curve["test_loss"], label="test loss", color="tab:red")
             axis.set_xlabel("epoch")
-            axis.set_ylabel("binary cross-entropy")
+            axis.set_ylabel("loss")  # the distance networks' is more than a cross-entropy (docs/distance.md)
             accuracy_axis = axis.twinx()
             accuracy_axis.plot(curve["epoch"], curve["test_accuracy"], color=ORACLE_COLOUR, label="test accuracy")
             accuracy_axis.set_ylabel("test accuracy", color=ORACLE_COLOUR)

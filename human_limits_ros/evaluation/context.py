@@ -11,7 +11,7 @@ import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -19,6 +19,8 @@ from ..limbs import LimbSpec
 from ..model import LimbModel
 from ..oracle import PosePrior
 from ..sampling import LabelledPoses, balanced_poses, uniform_labelled
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -37,8 +39,13 @@ class Sizes:
     map_scan_points: int  # flexion angles scanned per cell
     boundary_poses: int  # test poses whose distance to the oracle's boundary is estimated
     boundary_directions: int  # random perturbations per pose and radius
-    gradient_samples: int
+    gradient_samples: int  # box-uniform poses of the |dC/dq| measures
+    consistency_samples: int  # poses with C > 0 probed for C < 0 within 0.8 C
     finite_difference_samples: int
+    margin_uniform: int  # margin survey (margins.survey_margins): box-uniform poses ...
+    margin_perturbed: int  # ... perturbed-valid poses ...
+    margin_interior: int  # ... and oracle-valid poses whose m-balls are probed
+    projection_poses: int  # per kind of start (uniform invalid, perturbed valid)
     timing_repetitions: int  # single-pose calls timed
     timing_batch: int  # poses per batched call
     simulator_benchmark_steps: int
@@ -58,7 +65,12 @@ QUICK = Sizes(
     boundary_poses=1_000,
     boundary_directions=8,
     gradient_samples=20_000,
+    consistency_samples=1_000,
     finite_difference_samples=2_000,
+    margin_uniform=20_000,
+    margin_perturbed=10_000,
+    margin_interior=1_000,
+    projection_poses=500,
     timing_repetitions=200,
     timing_batch=10_000,
     simulator_benchmark_steps=1_000,
@@ -77,7 +89,12 @@ FULL = Sizes(
     boundary_poses=10_000,
     boundary_directions=32,
     gradient_samples=200_000,
+    consistency_samples=20_000,
     finite_difference_samples=20_000,
+    margin_uniform=400_000,
+    margin_perturbed=100_000,
+    margin_interior=20_000,
+    projection_poses=10_000,
     timing_repetitions=2_000,
     timing_batch=100_000,
     simulator_benchmark_steps=20_000,
@@ -97,8 +114,12 @@ class EvalContext:
     sizes: Sizes
     seed: int
     network_dir: Path | None  # None: the shipped networks
+    # The paper's formulation side by side (docs/distance.md), per limb; empty with paper_note saying why.
+    paper_models: Mapping[str, LimbModel] = field(default_factory=dict)
+    paper_note: str | None = None
+    paper_dir: Path | None = None
     wall_times: dict[str, float] = field(default_factory=dict)  # seconds per section, for the timing section
-    _cache: dict[tuple[str, str], LabelledPoses] = field(default_factory=dict, repr=False)
+    _cache: dict[tuple, Any] = field(default_factory=dict, repr=False)
 
     def rng(self, *names: str) -> np.random.Generator:
         """A stream of its own for one (section, limb), independent of which other sections run."""
@@ -116,6 +137,13 @@ class EvalContext:
         key = ("uniform", spec.name)
         if key not in self._cache:
             self._cache[key] = uniform_labelled(self.oracle, spec, self.sizes.uniform_samples, self.rng(*key))
+        return self._cache[key]
+
+    def cached(self, key: tuple, compute: Callable[[], T]) -> T:
+        """compute() once per key: a run that two sections show (the IK solutions, the simulated poses) is
+        computed once, from streams of its own, so each section's numbers stay the same alone or together."""
+        if key not in self._cache:
+            self._cache[key] = compute()
         return self._cache[key]
 
     def seed_note(self, samples: str) -> str:

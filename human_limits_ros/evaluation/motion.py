@@ -1,19 +1,24 @@
 """The learned limits at work (the paper's Evaluation): random-torque simulation and inverse kinematics,
-each with the learned constraint and with the box limits only."""
+each with the learned constraint held at the limb's safety margin and with the box limits only.
+
+C is in radians of distance to the limit (docs/distance.md); the page prints degrees. The runs are cached
+in the context, so the oracle's verdict on them (verdicts.py) reuses them.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..ik import end_point, solve_ik
+from ..ik import IKSolution, end_point, solve_ik
 from ..kinematics import forward_kinematics
 from ..limbs import LimbSpec
 from ..model import LimbModel
-from ..sampling import oracle_categories
+from ..sampling import oracle_valid
 from .context import EvalContext, Section, every_limb, sim_experiments
-from .figures import BOX_COLOUR, LEARNED_COLOUR, FigureWriter, limb_panels, number, percent, table
+from .distance import held_margin
+from .figures import BOX_COLOUR, LEARNED_COLOUR, FigureWriter, angle, limb_panels, percent, table
 
-C_BIN_EDGES = np.linspace(-0.5, 0.5, 51)  # C's whole range in bins of 0.02
+C_BIN_EDGES_DEG = np.linspace(-30.0, 30.0, 61)  # C in degrees, bins of 1°; beyond ±30° in the end bins
 SAMPLE_EVERY = 5  # simulation steps between sampled configurations
 REACHED = 0.01  # m: a target counts as reached within this distance
 TARGET_BALL = 0.9  # random IK targets fill a ball of this share of the limb's reach
@@ -28,23 +33,30 @@ MODES = (("learned", True), ("box_only", False))  # (key, the learned constraint
 MODE_LABELS = {"learned": "learned constraint", "box_only": "box limits only"}
 
 
-def value_summary(values: np.ndarray) -> dict:
-    """The distribution of C: share below 0, extremes, percentiles and the histogram counts on C_BIN_EDGES."""
+def value_summary(values: np.ndarray, margin: float) -> dict:
+    """The distribution of C (radians): shares at or below 0 and below the margin, extremes and percentiles in
+    degrees, and the histogram counts on C_BIN_EDGES_DEG."""
+    degrees = np.degrees(values)
+    low, high = C_BIN_EDGES_DEG[[0, -1]]
     return {
         "fraction_invalid": float(np.mean(values <= 0.0)),
-        "min": float(values.min()),
-        "percentile_1": float(np.percentile(values, 1)),
-        "median": float(np.median(values)),
-        "histogram": np.histogram(np.clip(values, -0.5, 0.5), C_BIN_EDGES)[0],
+        "fraction_below_margin": float(np.mean(values < margin)),
+        "min_deg": float(degrees.min()),
+        "percentile_1_deg": float(np.percentile(degrees, 1)),
+        "median_deg": float(np.median(degrees)),
+        "histogram": np.histogram(np.clip(degrees, low, high), C_BIN_EDGES_DEG)[0],
     }
 
 
 def _histogram_panel(axis, numbers: dict, title: str, counted: str) -> None:
     for key, colour in (("box_only", BOX_COLOUR), ("learned", LEARNED_COLOUR)):
-        axis.stairs(numbers[key]["histogram"], C_BIN_EDGES, fill=True, alpha=0.6, color=colour, label=MODE_LABELS[key])
+        axis.stairs(numbers[key]["histogram"], C_BIN_EDGES_DEG, fill=True, alpha=0.6, color=colour,
+                    label=MODE_LABELS[key])  # fmt: skip
     axis.axvline(0.0, color="k", lw=0.8)
+    margin = numbers["margin_deg"]
+    axis.axvline(margin, color="tab:red", lw=0.9, ls="--", label=f"margin m = {margin:.1f}°")
     axis.set_yscale("log")
-    axis.set_xlabel("C(q)")
+    axis.set_xlabel("C(q) (°)")
     axis.set_ylabel(counted)
     axis.set_title(title, fontsize=9)
     axis.legend(fontsize=7, loc="upper center")
@@ -67,29 +79,40 @@ def unlocking_numbers(experiments, model: LimbModel) -> dict:
         key: {
             "shoulder_rotation_deg": np.degrees(run.shoulder_rotation),
             "max_elbow_deg": np.degrees(run.max_elbow),
-            "min_value": run.min_value,
-            "final_value": run.final_value,
+            "min_value_deg": np.degrees(run.min_value),
+            "final_value_deg": np.degrees(run.final_value),
         }
         for key, run in runs.items()
     }
 
 
+def simulated(ctx: EvalContext, model: LimbModel, margin: float, box_only: bool = True):
+    """sim_experiments.constraint_satisfaction at the margin, run once per network, margin and mode set."""
+    experiments, sizes = sim_experiments(), ctx.sizes
+    return ctx.cached(
+        ("simulation", model.name, model.card["weights_sha256"], margin, box_only),
+        lambda: experiments.constraint_satisfaction(
+            model, seed=ctx.seed, samples=sizes.simulated_configurations, sample_every=SAMPLE_EVERY,
+            episode_steps=sizes.simulation_episode_steps, margin=margin, box_only=box_only,
+        ),
+    )  # fmt: skip
+
+
 def measure_simulation(ctx: EvalContext, model: LimbModel) -> dict:
     experiments = sim_experiments()
-    sizes = ctx.sizes
-    result = experiments.constraint_satisfaction(
-        model,
-        seed=ctx.seed,
-        samples=sizes.simulated_configurations,
-        sample_every=SAMPLE_EVERY,
-        episode_steps=sizes.simulation_episode_steps,
-    )
-    numbers = {
+    margin = held_margin(model)
+    result = simulated(ctx, model, margin)
+    numbers: dict = {
         "samples": result.samples,
         "restarts": result.restarts,
-        "learned": value_summary(result.learned),
-        "box_only": value_summary(result.box_only),
+        "margin_rad": margin,
+        "margin_deg": np.degrees(margin),
     }
+    for key, values, poses in (("learned", result.learned, result.learned_poses),
+                               ("box_only", result.box_only, result.box_only_poses)):  # fmt: skip
+        numbers[key] = value_summary(values, margin) | {
+            "fraction_oracle_valid": float(np.mean(oracle_valid_in_box(ctx, model.spec, poses)))
+        }
     if model.spec.kind == "arm":
         numbers["shoulder_unlocking"] = unlocking_numbers(experiments, model)
     return numbers
@@ -105,10 +128,11 @@ def render_simulation(ctx: EvalContext, results: dict[str, dict], figures: Figur
             [
                 limb,
                 f"{numbers['samples']:,}",
-                percent(learned["fraction_invalid"], 2),
-                percent(box["fraction_invalid"], 2),
-                number(learned["min"]),
-                number(box["min"]),
+                angle(numbers["margin_deg"]),
+                f"{percent(learned['fraction_oracle_valid'], 2)} / {percent(box['fraction_oracle_valid'], 2)}",
+                percent(learned["fraction_below_margin"], 2),
+                f"{percent(learned['fraction_invalid'], 2)} / {percent(box['fraction_invalid'], 2)}",
+                f"{angle(learned['min_deg'], 2)} / {angle(box['min_deg'], 2)}",
                 numbers["restarts"],
             ]
         )
@@ -120,30 +144,34 @@ def render_simulation(ctx: EvalContext, results: dict[str, dict], figures: Figur
                 [
                     limb,
                     MODE_LABELS[key],
-                    f"{unlocking[key]['shoulder_rotation_deg']:.1f}°",
-                    f"{unlocking[key]['max_elbow_deg']:.1f}°",
-                    number(unlocking[key]["min_value"]),
-                    number(unlocking[key]["final_value"]),
+                    angle(unlocking[key]["shoulder_rotation_deg"]),
+                    angle(unlocking[key]["max_elbow_deg"]),
+                    angle(unlocking[key]["min_value_deg"], 2),
+                    angle(unlocking[key]["final_value_deg"], 2),
                 ]
                 for key, _ in MODES
             ]
     sizes = ctx.sizes
     caption = ctx.seed_note(
-        f"C over configurations sampled every {SAMPLE_EVERY} steps along random-torque runs "
-        f"({sizes.simulated_configurations:,} per limb and mode, runs of {sizes.simulation_episode_steps:,} steps)"
+        f"C (°) over configurations sampled every {SAMPLE_EVERY} steps along random-torque runs "
+        f"({sizes.simulated_configurations:,} per limb and mode, runs of {sizes.simulation_episode_steps:,} steps); "
+        f"dashed: the margin m the learned constraint holds; beyond ±{C_BIN_EDGES_DEG[-1]:g}° in the end bins"
     )
     text = (
         "The DART limb simulator under random joint torques (the same torques and start poses in both modes), "
-        "with the learned constraint enforced as an LCP row, or with the box limits only, as in the paper's "
-        "histogram of joint-limit violation. C is the network's own value at the sampled configurations.\n\n"
+        "with the learned constraint enforced as an LCP row holding C ≥ m, the limb's safety margin (its model "
+        "card), or with the box limits only, as in the paper's histogram of joint-limit violation. C is the "
+        "network's own value at the sampled configurations, in degrees of distance to the limit (dashed: m); "
+        "oracle-valid: the oracle's verdict on them.\n\n"
         + table(
             [
                 "limb",
                 "configurations",
-                "C < 0, learned",
-                "C < 0, box only",
-                "min C, learned",
-                "min C, box only",
+                "margin m",
+                "oracle-valid, learned / box only",
+                "C < m, learned",
+                "C ≤ 0, learned / box only",
+                "min C, learned / box only",
                 "diverged runs restarted",
             ],
             rows,
@@ -186,8 +214,23 @@ def random_targets(spec: LimbSpec, count: int, rng: np.random.Generator) -> np.n
     return TARGET_BALL * reach(spec) * rng.uniform(0.0, 1.0, (count, 1)) ** (1.0 / 3.0) * directions
 
 
-def _oracle_valid(ctx: EvalContext, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
-    return spec.in_box(q) & (oracle_categories(ctx.oracle, spec, q) == 0)
+def oracle_valid_in_box(ctx: EvalContext, spec: LimbSpec, q: np.ndarray) -> np.ndarray:
+    """(N,) inside the box and valid by the oracle: the verdict on a pose the package hands back."""
+    return spec.in_box(q) & oracle_valid(ctx.oracle, spec, q)
+
+
+def ik_targets(ctx: EvalContext, spec: LimbSpec) -> np.ndarray:
+    """The report's random IK targets of one limb (the same for every network and mode)."""
+    return random_targets(spec, ctx.sizes.ik_targets, ctx.rng("ik", spec.name))
+
+
+def ik_solved(ctx: EvalContext, model: LimbModel, enforce: bool, margin: float) -> IKSolution:
+    """solve_ik for the random targets, run once per network, mode and margin."""
+    return ctx.cached(
+        ("ik", model.name, model.card["weights_sha256"], enforce, margin),
+        lambda: solve_ik(model, ik_targets(ctx, model.spec), enforce_limits=enforce, margin=margin,
+                         restarts=ctx.sizes.ik_restarts),
+    )  # fmt: skip
 
 
 def closest_valid_reach(ctx: EvalContext, spec: LimbSpec, target: np.ndarray) -> float:
@@ -198,31 +241,33 @@ def closest_valid_reach(ctx: EvalContext, spec: LimbSpec, target: np.ndarray) ->
 
 
 def measure_ik(ctx: EvalContext, model: LimbModel) -> dict:
-    spec, restarts = model.spec, ctx.sizes.ik_restarts
-    targets = random_targets(spec, ctx.sizes.ik_targets, ctx.rng("ik", spec.name))
+    spec, restarts, margin = model.spec, ctx.sizes.ik_restarts, held_margin(model)
     label, target = UNREACHABLE_TARGET[spec.kind]
     target = np.array(target) * np.array([spec.mirror_signs[0], 1.0, 1.0])  # x -> -x on the right
     numbers: dict = {
-        "targets": len(targets),
+        "targets": ctx.sizes.ik_targets,
         "restarts": restarts,
+        "margin_rad": margin,
+        "margin_deg": np.degrees(margin),
         "reach_m": reach(spec),
         "unreachable": {"label": label, "target_m": target, "closest_valid_m": closest_valid_reach(ctx, spec, target)},
     }
     for key, enforce in MODES:
-        solved = solve_ik(model, targets, enforce_limits=enforce, restarts=restarts)
-        numbers[key] = value_summary(solved.value) | {
-            "fraction_valid": float(np.mean(solved.valid)),
-            "fraction_oracle_valid": float(np.mean(_oracle_valid(ctx, spec, solved.positions))),
+        solved = ik_solved(ctx, model, enforce, margin)
+        numbers[key] = value_summary(solved.value, margin) | {
+            "fraction_valid": float(np.mean(solved.valid)),  # inside the box with C > 0
+            "fraction_at_margin": float(np.mean(solved.value >= margin)),
+            "fraction_oracle_valid": float(np.mean(oracle_valid_in_box(ctx, spec, solved.positions))),
             "median_reach_error_m": float(np.median(solved.reach_error)),
             "fraction_reached": float(np.mean(solved.reach_error < REACHED)),
         }
-        hard = solve_ik(model, target[None], enforce_limits=enforce, restarts=restarts)
+        hard = solve_ik(model, target[None], enforce_limits=enforce, margin=margin, restarts=restarts)
         numbers["unreachable"][key] = {
             "pose_deg": np.degrees(hard.positions[0]),
             "reach_error_m": hard.reach_error[0],
-            "value": hard.value[0],
+            "value_deg": np.degrees(hard.value[0]),
             "valid": hard.valid[0],
-            "oracle_valid": _oracle_valid(ctx, spec, hard.positions)[0],
+            "oracle_valid": oracle_valid_in_box(ctx, spec, hard.positions)[0],
         }
     return numbers
 
@@ -234,7 +279,8 @@ def _limb_side_view(axis, spec: LimbSpec, case: dict) -> None:
     for key, colour in (("learned", LEARNED_COLOUR), ("box_only", BOX_COLOUR)):
         solution = case[key]
         points, _ = forward_kinematics(spec, np.radians(np.array([solution["pose_deg"]])))
-        label = f"{MODE_LABELS[key]}: off by {100 * solution['reach_error_m']:.1f} cm, C = {solution['value']:.3f}"
+        error, value = 100 * solution["reach_error_m"], solution["value_deg"]
+        label = f"{MODE_LABELS[key]}: off by {error:.1f} cm, C = {value:.1f}°"
         axis.plot(points[0, :, 2], points[0, :, 1], "o-", color=colour, lw=2, ms=3, label=label)
     target = case["target_m"]
     axis.plot(target[2], target[1], "r*", ms=12, label="target")
@@ -256,8 +302,9 @@ def render_ik(ctx: EvalContext, results: dict[str, dict], figures: FigureWriter)
             [
                 limb,
                 numbers["targets"],
-                f"{percent(learned['fraction_valid'])} / {percent(learned['fraction_oracle_valid'])}",
-                f"{percent(box['fraction_valid'])} / {percent(box['fraction_oracle_valid'])}",
+                angle(numbers["margin_deg"]),
+                f"{percent(learned['fraction_at_margin'])} / {percent(learned['fraction_oracle_valid'])}",
+                f"{percent(box['fraction_at_margin'])} / {percent(box['fraction_oracle_valid'])}",
                 f"{100 * learned['median_reach_error_m']:.2f} / {100 * box['median_reach_error_m']:.2f}",
                 f"{percent(learned['fraction_reached'])} / {percent(box['fraction_reached'])}",
             ]
@@ -271,7 +318,7 @@ def render_ik(ctx: EvalContext, results: dict[str, dict], figures: FigureWriter)
                 f"{case['label']} ({target})",
                 MODE_LABELS[key],
                 f"{100 * case[key]['reach_error_m']:.1f}",
-                number(case[key]["value"]),
+                angle(case[key]["value_deg"], 2),
                 yes_no(case[key]["valid"]),
                 yes_no(case[key]["oracle_valid"]),
                 f"{100 * case['closest_valid_m']:.1f}",
@@ -280,8 +327,9 @@ def render_ik(ctx: EvalContext, results: dict[str, dict], figures: FigureWriter)
         ]
     sizes = ctx.sizes
     caption = ctx.seed_note(
-        f"C over IK solutions for {sizes.ik_targets} random targets per limb (uniform in a ball of "
-        f"{percent(TARGET_BALL, 0)} of the limb's reach), {sizes.ik_restarts} starts each"
+        f"C (°) over IK solutions for {sizes.ik_targets} random targets per limb (uniform in a ball of "
+        f"{percent(TARGET_BALL, 0)} of the limb's reach), {sizes.ik_restarts} starts each; dashed: the margin m; "
+        f"beyond ±{C_BIN_EDGES_DEG[-1]:g}° in the end bins"
     )
     hard_caption = ctx.seed_note(
         f"A target no valid pose reaches, side view: IK with the learned constraint (blue) and with the box limits "
@@ -289,14 +337,16 @@ def render_ik(ctx: EvalContext, results: dict[str, dict], figures: FigureWriter)
     )
     return (
         "Reaching the wrist (arm) or heel (leg) to random targets with `solve_ik`, with the learned limits as a "
-        "hard constraint (C ≥ the limb's safety margin) or with the box limits only. Valid: by the network "
-        f"/ by the oracle itself. Reach error in cm; reached: within {100 * REACHED:.0f} cm.\n\n"
+        "hard constraint (C ≥ m, the limb's safety margin from its model card) or with the box limits only: the "
+        "share of solutions with C ≥ m / the share the oracle calls valid. C in degrees of distance to the limit "
+        f"(dashed: m). Reach error in cm; reached: within {100 * REACHED:.0f} cm.\n\n"
         + table(
             [
                 "limb",
                 "targets",
-                "valid, learned (net / oracle)",
-                "valid, box only (net / oracle)",
+                "margin m",
+                "learned: C ≥ m / oracle-valid",
+                "box only: C ≥ m / oracle-valid",
                 "median reach error, learned / box only (cm)",
                 "reached, learned / box only",
             ],

@@ -18,30 +18,35 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..limbs import LIMBS
-from ..model import ModelError, load_limb_model
+from ..model import SHIPPED_NETWORKS, LimbModel, ModelError, load_limb_model
 from ..oracle import PosePrior, PosePriorError, poseprior_hashes
 from .accuracy import BAND_SHARE, BOUNDARY, CLASSIFICATION, LEARNING_CURVES, MIRRORING, band_text
 from .context import FULL, QUICK, EvalContext, Section, SectionSkipped, json_ready
-from .figures import FigureWriter, count, percent, table
+from .distance import MARGINS, NOT_AVAILABLE
+from .figures import FigureWriter, angle, count, percent, table
 from .gradients import SMOOTHNESS
 from .motion import IK, SIMULATION
 from .ranges import POSE_RANGES, RANGE_MAPS
 from .timing import TIMING
+from .verdicts import VERDICTS
 
 REPORT_FORMAT = "human_limits.evaluation/1"
 SECTIONS: tuple[Section, ...] = (
     CLASSIFICATION,
     LEARNING_CURVES,
+    MARGINS,
+    SMOOTHNESS,
+    VERDICTS,
     SIMULATION,
     IK,
     POSE_RANGES,
     RANGE_MAPS,
     BOUNDARY,
     MIRRORING,
-    SMOOTHNESS,
     TIMING,
 )
 DEFAULT_OUTPUT = Path("reports/latest")
+PAPER_NETWORKS = SHIPPED_NETWORKS / "paper"  # the paper's formulation (human-limits-train --paper), side by side
 
 
 def measure(ctx: EvalContext, sections: list[Section], progress: bool) -> dict[str, dict]:
@@ -68,11 +73,19 @@ def measure(ctx: EvalContext, sections: list[Section], progress: bool) -> dict[s
 def headline(results: dict[str, dict]) -> str:
     """One row per limb with the figures a reader looks for first (from the sections that ran)."""
 
-    def cell(section: str, limb: str, *path: str) -> str:
-        value = results.get(section, {}).get("limbs", {}).get(limb)
+    def value(section: str, limb: str, *path: str) -> object:
+        found = results.get(section, {}).get("limbs", {}).get(limb)
         for key in path:
-            value = None if value is None else value.get(key)
-        return "—" if value is None else percent(value)
+            found = found.get(key) if isinstance(found, dict) else None
+        return found
+
+    def cell(section: str, limb: str, *path: str) -> str:
+        found = value(section, limb, *path)
+        return "—" if found is None else percent(found)
+
+    def margin(limb: str) -> str:
+        found = value(MARGINS.key, limb, "shipped", "card_safety_margin_deg")
+        return "—" if found is None else angle(found)
 
     boundary = results.get(BOUNDARY.key, {}).get("limbs", {})
     rows = [
@@ -80,10 +93,13 @@ def headline(results: dict[str, dict]) -> str:
             limb,
             cell("classification", limb, "balanced_test", "accuracy"),
             cell("classification", limb, "uniform_box", "accuracy"),
-            f"{cell('simulation', limb, 'learned', 'fraction_invalid')} / "
-            f"{cell('simulation', limb, 'box_only', 'fraction_invalid')}",
+            margin(limb),
+            f"{cell(VERDICTS.key, limb, 'shipped', 'projection_uniform_invalid', 'oracle_valid')} / "
+            f"{cell(VERDICTS.key, limb, 'shipped', 'projection_perturbed_valid', 'oracle_valid')}",
             f"{cell('ik', limb, 'learned', 'fraction_oracle_valid')} / "
             f"{cell('ik', limb, 'box_only', 'fraction_oracle_valid')}",
+            f"{cell('simulation', limb, 'learned', 'fraction_oracle_valid')} / "
+            f"{cell('simulation', limb, 'box_only', 'fraction_oracle_valid')}",
             band_text(boundary[limb]["band_deg"]) if limb in boundary else "—",
         ]
         for limb in LIMBS
@@ -93,29 +109,75 @@ def headline(results: dict[str, dict]) -> str:
             "limb",
             "balanced test accuracy",
             "uniform accuracy",
-            "simulated C < 0, learned / box only",
-            "IK valid by the oracle, learned / box only",
+            "safety margin m",
+            "projections oracle-valid at m: uniform invalid / perturbed valid",
+            "IK oracle-valid, at m / box only",
+            "simulated oracle-valid, at m / box only",
             f"{BAND_SHARE:.0%} of errors within",
         ],
         rows,
     )
 
 
+NETWORK_HEADER = (
+    "limb", "network", "features", "hidden layers", "activation", "output", "training samples", "weights sha256"
+)  # fmt: skip
+
+
+def network_entry(model: LimbModel) -> dict:
+    return {
+        "weights_sha256": model.card["weights_sha256"],
+        "features": model.feature_set,
+        "output": model.output,
+        "training": model.card.get("training", {}),
+    }
+
+
 def network_rows(ctx: EvalContext) -> list[list[object]]:
     rows = []
-    for name, model in ctx.models.items():
-        training = model.card.get("training", {})
-        rows.append(
-            [
-                name,
-                model.feature_set,
-                "×".join(str(w) for w in training.get("hidden", [])) or "n/a",
-                model.activation,
-                count(training.get("samples")),
-                model.card["weights_sha256"][:12],
-            ]
-        )
+    networks = [("shipped", ctx.models), ("paper's formulation", ctx.paper_models)]
+    for label, models in networks:
+        for name, model in models.items():
+            training = model.card.get("training", {})
+            layers = model.card.get("architecture", {}).get("layer_sizes", [])
+            rows.append(
+                [
+                    name,
+                    label,
+                    model.feature_set,
+                    "×".join(str(w) for w in layers[1:-1]) or "n/a",
+                    model.activation,
+                    model.output,
+                    count(training.get("samples")),
+                    model.card["weights_sha256"][:12],
+                ]
+            )
     return rows
+
+
+def shown_path(folder: Path) -> str:
+    """A folder as the page prints it: inside the package relative to the repository, else as given."""
+    root = SHIPPED_NETWORKS.parent.parent
+    folder = folder.resolve()
+    return f"{folder.relative_to(root)}/" if folder.is_relative_to(root) else str(folder)
+
+
+def network_text(ctx: EvalContext) -> str:
+    """Where the networks come from, and whether the paper's are there."""
+    shipped = shown_path(ctx.network_dir or SHIPPED_NETWORKS)
+    paper = (
+        f"the paper's formulation from `{shown_path(ctx.paper_dir)}`"
+        if ctx.paper_models and ctx.paper_dir is not None
+        else f"the paper's formulation {NOT_AVAILABLE} ({ctx.paper_note})"
+    )
+    return f"Networks: `{shipped}`; {paper}.\n"
+
+
+def load_paper_networks(folder: Path) -> tuple[dict[str, LimbModel], str | None]:
+    """The paper's networks per limb, or none and why (an absent folder is not an error; a broken one is)."""
+    if not folder.is_dir():
+        return {}, f"no folder {folder}"
+    return {name: load_limb_model(name, folder) for name in LIMBS}, None
 
 
 def command_line(args: argparse.Namespace) -> str:
@@ -127,6 +189,7 @@ def command_line(args: argparse.Namespace) -> str:
             "--seed",
             str(args.seed),
             *(["--networks", str(args.networks)] if args.networks is not None else []),
+            *(["--paper-networks", str(args.paper_networks)] if args.paper_networks is not None else []),
             *(["--sections", *args.sections] if args.sections else []),
         ]
     )
@@ -150,9 +213,8 @@ def render(
         "and is also in `report.json`; a rerun with the same seed gives the same numbers in every section except "
         f"{', '.join(f'“{title}”' for title in varying) or 'none'}, which measure time. Oracle tables "
         f"(sha256): {tables}.\n",
-        table(
-            ["limb", "features", "hidden layers", "activation", "training samples", "weights sha256"], network_rows(ctx)
-        ),
+        network_text(ctx),
+        table(NETWORK_HEADER, network_rows(ctx)),
         "\n## Summary\n",
         headline(results),
     ]
@@ -207,14 +269,9 @@ def write_report(
         "mode": ctx.sizes.mode,
         "seed": ctx.seed,
         "sizes": asdict(ctx.sizes),
-        "networks": {
-            name: {
-                "weights_sha256": model.card["weights_sha256"],
-                "features": model.feature_set,
-                "training": model.card.get("training", {}),
-            }
-            for name, model in ctx.models.items()
-        },
+        "networks": {name: network_entry(model) for name, model in ctx.models.items()},
+        "paper_networks": {name: network_entry(model) for name, model in ctx.paper_models.items()}
+        or {"not_available": ctx.paper_note},
         "poseprior_sha256": table_hashes,
         "deterministic_sections": [s.key for s in sections if s.deterministic],
         "sections": {s.key: {"title": s.title, "deterministic": s.deterministic, **results[s.key]} for s in sections},
@@ -234,6 +291,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help=f"report folder (default {DEFAULT_OUTPUT})")
     parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
     parser.add_argument("--networks", type=Path, default=None, help="network folder (default: the shipped networks)")
+    parser.add_argument(
+        "--paper-networks",
+        type=Path,
+        default=None,
+        help=f"the paper's formulation, shown side by side (default {PAPER_NETWORKS}; absent: 'not available')",
+    )
     parser.add_argument("--quick", action="store_true", help="small sizes (about a minute; CI)")
     parser.add_argument("--sections", nargs="+", choices=[s.key for s in SECTIONS], help="only these sections")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -241,10 +304,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         oracle = PosePrior(args.poseprior)
         models = {name: load_limb_model(name, args.networks) for name in LIMBS}
+        paper_dir = PAPER_NETWORKS if args.paper_networks is None else args.paper_networks
+        paper_models, paper_note = load_paper_networks(paper_dir)
     except (PosePriorError, ModelError) as error:
         print(f"human-limits-eval: {error}", file=sys.stderr)
         return 2
-    ctx = EvalContext(oracle, models, QUICK if args.quick else FULL, args.seed, args.networks)
+    sizes = QUICK if args.quick else FULL
+    ctx = EvalContext(oracle, models, sizes, args.seed, args.networks, paper_models, paper_note, paper_dir)
     sections = [s for s in SECTIONS if args.sections is None or s.key in args.sections]
     started = time.perf_counter()
     results = measure(ctx, sections, not args.no_progress)
