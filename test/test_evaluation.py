@@ -15,7 +15,7 @@ import pytest
 
 from human_limits_ros.evaluation import main
 from human_limits_ros.evaluation.context import QUICK, EvalContext
-from human_limits_ros.evaluation.distance import PAPER_MARGIN
+from human_limits_ros.evaluation.distance import PAPER_MARGIN, held_margin
 from human_limits_ros.evaluation.gradients import NORM_BIN_EDGES
 from human_limits_ros.evaluation.motion import SAMPLE_EVERY, ik_targets
 from human_limits_ros.evaluation.report import PAPER_NETWORKS, SECTIONS
@@ -161,7 +161,10 @@ def test_margin_survey_numbers_and_its_safety_margin(report):
         assert all(share == shares[0] for share in shares), limb  # the oracle's own share: the same poses
         assert numbers["shipped"]["judged_by"] == "C"
         card = load_limb_model(limb, SHIPPED_NETWORKS).safety_margin
-        assert numbers["shipped"]["card_safety_margin_deg"] == pytest.approx(np.degrees(card), rel=1e-5)
+        if card is None:
+            assert numbers["shipped"]["card_safety_margin_deg"] is None
+        else:
+            assert numbers["shipped"]["card_safety_margin_deg"] == pytest.approx(np.degrees(card), rel=1e-5)
 
 
 def test_gradient_measures_agree_with_their_histograms(report):
@@ -196,7 +199,7 @@ def test_verdict_shares_and_sizes(report):
     }
     for limb, numbers in document["sections"]["verdicts"]["limbs"].items():
         model = load_limb_model(limb, SHIPPED_NETWORKS)
-        assert numbers["shipped"]["margin"] == pytest.approx(model.safety_margin, rel=1e-5)
+        assert numbers["shipped"]["margin"] == pytest.approx(held_margin(model), rel=1e-5)  # the safety margin
         if "margin" in numbers["paper"]:
             assert numbers["paper"]["margin"] == PAPER_MARGIN
         for key in available(numbers):
@@ -218,7 +221,7 @@ def test_verdicts_recomputed_from_the_poses_handed_back(report, oracle):
     _, document = report
     limb, sizes = "left_leg", QUICK
     model = load_limb_model(limb, SHIPPED_NETWORKS)
-    spec, margin = model.spec, model.safety_margin
+    spec, margin = model.spec, held_margin(model)
     ctx = EvalContext(oracle, {limb: model}, sizes, SEED, SHIPPED_NETWORKS)
     numbers = document["sections"]["verdicts"]["limbs"][limb]["shipped"]
 

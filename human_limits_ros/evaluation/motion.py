@@ -15,7 +15,7 @@ from ..limbs import LimbSpec
 from ..model import LimbModel
 from ..sampling import oracle_valid
 from .context import EvalContext, Section, every_limb, sim_experiments
-from .distance import held_margin
+from .distance import held_margin, margin_text
 from .figures import BOX_COLOUR, LEARNED_COLOUR, FigureWriter, angle, limb_panels, percent, table
 
 C_BIN_EDGES_DEG = np.linspace(-30.0, 30.0, 61)  # C in degrees, bins of 1°; beyond ±30° in the end bins
@@ -107,6 +107,7 @@ def measure_simulation(ctx: EvalContext, model: LimbModel) -> dict:
         "restarts": result.restarts,
         "margin_rad": margin,
         "margin_deg": np.degrees(margin),
+        "margin_text": margin_text(model),
     }
     for key, values, poses in (("learned", result.learned, result.learned_poses),
                                ("box_only", result.box_only, result.box_only_poses)):  # fmt: skip
@@ -128,7 +129,7 @@ def render_simulation(ctx: EvalContext, results: dict[str, dict], figures: Figur
             [
                 limb,
                 f"{numbers['samples']:,}",
-                angle(numbers["margin_deg"]),
+                numbers["margin_text"],
                 f"{percent(learned['fraction_oracle_valid'], 2)} / {percent(box['fraction_oracle_valid'], 2)}",
                 percent(learned["fraction_below_margin"], 2),
                 f"{percent(learned['fraction_invalid'], 2)} / {percent(box['fraction_invalid'], 2)}",
@@ -249,6 +250,7 @@ def measure_ik(ctx: EvalContext, model: LimbModel) -> dict:
         "restarts": restarts,
         "margin_rad": margin,
         "margin_deg": np.degrees(margin),
+        "margin_text": margin_text(model),
         "reach_m": reach(spec),
         "unreachable": {"label": label, "target_m": target, "closest_valid_m": closest_valid_reach(ctx, spec, target)},
     }
@@ -302,7 +304,7 @@ def render_ik(ctx: EvalContext, results: dict[str, dict], figures: FigureWriter)
             [
                 limb,
                 numbers["targets"],
-                angle(numbers["margin_deg"]),
+                numbers["margin_text"],
                 f"{percent(learned['fraction_at_margin'])} / {percent(learned['fraction_oracle_valid'])}",
                 f"{percent(box['fraction_at_margin'])} / {percent(box['fraction_oracle_valid'])}",
                 f"{100 * learned['median_reach_error_m']:.2f} / {100 * box['median_reach_error_m']:.2f}",
