@@ -12,18 +12,16 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import dartpy as dart
 import numpy as np
 from numba import njit
 
+from .lcp import Box, box_violated, build_rows, solve_rows
 from .limbs import LimbSpec, get_limb
 from .model import LimbModel, load_limb_model
-
-# The frame permutation of docs/dartpy.md: P Rx(a) Ry(b) Rz(c) P^T = Rz(a) Rx(b) Ry(c).
-EULER_PERMUTATION = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+from .skeleton import BODY_MASS, build_skeleton
 
 # The learned row aims a hair beyond the margin: a limb pressed against the limit rests at C = margin + this
 # instead of straddling the margin by round-off.
@@ -41,34 +39,7 @@ SKIP_CLEARANCE = np.radians(0.5)
 # leave up to a degree (measured at twice the exploration torques, 46 rad/s: -0.9 degrees; relinearised at the
 # impulse's end -1.5 on a leg at 80 rad/s, halfway -0.36; docs/simulator.md).
 RELINEARISATION_MOVE = np.radians(0.25)
-# Relative compliance on the LCP diagonal: keeps the active rows' system regular when the learned row is
-# (nearly) parallel to a box row, and changes a well-posed answer by one part in 10^9 (DART's CFM too).
-CONSTRAINT_FORCE_MIXING = 1e-9
-GAUSS_SEIDEL_SWEEPS = 100  # only when exact pivoting fails (a singular or cycling active set)
 DIVERGED_SPEED = 1e3  # rad/s: beyond this the state is no longer physical
-
-BODY_MASS = 73.0  # kg, de Leva's male reference subject
-
-
-@dataclass(frozen=True)
-class Segment:
-    """De Leva (1996) Table 4, males: mass share, CoM and radii of gyration as fractions of length."""
-
-    mass_fraction: float
-    com_fraction: float  # from the proximal joint along the segment
-    gyration_sagittal: float  # about the antero-posterior axis
-    gyration_transverse: float  # about the medio-lateral axis (flexion)
-    gyration_longitudinal: float
-
-
-UPPER_ARM = Segment(0.0271, 0.5772, 0.285, 0.269, 0.158)
-FOREARM = Segment(0.0162, 0.4574, 0.276, 0.265, 0.121)
-HAND = Segment(0.0061, 0.7900, 0.628, 0.513, 0.401)  # wrist to 3rd metacarpale
-HAND_LENGTH = 0.0862  # m, de Leva's male hand (wrist joint centre to MET3)
-THIGH = Segment(0.1416, 0.4095, 0.329, 0.329, 0.149)
-SHANK = Segment(0.0433, 0.4459, 0.255, 0.249, 0.103)
-FOOT = Segment(0.0137, 0.4415, 0.257, 0.245, 0.124)  # heel to toe tip
-SEGMENTS = {"arm": (UPPER_ARM, FOREARM), "leg": (THIGH, SHANK, FOOT)}
 
 # Viscous joint damping (N m s/rad) per DOF: a passive human joint is well damped; these keep random
 # torques from spinning the Euler coordinates into gimbal lock (docs/dartpy.md) without freezing motion.
@@ -80,84 +51,6 @@ NEUTRAL_MARGIN = 0.05  # C the default pose must clear
 
 class SimulationDiverged(RuntimeError):
     """The state became non-finite or unphysically fast; call reset()."""
-
-
-def _isometry(rotation: np.ndarray, translation: Sequence[float]) -> dart.math.Isometry3:
-    transform = dart.math.Isometry3()
-    transform.set_rotation(np.asarray(rotation, dtype=float))
-    transform.set_translation(np.asarray(translation, dtype=float))
-    return transform
-
-
-def _segment_inertia(segment: Segment, length: float, direction: np.ndarray, body_mass: float) -> dart.dynamics.Inertia:
-    """Mass, CoM and principal moments of one segment in its body frame (long axis = ``direction``)."""
-    mass = segment.mass_fraction * body_mass
-    long_axis = int(np.argmax(np.abs(direction)))
-    moments = np.empty(3)
-    moments[0] = mass * (segment.gyration_transverse * length) ** 2  # x: medio-lateral
-    other = 3 - long_axis  # y or z, whichever is not the long axis (x never is)
-    moments[long_axis] = mass * (segment.gyration_longitudinal * length) ** 2
-    moments[other] = mass * (segment.gyration_sagittal * length) ** 2
-    return dart.dynamics.Inertia(mass, segment.com_fraction * length * direction, np.diag(moments))
-
-
-class _Skeleton(NamedTuple):
-    skeleton: dart.dynamics.Skeleton
-    bodies: tuple  # limb bodies, root to tip, each with its origin at its proximal joint
-    limited_joints: tuple  # joints with a bounded DOF: DART's position limits hold the box
-    tip_offset: np.ndarray  # the last point in the last body's frame
-    dart_signs: np.ndarray  # q_dart = dart_signs * q
-
-
-def _build_skeleton(spec: LimbSpec, lengths: np.ndarray, damping: np.ndarray, body_mass: float) -> _Skeleton:
-    """Torso welded to the world, then one joint per point of the limb table with its DOFs."""
-    skeleton = dart.dynamics.Skeleton(spec.name)
-    _, torso = skeleton.createWeldJointAndBodyNodePair(None)
-    torso.setName("torso")
-    dart_signs = np.ones(spec.n_dof)
-    parent, offset, bodies, limited = torso, np.asarray(spec.root, dtype=float), [], []
-    directions = np.asarray(spec.segment_directions, dtype=float)
-    for point, segment in enumerate(SEGMENTS[spec.kind]):
-        dofs = [i for i, axis in enumerate(spec.joint_axes) if axis.point == point]
-        unit = [np.eye(3)[spec.joint_axes[i].axis] * spec.joint_axes[i].sign for i in dofs]
-        if len(dofs) == 3:  # shoulder/hip: Euler z-x-y through the permutation; DART holds sign * q
-            joint, body = skeleton.createEulerJointAndBodyNodePair(parent)
-            joint.setTransformFromParentBodyNode(_isometry(EULER_PERMUTATION, offset))
-            joint.setTransformFromChildBodyNode(_isometry(EULER_PERMUTATION, np.zeros(3)))
-            dart_signs[dofs] = [spec.joint_axes[i].sign for i in dofs]
-        elif len(dofs) == 2:
-            joint, body = skeleton.createUniversalJointAndBodyNodePair(parent)
-            joint.setAxis1(unit[0])
-            joint.setAxis2(unit[1])
-            joint.setTransformFromParentBodyNode(_isometry(np.eye(3), offset))
-        else:
-            joint, body = skeleton.createRevoluteJointAndBodyNodePair(parent)
-            joint.setAxis(unit[0])
-            joint.setTransformFromParentBodyNode(_isometry(np.eye(3), offset))
-        joint.setName(spec.point_names[point])
-        body.setName(f"{spec.name}_segment_{point}")
-        body.setInertia(_segment_inertia(segment, lengths[point], directions[point], body_mass))
-        for k, dof in enumerate(dofs):
-            joint.setDofName(k, spec.dof_names[dof])
-            joint.setDampingCoefficient(k, damping[dof])
-            if not spec.periodic[dof]:
-                low, high = sorted((dart_signs[dof] * spec.lower[dof], dart_signs[dof] * spec.upper[dof]))
-                joint.setPositionLowerLimit(k, low)
-                joint.setPositionUpperLimit(k, high)
-        if any(not spec.periodic[dof] for dof in dofs):
-            limited.append(joint)
-        parent, offset = body, lengths[point] * directions[point]
-        bodies.append(body)
-    if spec.kind == "arm":  # the hand rides rigidly on the forearm, beyond the wrist
-        weld, hand = skeleton.createWeldJointAndBodyNodePair(parent)
-        weld.setTransformFromParentBodyNode(_isometry(np.eye(3), offset))
-        hand.setName(f"{spec.name}_hand")
-        hand.setInertia(_segment_inertia(HAND, HAND_LENGTH, directions[-1], body_mass))
-    return _Skeleton(skeleton, tuple(bodies), tuple(limited), offset, dart_signs)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# The LCP of the step, in DART's coordinates (q_dart = signs * q).
 
 
 @njit(cache=True, nogil=True)
@@ -179,162 +72,6 @@ def _distance_bound(value, anchor, pose, periodic, lipschitz):  # pragma: no cov
             difference = (difference + np.pi) % (2.0 * np.pi) - np.pi
         total += difference * difference
     return value - lipschitz * np.sqrt(total)
-
-
-class _Box(NamedTuple):
-    """The training box in DART's coordinates (q_dart = signs * q), as the compiled row builders read it."""
-
-    signs: np.ndarray
-    bounded_dofs: np.ndarray  # the DOFs with box rows, in row order
-    lower: np.ndarray
-    upper: np.ndarray
-
-
-@njit(cache=True, nogil=True)
-def _build_rows(q, goal, value_at, gradient_at, v_at, v_free, dt, box, rows, targets):  # pragma: no cover - compiled
-    """The learned row linearised where velocity v_at ends the step, G v+ >= G v_at + (goal - C(q + dt v_at)) / dt,
-    and the box rows' targets (their G is fixed). Returns whether v_free violates any row: if not, lam = 0."""
-    at, free = 0.0, 0.0
-    for j in range(q.shape[0]):
-        rows[0, j] = gradient_at[j] * box.signs[j]
-        at += rows[0, j] * v_at[j]
-        free += rows[0, j] * v_free[j]
-    targets[0] = at + (goal - value_at) / dt
-    box_violated = _box_violated(q, box, v_free, dt, targets[1:])  # fills the targets
-    return box_violated or free < targets[0]
-
-
-@njit(cache=True, nogil=True)
-def _box_violated(q, box, v_free, dt, targets):  # pragma: no cover - compiled
-    """The box rows' targets alone (the learned constraint off); returns whether v_free violates one."""
-    violated, row = False, 0
-    for j in box.bounded_dofs:
-        targets[row] = (box.lower[j] - q[j]) / dt
-        targets[row + 1] = (q[j] - box.upper[j]) / dt
-        violated |= v_free[j] < targets[row] or -v_free[j] < targets[row + 1]
-        row += 2
-    return violated
-
-
-@njit(cache=True, nogil=True)
-def _solve_rows(rows, targets, v_free, aug_mass, dt, impulses, force, v_plus):  # pragma: no cover - compiled
-    """The step's LCP: lam >= 0, G v+ - b >= 0, complementary, v+ = v_free + W G^T lam; force = G^T lam / dt.
-
-    Writes force and v+; returns the first row's slack G_0 v+ - b_0 (>= 0, 0 where it pushes)."""
-    m, n = rows.shape
-    # W G^T by Cholesky of the (symmetric positive definite) augmented mass matrix: n <= 6, by hand.
-    factor = np.zeros((n, n))
-    for j in range(n):
-        total = aug_mass[j, j]
-        for k in range(j):
-            total -= factor[j, k] * factor[j, k]
-        factor[j, j] = np.sqrt(total)
-        for i in range(j + 1, n):
-            total = aug_mass[i, j]
-            for k in range(j):
-                total -= factor[i, k] * factor[j, k]
-            factor[i, j] = total / factor[j, j]
-    w_rows = np.empty((n, m))
-    for r in range(m):
-        for i in range(n):  # forward substitution, L y = g_r
-            total = rows[r, i]
-            for k in range(i):
-                total -= factor[i, k] * w_rows[k, r]
-            w_rows[i, r] = total / factor[i, i]
-        for i in range(n - 1, -1, -1):  # back substitution, L^T x = y
-            total = w_rows[i, r]
-            for k in range(i + 1, n):
-                total -= factor[k, i] * w_rows[k, r]
-            w_rows[i, r] = total / factor[i, i]
-    delassus = rows @ w_rows
-    for i in range(m):
-        delassus[i, i] *= 1.0 + CONSTRAINT_FORCE_MIXING
-    residual = rows @ v_free - targets
-    if not _pivot(delassus, residual, impulses):
-        _gauss_seidel(delassus, residual, impulses)
-    slack = -targets[0]
-    for j in range(n):
-        total, change = 0.0, 0.0
-        for i in range(m):
-            total += rows[i, j] * impulses[i]
-            change += w_rows[j, i] * impulses[i]
-        force[j] = total / dt
-        v_plus[j] = v_free[j] + change
-        slack += rows[0, j] * v_plus[j]
-    return slack
-
-
-@njit(cache=True, nogil=True)
-def _pivot(delassus, residual, impulses):  # pragma: no cover - compiled
-    """Exact LCP (A lam + r >= 0, lam >= 0, complementary) by active-set pivoting: the active rows' equations
-    are solved exactly, a negative impulse leaves the set, the worst violated row joins it. Returns False
-    if it cycles or meets a singular set (then Gauss-Seidel takes over from where it stopped)."""
-    m = residual.shape[0]
-    active = residual < 0.0
-    slack_tolerance = 1e-9 * (1.0 + np.abs(residual).max())
-    for _ in range(4 * m):
-        impulses[:] = 0.0
-        index = np.flatnonzero(active)
-        k = index.shape[0]
-        if k:
-            matrix, rhs = np.empty((k, k)), np.empty(k)
-            for a in range(k):
-                rhs[a] = -residual[index[a]]
-                for b in range(k):
-                    matrix[a, b] = delassus[index[a], index[b]]
-            singular = 1e-12 * np.abs(matrix).max()
-            for c in range(k):  # Gaussian elimination with partial pivoting
-                p = c + np.argmax(np.abs(matrix[c:, c]))
-                if abs(matrix[p, c]) <= singular:
-                    return False
-                if p != c:
-                    for b in range(k):
-                        matrix[c, b], matrix[p, b] = matrix[p, b], matrix[c, b]
-                    rhs[c], rhs[p] = rhs[p], rhs[c]
-                for r in range(c + 1, k):
-                    f = matrix[r, c] / matrix[c, c]
-                    for b in range(c, k):
-                        matrix[r, b] -= f * matrix[c, b]
-                    rhs[r] -= f * rhs[c]
-            for c in range(k - 1, -1, -1):
-                total = rhs[c]
-                for b in range(c + 1, k):
-                    total -= matrix[c, b] * impulses[index[b]]
-                impulses[index[c]] = total / matrix[c, c]
-            worst = index[np.argmin(impulses[index])]
-            if impulses[worst] < 0.0:
-                active[worst] = False
-                continue
-        slack = delassus @ impulses + residual
-        worst, lowest = -1, -slack_tolerance
-        for i in range(m):
-            if not active[i] and slack[i] < lowest:
-                worst, lowest = i, slack[i]
-        if worst < 0:
-            return True
-        active[worst] = True
-    return False
-
-
-@njit(cache=True, nogil=True)
-def _gauss_seidel(delassus, residual, impulses):  # pragma: no cover - compiled
-    """Projected Gauss-Seidel, warm-started from ``impulses`` (clipped to >= 0): the fallback of _pivot."""
-    m = residual.shape[0]
-    for i in range(m):
-        impulses[i] = max(impulses[i], 0.0)
-    for _ in range(GAUSS_SEIDEL_SWEEPS):
-        change = 0.0
-        for i in range(m):
-            if delassus[i, i] <= 0.0:  # a zero row (a flat network) cannot push
-                continue
-            slack = residual[i]
-            for k in range(m):
-                slack += delassus[i, k] * impulses[k]
-            updated = max(0.0, impulses[i] - slack / delassus[i, i])
-            change = max(change, abs(updated - impulses[i]) * delassus[i, i])
-            impulses[i] = updated
-        if change < 1e-12:
-            break
 
 
 @njit(cache=True, nogil=True)
@@ -402,7 +139,7 @@ class LimbSimulator:
         if not (np.isfinite(body_mass) and body_mass > 0):
             raise ValueError(f"body_mass must be positive, got {body_mass}")
         self.dt, self.lengths, self.damping = float(dt), lengths, damping
-        built = _build_skeleton(spec, lengths, damping, body_mass)
+        built = build_skeleton(spec, lengths, damping, body_mass)
         self._skeleton, self._bodies, self._limited_joints, self._tip, self._signs = built
         self._world = dart.simulation.World()
         self._world.setTimeStep(self.dt)
@@ -412,7 +149,7 @@ class LimbSimulator:
         self._periodic = np.array(spec.periodic, dtype=bool)
         bounded_dofs = np.flatnonzero(~self._periodic)
         lower, upper = np.sort([self._signs * spec.lower, self._signs * spec.upper], axis=0)
-        self._box = _Box(self._signs, bounded_dofs, lower, upper)
+        self._box = Box(self._signs, bounded_dofs, lower, upper)
         self._rows = np.zeros((1 + 2 * len(bounded_dofs), n))
         for k, dof in enumerate(bounded_dofs):
             self._rows[1 + 2 * k, dof], self._rows[2 + 2 * k, dof] = 1.0, -1.0
@@ -555,9 +292,9 @@ class LimbSimulator:
         ) >= self._margin + SKIP_CLEARANCE
         if not self._enforce or clear:
             force = None
-            if _box_violated(self._q, self._box, self._v_free, dt, self._box_targets):
+            if box_violated(self._q, self._box, self._v_free, dt, self._box_targets):
                 force = np.empty(self.spec.n_dof)
-                _solve_rows(self._box_rows, self._box_targets, self._v_free, skeleton.getAugMassMatrix(), dt,
+                solve_rows(self._box_rows, self._box_targets, self._v_free, skeleton.getAugMassMatrix(), dt,
                             self._box_impulses, force, self._v_plus)  # fmt: skip
                 skeleton.setForces(tau + force)
             self._advance()
@@ -570,17 +307,17 @@ class LimbSimulator:
             self.violations += 1
             goal = value_now + min(ERROR_REDUCTION * (goal - value_now), MAX_ERROR_REDUCTION_VELOCITY * dt)
         force = None
-        if _build_rows(self._q, goal, value_free, self._gradient, self._v_free, self._v_free, dt, self._box,
+        if build_rows(self._q, goal, value_free, self._gradient, self._v_free, self._v_free, dt, self._box,
                        self._rows, self._targets):  # fmt: skip
             force, mass = np.empty(self.spec.n_dof), skeleton.getAugMassMatrix()
-            _solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force, self._v_plus)
+            solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force, self._v_plus)
             if dt * np.abs(self._v_plus - self._v_free).max() > RELINEARISATION_MOVE:
                 v_at = 0.5 * (self._v_free + self._v_plus)
                 value_at = self._evaluate(self._positions + dt * self._signs * v_at)
                 self.evaluations += 1
-                _build_rows(self._q, goal, value_at, self._gradient, v_at, self._v_free, dt, self._box, self._rows,
+                build_rows(self._q, goal, value_at, self._gradient, v_at, self._v_free, dt, self._box, self._rows,
                             self._targets)  # fmt: skip
-                _solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force, self._v_plus)
+                solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force, self._v_plus)
             self.activations += self._impulses[0] > 0.0
             skeleton.setForces(tau + force)
         self._advance()

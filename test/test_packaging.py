@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import importlib
+import subprocess
+import sys
 from pathlib import Path
+
+import pytest
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 
@@ -19,3 +23,23 @@ def test_generated_types_import_beside_the_repository_modules():
     for module in ("human_limits_ros.node", "human_limits_ros.model", "human_limits_ros.sim"):
         source = Path(importlib.import_module(module).__file__).resolve()
         assert source.parent == REPOSITORY / "human_limits_ros", source
+
+
+# Each layer imports only the ones below it (README "How the code is layered"): importing a module of a layer
+# in a fresh interpreter loads none of the packages the layers above it bring in.
+LAYERS = {
+    "human_limits_ros.features": ("torch", "dartpy", "rclpy", "pinocchio"),
+    "human_limits_ros.model": ("torch", "dartpy", "rclpy"),
+    "human_limits_ros.projection": ("torch", "dartpy", "rclpy"),
+    "human_limits_ros.ik": ("torch", "dartpy", "rclpy"),
+    "human_limits_ros.urdf": ("torch", "dartpy", "rclpy"),
+    "human_limits_ros.training": ("dartpy", "rclpy"),
+    "human_limits_ros.sim": ("torch", "rclpy"),
+}
+
+
+@pytest.mark.parametrize("module", sorted(LAYERS))
+def test_each_layer_imports_without_the_layers_above(module):
+    probe = f"import sys, {module}; print(' '.join(sorted(m for m in {LAYERS[module]!r} if m in sys.modules)))"
+    loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert loaded.split() == [], f"{module} loads {loaded.strip()}"
