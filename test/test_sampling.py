@@ -24,4 +24,4 @@ def test_same_seed_same_data(oracle):
 def test_uniform_samples_are_unbalanced(oracle, rng):
     data = uniform_labelled(oracle, LIMBS["left_arm"], 50_000, rng)
     shares = np.bincount(data.categories, minlength=3) / 50_000
-    assert 0.1 < shares[0] < 0.3  # about 18 % of the arm box is valid
+    assert 0.16 < shares[0] < 0.20  # 18 % of the arm box is valid (measured; binomial sd at 50k: 0.2 points)

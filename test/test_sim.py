@@ -203,7 +203,7 @@ def find_corner(model: LimbModel, rng: np.random.Generator) -> tuple[np.ndarray,
         near = np.flatnonzero((values > 0.01) & (values < 0.05))
         if len(near):
             return q[near[0]], int(dof), float(side)
-    pytest.skip(f"{spec.name}: no valid pose on a box face near the learned boundary")
+    raise AssertionError(f"{spec.name}: no valid pose on a box face near the learned boundary in 400,000 draws")
 
 
 @pytest.mark.parametrize("limb", ["left_arm", "left_leg"])
@@ -365,9 +365,11 @@ def test_random_torque_has_the_requested_amplitude_and_correlation():
 
 def test_random_torque_is_reproducible_and_validated():
     spec = get_limb("left_arm")
-    first = [RandomTorque(spec, 5.0, 0.2, seed=4).sample(0.001) for _ in range(3)]
-    again = [RandomTorque(spec, 5.0, 0.2, seed=4).sample(0.001) for _ in range(3)]
-    np.testing.assert_array_equal(first, again)
+    first, again, other = (RandomTorque(spec, 5.0, 0.2, seed=seed) for seed in (4, 4, 5))
+    sequence = np.array([first.sample(0.001) for _ in range(50)])
+    np.testing.assert_array_equal(sequence, [again.sample(0.001) for _ in range(50)])  # one seed, one sequence
+    assert np.abs(np.diff(sequence, axis=0)).min() > 0.0  # each sample a new one, not the first repeated
+    assert not np.allclose(sequence, [other.sample(0.001) for _ in range(50)])
     with pytest.raises(ValueError, match="amplitude"):
         RandomTorque(spec, -1.0, 0.2)
     with pytest.raises(ValueError):
