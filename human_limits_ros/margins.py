@@ -2,9 +2,10 @@
 
 ``survey_margins`` measures, per candidate margin m, the oracle's verdict on the poses with C >= m
 (uniform poses of the box, and oracle-valid poses perturbed by N(0, 10°) per DOF, as a limb moved around
-real poses) and how much of the oracle's m-interior (valid poses whose m-ball is valid) has C >= m.
-``MarginSurvey.safety_margin`` is the smallest candidate meeting both targets; training writes it into the
-model card. Why and how: docs/distance.md.
+real poses), on the level set C = m itself (where projection, IK and the simulator hand poses back), and how
+much of the oracle's m-interior (valid poses whose m-ball is valid) has C >= m. ``MarginSurvey.safety_margin``
+is the smallest candidate meeting the three precisions, with the interior recall where one does; training
+writes it into the model card. Why and how: docs/distance.md.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from .sampling import oracle_valid
 
 CANDIDATES_DEG = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
 PERTURBATION_DEG = 10.0  # standard deviation per DOF of the perturbed-valid poses
-SAFE_PRECISION = 0.99  # poses with C >= m that the oracle calls valid, on both distributions
+SAFE_PRECISION = 0.99  # poses with C >= m that the oracle calls valid, on both distributions, and at C = m
+LEVEL_BAND = np.radians(0.5)  # "at C = m": the uniform and perturbed poses with m <= C < m + this
 INTERIOR_RECALL = 0.90  # share of the oracle's m-interior with C >= m
 BALL_DIRECTIONS = 16  # random directions probing an m-ball ...
 BALL_FRACTIONS = (1.0 / 3.0, 2.0 / 3.0, 1.0)  # ... at these fractions of its radius
@@ -66,24 +68,35 @@ class MarginSurvey:
     uniform_selected: np.ndarray  # how many were selected
     perturbed_precision: np.ndarray
     perturbed_selected: np.ndarray
+    level_precision: np.ndarray  # oracle-valid share of the uniform and perturbed poses with m <= C < m + LEVEL_BAND
+    level_selected: np.ndarray
     interior_share: np.ndarray  # share of oracle-valid uniform poses whose m-ball is valid
     interior_recall: np.ndarray  # share of those with C >= m
     samples: dict  # sample sizes, for the card and the report
 
-    def meets(self) -> np.ndarray:
-        """(margins,) whether each candidate meets both precisions and the interior recall."""
+    def precise(self) -> np.ndarray:
+        """(margins,) whether each candidate meets the three precisions."""
         with np.errstate(invalid="ignore"):
             return (
                 (self.uniform_precision >= SAFE_PRECISION)
                 & (self.perturbed_precision >= SAFE_PRECISION)
-                & (self.interior_recall >= INTERIOR_RECALL)
+                & (np.isnan(self.level_precision) | (self.level_precision >= SAFE_PRECISION))  # none there: vacuous
             )
+
+    def meets(self) -> np.ndarray:
+        """(margins,) whether each candidate meets the precisions and the interior recall."""
+        with np.errstate(invalid="ignore"):
+            return self.precise() & (self.interior_recall >= INTERIOR_RECALL)
 
     @property
     def safety_margin(self) -> float | None:
-        """The smallest candidate meeting the targets (radians), or None if none does."""
-        meets = self.meets()
-        return float(self.margins[np.argmax(meets)]) if meets.any() else None
+        """The smallest candidate meeting all targets (radians); where none does, the smallest that is precise
+        (what the node calls safe must be valid; the range it leaves is then below the recall target, and the
+        card says so); None if no candidate is precise."""
+        for chosen in (self.meets(), self.precise()):
+            if chosen.any():
+                return float(self.margins[np.argmax(chosen)])
+        return None
 
     def as_dict(self) -> dict:
         rows = [
@@ -93,6 +106,8 @@ class MarginSurvey:
                 "uniform_selected": int(self.uniform_selected[i]),
                 "perturbed_precision": _number(self.perturbed_precision[i]),
                 "perturbed_selected": int(self.perturbed_selected[i]),
+                "level_precision": _number(self.level_precision[i]),
+                "level_selected": int(self.level_selected[i]),
                 "interior_share": _number(self.interior_share[i]),
                 "interior_recall": _number(self.interior_recall[i]),
             }
@@ -101,8 +116,10 @@ class MarginSurvey:
         margin = self.safety_margin
         return {
             "safety_margin_rad": margin,
-            "safety_margin_deg": None if margin is None else float(np.degrees(margin)),
-            "targets": {"precision": SAFE_PRECISION, "interior_recall": INTERIOR_RECALL},
+            "safety_margin_deg": None if margin is None else float(np.round(np.degrees(margin), 9)),
+            "meets_interior_recall": bool(margin is not None and self.meets()[self.margins == margin].any()),
+            "targets": {"precision": SAFE_PRECISION, "interior_recall": INTERIOR_RECALL,
+                        "level_band_deg": float(np.degrees(LEVEL_BAND))},
             "samples": self.samples,
             "candidates": rows,
         }
@@ -112,8 +129,11 @@ def _number(value: float) -> float | None:
     return None if np.isnan(value) else float(value)
 
 
-def _precision(values: np.ndarray, truth: np.ndarray, margins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    selected = values[None, :] >= margins[:, None]
+def _precision(
+    values: np.ndarray, truth: np.ndarray, margins: np.ndarray, band: float = np.inf
+) -> tuple[np.ndarray, np.ndarray]:
+    """Oracle-valid share and count of the poses with m <= C < m + band, per margin m."""
+    selected = (values[None, :] >= margins[:, None]) & (values[None, :] < margins[:, None] + band)
     count = selected.sum(axis=1)
     with np.errstate(invalid="ignore"):
         return (selected & truth[None, :]).sum(axis=1) / count, count
@@ -135,7 +155,10 @@ def survey_margins(
     c, truth = value(q), oracle_valid(oracle, spec, q)
     uniform_precision, uniform_selected = _precision(c, truth, margins)
     moved = perturbed_valid_poses(oracle, spec, perturbed, rng)
-    perturbed_precision, perturbed_selected = _precision(value(moved), oracle_valid(oracle, spec, moved), margins)
+    moved_value, moved_truth = value(moved), oracle_valid(oracle, spec, moved)
+    perturbed_precision, perturbed_selected = _precision(moved_value, moved_truth, margins)
+    level_precision, level_selected = _precision(np.concatenate([c, moved_value]), np.concatenate([truth, moved_truth]),
+                                                 margins, LEVEL_BAND)  # fmt: skip
     base, base_value = q[truth][:interior], c[truth][:interior]
     share, recall = np.empty(len(margins)), np.empty(len(margins))
     for i, m in enumerate(margins):
@@ -144,8 +167,8 @@ def survey_margins(
         recall[i] = np.mean(base_value[inside] >= m) if inside.any() else np.nan
     samples = {"uniform": uniform, "perturbed": len(moved), "interior_base": len(base),
                "ball_directions": BALL_DIRECTIONS, "ball_fractions": list(BALL_FRACTIONS)}  # fmt: skip
-    return MarginSurvey(margins, uniform_precision, uniform_selected, perturbed_precision, perturbed_selected, share,
-                        recall, samples)  # fmt: skip
+    return MarginSurvey(margins, uniform_precision, uniform_selected, perturbed_precision, perturbed_selected,
+                        level_precision, level_selected, share, recall, samples)  # fmt: skip
 
 
 BAND = (0.8, 1.25)  # |dC/dq| of a distance near its zero set

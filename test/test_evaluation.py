@@ -142,21 +142,26 @@ def test_margin_survey_numbers_and_its_safety_margin(report):
             assert survey["samples"]["interior_base"] <= sizes["margin_interior"]
             rows = survey["candidates"]
             for row in rows:
-                for field in ("uniform_precision", "perturbed_precision", "interior_share", "interior_recall"):
+                for field in ("uniform_precision", "perturbed_precision", "level_precision", "interior_share",
+                              "interior_recall"):  # fmt: skip
                     assert row[field] is None or 0.0 <= row[field] <= 1.0, (limb, key, field)
             for field, total in (("uniform_selected", sizes["margin_uniform"]),
                                  ("perturbed_selected", sizes["margin_perturbed"])):  # fmt: skip
                 selected = [row[field] for row in rows]
                 assert all(0 <= n <= total for n in selected)
                 assert selected == sorted(selected, reverse=True), (limb, key, field)  # same poses, higher bar
-            meets = [
+            precise = [
                 row["margin_deg"]
                 for row in rows
-                if None not in (row["uniform_precision"], row["perturbed_precision"], row["interior_recall"])
-                and min(row["uniform_precision"], row["perturbed_precision"]) >= SAFE_PRECISION
-                and row["interior_recall"] >= INTERIOR_RECALL
-            ]
-            assert survey["safety_margin_deg"] == (meets[0] if meets else None), (limb, key)
+                if None not in (row["uniform_precision"], row["perturbed_precision"])
+                and min(row["uniform_precision"], row["perturbed_precision"], 1.0 if row["level_precision"] is None
+                        else row["level_precision"]) >= SAFE_PRECISION
+            ]  # fmt: skip
+            recall = {row["margin_deg"]: row["interior_recall"] for row in rows}
+            meets = [m for m in precise if recall[m] is not None and recall[m] >= INTERIOR_RECALL]
+            chosen = meets or precise
+            assert survey["safety_margin_deg"] == (chosen[0] if chosen else None), (limb, key)
+            assert survey["meets_interior_recall"] == bool(meets), (limb, key)
             shares.append([row["interior_share"] for row in rows])
         assert all(share == shares[0] for share in shares), limb  # the oracle's own share: the same poses
         assert numbers["shipped"]["judged_by"] == "C"

@@ -28,20 +28,38 @@ def test_calling_every_pose_far_inside_is_never_safe(oracle, rng):
     assert survey.as_dict()["safety_margin_deg"] is None
 
 
-def test_the_safety_margin_is_the_smallest_candidate_meeting_every_target():
-    margins = np.radians([1.0, 2.0, 3.0, 4.0])
-    survey = MarginSurvey(
-        margins=margins,
+def survey_of(level_precision: list[float], interior_recall: list[float]) -> MarginSurvey:
+    """A survey of four candidates, 1° to 4°, whose precisions on the two distributions rise with the margin."""
+    return MarginSurvey(
+        margins=np.radians([1.0, 2.0, 3.0, 4.0]),
         uniform_precision=np.array([0.95, 0.991, 0.995, 0.999]),
         uniform_selected=np.ones(4, dtype=int),
         perturbed_precision=np.array([0.99, 0.985, 0.992, 0.999]),
         perturbed_selected=np.ones(4, dtype=int),
+        level_precision=np.array(level_precision),
+        level_selected=np.ones(4, dtype=int),
         interior_share=np.array([0.9, 0.8, 0.7, 0.6]),
-        interior_recall=np.array([0.99, 0.95, 0.93, 0.85]),
+        interior_recall=np.array(interior_recall),
         samples={},
     )
+
+
+def test_the_safety_margin_is_the_smallest_candidate_meeting_every_target():
+    survey = survey_of([0.9, 0.95, 0.99, 0.995], [0.99, 0.95, 0.93, 0.85])
     assert survey.meets().tolist() == [False, False, True, False]
-    assert survey.safety_margin == margins[2]
+    assert survey.safety_margin == np.radians(3.0)
+    assert survey.as_dict()["meets_interior_recall"] is True
+
+
+def test_precision_at_the_level_set_comes_before_the_range_left():
+    """Where poses handed back at C = m are not valid often enough, the margin grows past the recall target."""
+    survey = survey_of([0.9, 0.95, 0.98, 0.995], [0.99, 0.95, 0.93, 0.85])
+    assert survey.meets().tolist() == [False, False, False, False]
+    assert survey.safety_margin == np.radians(4.0)
+    assert survey.as_dict()["meets_interior_recall"] is False
+    none_at_the_level = survey_of([np.nan] * 4, [0.99, 0.95, 0.93, 0.85])  # no pose there: nothing handed back
+    assert none_at_the_level.safety_margin == np.radians(3.0)
+    assert survey_of([0.9] * 4, [0.99] * 4).safety_margin is None
 
 
 def test_an_exact_distance_has_unit_gradient_and_is_consistent():

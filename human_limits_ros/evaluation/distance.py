@@ -134,7 +134,8 @@ def _margin_panels(axes, limb: str, numbers: dict) -> None:
             continue
         margins = [row["margin_deg"] for row in rows]
         colour, label = NETWORK_COLOURS[key], NETWORK_LABELS[key]
-        for field, style, what in (("uniform_precision", "-", "uniform"), ("perturbed_precision", "--", "perturbed")):
+        for field, style, what in (("uniform_precision", "-", "uniform"), ("perturbed_precision", "--", "perturbed"),
+                                   ("level_precision", ":", "at C = m")):  # fmt: skip
             values = [np.nan if row[field] is None else row[field] for row in rows]
             precision_axis.plot(margins, values, style, marker=".", color=colour, label=f"{label}, {what}")
         recall = [np.nan if row["interior_recall"] is None else row["interior_recall"] for row in rows]
@@ -172,6 +173,8 @@ def render_margins(ctx: EvalContext, results: dict[str, dict], figures: FigureWr
                 _pair(numbers, i, "uniform_selected", lambda n: f"{n:,}"),
                 _pair(numbers, i, "perturbed_precision", percent),
                 _pair(numbers, i, "perturbed_selected", lambda n: f"{n:,}"),
+                _pair(numbers, i, "level_precision", percent),
+                _pair(numbers, i, "level_selected", lambda n: f"{n:,}"),
                 percent(row["interior_share"]),
                 _pair(numbers, i, "interior_recall", percent),
             ]
@@ -190,6 +193,8 @@ def render_margins(ctx: EvalContext, results: dict[str, dict], figures: FigureWr
                     "uniform selected",
                     "perturbed precision",
                     "perturbed selected",
+                    "at C = m (m ≤ C < m + 0.5°)",
+                    "at C = m selected",
                     "oracle m-interior share",
                     "recall of the m-interior",
                 ],
@@ -231,6 +236,8 @@ def _survey_summary(key: str, numbers: dict) -> str:
     return (
         f"{NETWORK_LABELS[key]} (judged by {numbers['judged_by']}): safety margin by this survey "
         f"{_degrees(numbers['safety_margin_deg'])}, in its card {_degrees(numbers['card_safety_margin_deg'])}"
+        + ("" if numbers["meets_interior_recall"] or numbers["safety_margin_deg"] is None
+           else " (precise there, but below the recall target of the m-interior)")
     )
 
 
