@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import json
 import shutil
 import sys
 import time
@@ -26,7 +27,16 @@ from .distance_labels import MAX_DISTANCE, RaySearch, signed_distance
 from .features import BIN_CHANNELS, FEATURE_SETS, FRAME_SOFTENING, fourier_projection
 from .limbs import LIMBS, LimbSpec, get_limb
 from .margins import gradient_measures, survey_margins
-from .model import DISTANCE, OUTPUTS, SHIPPED_NETWORKS, SIGMOID, LimbModel, load_limb_model, save_limb_model
+from .model import (
+    DISTANCE,
+    OUTPUTS,
+    SHIPPED_NETWORKS,
+    SIGMOID,
+    LimbModel,
+    ModelError,
+    load_limb_model,
+    save_limb_model,
+)
 from .oracle import PosePrior, PosePriorError, poseprior_hashes
 from .sampling import LabelledPoses, balanced_poses, uniform_labelled
 
@@ -304,13 +314,10 @@ def train_limb(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: P
     # Fresh streams of their own for the measures of C as a distance, so they do not move any draw above.
     card: dict = {}
     if config.distance:
-        measures = gradient_measures(model.evaluate, spec, np.random.default_rng([config.seed, 3]))
         norms = np.concatenate([np.linalg.norm(model.evaluate(q)[1], axis=1) for q in
                                 (draws.uniform.poses, draws.test.poses)])  # fmt: skip
-        survey = survey_margins(model.value, oracle, spec, np.random.default_rng([config.seed, 4]),
-                                config.survey_uniform, config.survey_perturbed, config.survey_interior)  # fmt: skip
         bound = float(np.ceil(20.0 * np.percentile(norms, GRADIENT_BOUND_PERCENTILE)) / 20.0)  # up, to 0.05
-        card = {"gradient": measures, "safety_margin": survey.as_dict(), "gradient_bound": bound}
+        card = distance_survey(model, oracle, config) | {"gradient_bound": bound}
     card |= {
         "training": {
             **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
@@ -335,6 +342,33 @@ def train_limb(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: P
     return load_limb_model(spec.name, output)
 
 
+def distance_survey(model: LimbModel, oracle: PosePrior, config: TrainConfig) -> dict:
+    """The card's measures of C as a distance: its gradient and its margin survey (the safety margin), on fresh
+    streams of their own so that they move no training draw."""
+    measures = gradient_measures(model.evaluate, model.spec, np.random.default_rng([config.seed, 3]))
+    survey = survey_margins(model.value, oracle, model.spec, np.random.default_rng([config.seed, 4]),
+                            config.survey_uniform, config.survey_perturbed, config.survey_interior)  # fmt: skip
+    return {"gradient": measures, "safety_margin": survey.as_dict()}
+
+
+SURVEY_SETTINGS = ("seed", "survey_uniform", "survey_perturbed", "survey_interior")
+
+
+def resurvey(name: str, directory: Path, oracle: PosePrior) -> LimbModel:
+    """Measure a trained network's card again (``--survey``), in place: the gradient and the margin survey with
+    the seed and sizes its training used, so that unchanged code reproduces the card."""
+    model = load_limb_model(name, directory)
+    if model.output != DISTANCE:
+        raise ValueError(f"{name}: the network in {directory} is no distance; its margins mean nothing in degrees")
+    path = directory / f"{name}.json"
+    card = json.loads(path.read_text())
+    settings = card.get("training", {})
+    config = TrainConfig(**{key: settings[key] for key in SURVEY_SETTINGS if key in settings})
+    card |= distance_survey(model, oracle, config)
+    path.write_text(json.dumps(card, indent=2) + "\n")
+    return load_limb_model(name, directory)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Train the learned joint-limit network C(q) of one or all limbs.")
     parser.add_argument("--limb", default="all", help=f"limb name or 'all' ({', '.join(LIMBS)})")
@@ -347,6 +381,9 @@ def main(argv: list[str] | None = None) -> int:
     modes = parser.add_mutually_exclusive_group()
     modes.add_argument("--quick", action="store_true", help="a small run: a few thousand samples, two epochs")
     modes.add_argument("--paper", action="store_true", help="the paper's formulation (sigmoid classifier, 400k)")
+    modes.add_argument("--survey", action="store_true",
+                       help="train nothing: measure the networks in --output again (gradient, margin survey, "
+                            "safety margin) and rewrite their cards")  # fmt: skip
     parser.add_argument("--per-category", type=int, help="balanced samples per category (K)")
     parser.add_argument("--epochs", type=int)
     parser.add_argument("--features", choices=FEATURE_SETS)
@@ -373,6 +410,15 @@ def main(argv: list[str] | None = None) -> int:
         "eikonal_weight": args.eikonal_weight,
         "random_rays": args.random_rays,
     }
+    if args.survey:
+        for name in names:
+            try:
+                margin = resurvey(name, args.output, oracle).safety_margin
+            except (ModelError, ValueError) as error:
+                print(f"human-limits-train: {error}", file=sys.stderr)
+                return 2
+            print(f"{name}: safety margin {'none' if margin is None else f'{np.degrees(margin):.1f}°'}")
+        return 0
     left_networks = args.mirror_from or args.output
     for name in sorted(names, key=lambda n: not n.startswith("left")):  # left first, for the mirror check
         spec = get_limb(name)

@@ -3,12 +3,13 @@
 import csv
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
 
 from human_limits_ros.limbs import LIMBS
-from human_limits_ros.model import DISTANCE, SIGMOID, load_limb_model, sha256_file
+from human_limits_ros.model import DISTANCE, SHIPPED_NETWORKS, SIGMOID, load_limb_model, sha256_file
 from human_limits_ros.oracle import poseprior_hashes
 from human_limits_ros.sampling import LabelledPoses
 from human_limits_ros.training import (
@@ -72,6 +73,28 @@ def test_same_seed_same_weights(trained, tmp_path):
     first, second = load_limb_model("left_arm", trained), load_limb_model("left_arm", tmp_path)
     for a, b in zip(first.weights, second.weights, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_survey_measures_a_trained_network_again(trained, tmp_path, capsys):
+    """--survey with unchanged code reproduces the card's survey; a changed one is rewritten, weights untouched."""
+    for path in trained.glob("left_arm.*"):
+        shutil.copy2(path, tmp_path / path.name)
+    card_path = tmp_path / "left_arm.json"
+    original = json.loads(card_path.read_text())
+    changed = original | {"safety_margin": {"safety_margin_rad": 1.0}, "gradient": {}}
+    card_path.write_text(json.dumps(changed))
+    assert main(["--limb", "left_arm", "--survey", "--output", str(tmp_path)]) == 0
+    again = json.loads(card_path.read_text())
+    assert again["safety_margin"] == original["safety_margin"] and again["gradient"] == original["gradient"]
+    assert again["weights_sha256"] == original["weights_sha256"]
+    assert "left_arm: safety margin" in capsys.readouterr().out
+
+
+def test_survey_refuses_a_classifier(tmp_path, capsys):
+    for path in (SHIPPED_NETWORKS / "paper").glob("left_arm.*"):
+        shutil.copy2(path, tmp_path / path.name)
+    assert main(["--limb", "left_arm", "--survey", "--output", str(tmp_path)]) == 2
+    assert "no distance" in capsys.readouterr().err
 
 
 def test_missing_tables_are_one_clear_error(tmp_path, capsys):
