@@ -24,7 +24,8 @@ STALLED = 0.25  # a step that closes less than this share of the gap to the marg
 OVERSHOOT = np.radians(0.1)  # aimed past the margin, so that round-off does not land just short of it
 MARGIN_RANGE = (np.radians(-5.0), np.radians(30.0))  # margins that mean something (radians)
 ANCHOR_CLEARANCE = np.radians(3.0)  # the anchors lie this far beyond the margin
-SEGMENT_POINTS = 8  # poses tried on the segment to an anchor
+SEGMENT_POINTS = 4  # grid steps on the segment to an anchor (the anchor itself is not evaluated again) ...
+BISECTIONS = 2  # ... then halvings of the step that crosses the margin: the first point there to 1/16
 
 
 def check_margin(margin: float) -> float:
@@ -62,9 +63,12 @@ def joint_distance(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray
     return np.linalg.norm(difference, axis=-1)
 
 
-def _newton(model: LimbModel, q: np.ndarray, active: np.ndarray, margin: float) -> tuple[int, np.ndarray]:
-    """Newton steps towards C = margin + OVERSHOOT for the poses ``active`` (in place); returns the poses
-    evaluated and those that stalled short of the margin (a local maximum of C, or still short at the end).
+def _newton(
+    model: LimbModel, q: np.ndarray, values: np.ndarray, active: np.ndarray, margin: float
+) -> tuple[int, np.ndarray]:
+    """Newton steps towards C = margin + OVERSHOOT for the poses ``active`` (q and their C in ``values``, in
+    place: every pose leaves at a pose it was evaluated at); returns the poses evaluated and those that stalled
+    short of the margin (a local maximum of C, or still short at the end).
 
     At a face of the box the gradient's outward part is dropped, so the steps slide along the face."""
     spec, evaluated = model.spec, 0
@@ -74,10 +78,11 @@ def _newton(model: LimbModel, q: np.ndarray, active: np.ndarray, margin: float) 
             break
         value, grad = model.evaluate(q[active])
         evaluated += len(active)
+        values[active] = value
         short = value < margin
         active, value, grad, gap_before = active[short], value[short], grad[short], margin - previous[active[short]]
         stuck = (value - previous[active] < STALLED * gap_before) | (iteration == MAX_ITERATIONS - 1)
-        stalled.append(active[stuck])
+        stalled.append(active[stuck])  # not stepped: they stay where they were evaluated
         active, value, grad = active[~stuck], value[~stuck], grad[~stuck]
         previous[active] = value
         here = q[active]
@@ -91,24 +96,36 @@ def _newton(model: LimbModel, q: np.ndarray, active: np.ndarray, margin: float) 
     return evaluated, np.concatenate(stalled) if stalled else np.zeros(0, dtype=int)
 
 
+def _first_at_margin(model: LimbModel, start: np.ndarray, anchor: np.ndarray, margin: float) -> tuple[np.ndarray, int]:
+    """On each segment start -> anchor (the anchor beyond the margin), a point with C >= margin close to the
+    first one: the inner points of a grid of SEGMENT_POINTS steps, then BISECTIONS halvings of the step that
+    crosses the margin. Returns the points and the poses evaluated (the anchor is not evaluated again)."""
+    grid = np.linspace(0.0, 1.0, SEGMENT_POINTS + 1)[1:]
+    direction = anchor - start
+    inner = start[:, None] + grid[None, :-1, None] * direction[:, None]
+    reached = model.value(inner.reshape(-1, start.shape[1])).reshape(len(start), -1) >= margin
+    high = grid[np.argmax(np.concatenate([reached, np.ones((len(start), 1), bool)], axis=1), axis=1)]
+    low = high - 1.0 / SEGMENT_POINTS
+    for _ in range(BISECTIONS):
+        middle = 0.5 * (low + high)
+        above = model.value(start + middle[:, None] * direction) >= margin
+        high, low = np.where(above, middle, high), np.where(above, low, middle)
+    return start + high[:, None] * direction, len(start) * (SEGMENT_POINTS - 1 + BISECTIONS)
+
+
 def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float = 0.0) -> Projection:
     """Move each pose (N, n_dof) to a nearby pose inside the box with C >= margin (radians)."""
     spec = model.spec
     q0 = check_poses(spec, q0)
     margin = check_margin(margin)
     q = spec.clip_to_box(q0)
-    evaluated, stuck = _newton(model, q, np.arange(len(q)), margin)
+    value = np.empty(len(q))
+    evaluated, stuck = _newton(model, q, value, np.arange(len(q)), margin)
     if stuck.size:
         anchors = valid_anchors(model, margin)
         nearest = anchors[np.argmin(joint_distance(model, q0[stuck, None], anchors[None]), axis=1)]
-        fractions = np.linspace(0.0, 1.0, SEGMENT_POINTS + 1)[1:]
-        line = q[stuck, None] + fractions[None, :, None] * (nearest - q[stuck])[:, None]
-        reached = model.value(line.reshape(-1, spec.n_dof)).reshape(len(stuck), -1) >= margin
-        evaluated += line.shape[0] * line.shape[1]
-        q[stuck] = line[np.arange(len(stuck)), np.argmax(reached, axis=1)]  # the anchor itself reaches it
-        evaluated += _newton(model, q, stuck, margin)[0]
-    value = model.value(q)
-    evaluated += len(q)
+        q[stuck], spent = _first_at_margin(model, q[stuck], nearest, margin)
+        evaluated += spent + _newton(model, q, value, stuck, margin)[0]  # evaluates them there first
     return Projection(
         positions=q,
         value=value,
