@@ -46,7 +46,8 @@ DEFAULT_NODE = "/human_limits"
 SERVICES = {"check_pose": CheckPose, "check_batch": CheckBatch, "project_pose": ProjectPose, "solve_ik": SolveIK}
 EXIT_REFUSED, EXIT_UNAVAILABLE = 1, 3  # 2: a bad command line (argparse)
 # rmw_fastrtps (Jazzy) sends every response of a service to all of its clients, and a client keeps only its
-# newest 10 unread ones by default: under load it would lose its own answer among the others'.
+# newest 10 unread ones by default: under load it would lose its own answer among the others'. The node's
+# services queue their requests as deep (docs/reliability.md).
 SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)  # fmt: skip
 

@@ -34,6 +34,7 @@ from human_limits_ros.msg import LimbCheck
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
 from .bodies import Bodies
+from .cli import SERVICE_QOS
 from .joint_map import JointMap, project_joints, solve_joints_ik
 from .limbs import get_limb
 from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
@@ -95,10 +96,11 @@ class HumanLimitsNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         services = ReentrantCallbackGroup()  # pure functions of the request: any number may run at once
-        self.create_service(CheckPose, "~/check_pose", self._check_pose, callback_group=services)
-        self.create_service(CheckBatch, "~/check_batch", self._check_batch, callback_group=services)
-        self.create_service(ProjectPose, "~/project_pose", self._project_pose, callback_group=services)
-        self.create_service(SolveIK, "~/solve_ik", self._solve_ik, callback_group=services)
+        for kind, name, callback in ((CheckPose, "~/check_pose", self._check_pose),
+                                     (CheckBatch, "~/check_batch", self._check_batch),
+                                     (ProjectPose, "~/project_pose", self._project_pose),
+                                     (SolveIK, "~/solve_ik", self._solve_ik)):  # fmt: skip
+            self.create_service(kind, name, callback, qos_profile=SERVICE_QOS, callback_group=services)
         try:
             simulation = self.settings.simulation
             self.simulation = Simulation(self, simulation, self.models) if simulation else None

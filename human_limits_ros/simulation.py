@@ -28,6 +28,7 @@ from std_msgs.msg import ColorRGBA
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
+from .cli import SERVICE_QOS
 from .limbs import get_limb
 from .messages import float_array, radians_and_degrees
 from .model import LimbModel
@@ -76,8 +77,9 @@ class Simulation:
         self._markers = node.create_publisher(MarkerArray, "~/markers", 10)
         self._diagnostics = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
         node.create_subscription(JointState, "~/effort_command", self._on_effort_command, 10, callback_group=control)
-        node.create_service(Trigger, "~/reset", self._on_reset, callback_group=control)
-        node.create_service(SetBool, "~/set_enforcement", self._on_set_enforcement, callback_group=control)
+        node.create_service(Trigger, "~/reset", self._on_reset, qos_profile=SERVICE_QOS, callback_group=control)
+        node.create_service(SetBool, "~/set_enforcement", self._on_set_enforcement, qos_profile=SERVICE_QOS,
+                            callback_group=control)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="human_limits_simulation", daemon=True)
         self._thread.start()

@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from human_limits_ros.cli import LimitsClient
+from human_limits_ros.cli import SERVICE_QOS, LimitsClient
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
@@ -143,7 +143,7 @@ def joint_states(client) -> Topic:
 
 def call(client: LimitsClient, kind, service: str, request, timeout: float = 10.0):
     """A service of the node outside the four LimitsClient knows (std_srvs, parameters)."""
-    handle = client.node.create_client(kind, f"{client.target}/{service}")
+    handle = client.node.create_client(kind, f"{client.target}/{service}", qos_profile=SERVICE_QOS)
     try:
         assert handle.wait_for_service(timeout_sec=timeout), f"{service} not offered"
         response = handle.call(request, timeout_sec=timeout)
