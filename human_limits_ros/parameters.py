@@ -174,7 +174,7 @@ def _parameter_table() -> tuple[ParameterSpec, ...]:
         ParameterSpec("simulate.limbs", ["left_arm"], "Limbs to simulate (each must be served).",
                       requirement=limb_list, accept=_limb_list, read_only=True),
         ParameterSpec("simulate.dt", 0.001,
-                      "Physics time step (s); each tick steps as many as wall-clock time has advanced.",
+                      "Physics time step (s); each tick of joint_states steps the limbs to its time.",
                       Interval(0.0, 0.01, low_open=True), read_only=True),
         ParameterSpec("simulate.publish_rate", 100.0,
                       f"joint_states rate (Hz); markers follow at up to {MARKER_RATE:g} Hz, diagnostics at 1 Hz.",

@@ -23,6 +23,7 @@ from geometry_msgs.msg import Point
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA
 from std_srvs.srv import SetBool, Trigger
@@ -36,7 +37,7 @@ from .parameters import MARKER_RATE, SimulationSettings
 from .sim import LimbSimulator, RandomTorque, SimulationDiverged
 
 DIAGNOSTICS_PERIOD = 1.0  # s, the diagnostics convention
-MAX_CATCH_UP = 0.1  # s of simulation stepped at most per tick; a longer stall is skipped and counted
+MAX_CATCH_UP = 0.1  # s the ticks may fall behind and catch up; a longer stall is skipped and counted
 
 
 @dataclass
@@ -50,9 +51,9 @@ class _SimulatedLimb:
 class Simulation:
     """The simulated limbs, stepped in real time by their own thread; commands and services come from the executor.
 
-    The thread wakes at the publish rate, steps as many dt as wall-clock time has advanced since the
-    last wake-up (at most MAX_CATCH_UP; a longer stall is skipped and counted as lag), then publishes
-    joint_states, and at their lower rates markers and diagnostics.
+    The thread ticks on a fixed grid at the publish rate (``_run``): each tick steps the limbs to its time,
+    publishes joint_states stamped with it, and at their lower rates markers and diagnostics. A stall
+    longer than MAX_CATCH_UP is skipped and counted (skipped_ticks, lagged_steps).
     """
 
     def __init__(self, node: Node, settings: SimulationSettings, models: Mapping[str, LimbModel]) -> None:
@@ -68,7 +69,7 @@ class Simulation:
             )
             for limb in settings.limbs
         }  # fmt: skip
-        self.lagged_steps = 0
+        self.lagged_steps = self.skipped_ticks = 0
         self._published: dict[str, np.ndarray] = {}  # each limb's joint values last published: the next seed
         self.configure(settings)
         self._reset_all()
@@ -105,7 +106,7 @@ class Simulation:
                 simulated.simulator.reset(self.settings.initial_positions[limb])
                 simulated.command = np.zeros_like(simulated.command)
                 simulated.divergences = 0
-            self.lagged_steps = 0
+            self.lagged_steps = self.skipped_ticks = 0
 
     def stop(self) -> None:
         self._stop.set()
@@ -113,21 +114,31 @@ class Simulation:
 
     # -- the real-time loop ---------------------------------------------------------------------------
     def _run(self) -> None:
-        epoch = deadline = next_diagnostics = time.monotonic()
-        stepped = tick = 0
+        """Tick k of the grid is due at epoch + k / publish_rate: it steps the limbs to that time, publishes and
+        waits for the next (a late tick is followed at once by the next, so the rate holds). Ticks further
+        behind than MAX_CATCH_UP (a stall) are skipped: their steps are not taken, and both are counted."""
+        epoch, tick, stepped, rate = time.monotonic(), 0, 0, 0.0
+        stamp_epoch = self._node.get_clock().now().nanoseconds
+        next_diagnostics = epoch
         while not self._stop.is_set():
             settings = self.settings
+            if settings.publish_rate != rate:  # the start, or a new rate: a grid from the last tick on
+                if rate:
+                    epoch += (tick - 1) / rate
+                    stamp_epoch += round((tick - 1) / rate * 1e9)
+                    tick = 1
+                stepped, rate = 0, settings.publish_rate
             now = time.monotonic()
-            due = int((now - epoch) / settings.dt) - stepped
-            limit = max(1, int(MAX_CATCH_UP / settings.dt))
-            if due > limit:
-                self.lagged_steps += due - limit
-                stepped += due - limit
-                due = limit
+            behind = int((now - epoch) * rate) - tick  # ticks due before this one
+            if behind > MAX_CATCH_UP * rate:
+                skipped_steps = round((tick + behind) / rate / settings.dt) - stepped
+                self.skipped_ticks, self.lagged_steps = self.skipped_ticks + behind, self.lagged_steps + skipped_steps
+                tick, stepped = tick + behind, stepped + skipped_steps
+            due = round(tick / rate / settings.dt) - stepped
             try:
                 self._step(due)
-                self._publish_joint_states()
-                if tick % math.ceil(settings.publish_rate / MARKER_RATE) == 0:
+                self._publish_joint_states(stamp_epoch + round(tick / rate * 1e9))
+                if tick % math.ceil(rate / MARKER_RATE) == 0:
                     self._publish_markers()
                 if now >= next_diagnostics:
                     self._publish_diagnostics()
@@ -138,8 +149,7 @@ class Simulation:
                 self._node.get_logger().error("simulation tick failed", exc_info=True, throttle_duration_sec=5.0)
             stepped += due
             tick += 1
-            deadline = max(deadline + 1.0 / settings.publish_rate, time.monotonic())
-            self._stop.wait(deadline - time.monotonic())
+            self._stop.wait(epoch + tick / rate - time.monotonic())
 
     def _step(self, count: int) -> None:
         with self._lock:
@@ -156,9 +166,10 @@ class Simulation:
                         self._node.get_logger().error(f"{error}: reset to the initial pose")
                         break
 
-    def _publish_joint_states(self) -> None:
+    def _publish_joint_states(self, stamp: int) -> None:
         """Positions, velocities and the torque applied in the last step (command + exploration), in the map's
-        joints: a URDF's from each limb's q, its last published values the seed."""
+        joints: a URDF's from each limb's q, its last published values the seed. ``stamp``: the tick's time (ns
+        of the node's clock), the time the state belongs to."""
         states = {limb: simulated.simulator.state for limb, simulated in self.limbs.items()}
         joint_map = self.settings.joint_map
         motion = {limb: joint_map.joint_motion(limb, state.positions, state.velocities, state.torque,
@@ -170,7 +181,7 @@ class Simulation:
         _, efforts = joint_map.join({limb: effort for limb, (_, _, effort) in motion.items()})
         message = JointState(name=names, position=float_array(positions), velocity=float_array(velocities),
                              effort=float_array(efforts))  # fmt: skip
-        message.header.stamp = self._node.get_clock().now().to_msg()
+        message.header.stamp = Time(nanoseconds=stamp, clock_type=self._node.get_clock().clock_type).to_msg()
         self._joint_states.publish(message)
 
     @staticmethod
@@ -226,6 +237,7 @@ class Simulation:
                     "enforce_learned_limits": str(simulator.enforce_learned_limits),
                     "divergences": str(simulated.divergences),
                     "lagged_steps": str(self.lagged_steps),
+                    "skipped_ticks": str(self.skipped_ticks),
                 }
                 message.status.append(DiagnosticStatus(
                     level=DiagnosticStatus.OK if valid else DiagnosticStatus.WARN,
