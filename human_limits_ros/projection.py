@@ -48,11 +48,22 @@ class Projection:
     evaluations: int  # batched evaluations spent, counted in poses / N
 
 
+ANCHOR_COUNT = 4096  # anchors at most per margin
+ANCHOR_DRAWS = 20 * ANCHOR_COUNT  # poses of the box drawn (once per network) to pick them from
+
+
 @functools.cache
-def valid_anchors(model: LimbModel, margin: float, count: int = 4096, seed: int = 0) -> np.ndarray:
-    """Poses (<= count, n_dof) beyond the margin by ANCHOR_CLEARANCE, spread over the box (drawn once)."""
-    q = model.spec.sample_box(20 * count, np.random.default_rng(seed))
-    return q[model.value(q) >= margin + ANCHOR_CLEARANCE][:count]
+def _anchor_draws(model: LimbModel) -> tuple[np.ndarray, np.ndarray]:
+    """The box poses (ANCHOR_DRAWS, n_dof) anchors are picked from, and C at each: evaluated once per network,
+    so that a request's margin, whatever it is, costs no evaluation and holds no memory."""
+    q = model.spec.sample_box(ANCHOR_DRAWS, np.random.default_rng(0))
+    return q, model.value(q)
+
+
+def valid_anchors(model: LimbModel, margin: float) -> np.ndarray:
+    """Poses (<= ANCHOR_COUNT, n_dof) beyond the margin by ANCHOR_CLEARANCE, spread over the box."""
+    q, value = _anchor_draws(model)
+    return q[value >= margin + ANCHOR_CLEARANCE][:ANCHOR_COUNT]
 
 
 def joint_distance(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
