@@ -49,7 +49,7 @@ def valid(in_box: np.ndarray | bool, value: np.ndarray | float, margin: float = 
     return np.logical_and(in_box, np.asarray(value) > margin)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, nogil=True)
 def _one_pose_output(q, mirror, layout, weights, biases):  # pragma: no cover - compiled
     """The network's output z and dz/dq of one pose, the layers as compiled loops: no per-layer call overhead."""
     features, stored = feature_kernel((q * mirror).reshape(1, -1), layout, True)

@@ -4,7 +4,8 @@ A thin adapter: messages are converted (``joint_map``, ``messages``) and handed 
 nothing here computes limits. Parameters (``parameters``) are validated into an immutable snapshot at
 start and on every change; a callback reads the snapshot current when it starts, so a change never
 tears a request. Services ``~/check_pose``, ``~/check_batch``, ``~/project_pose``, ``~/solve_ik`` run
-any number at once (a reentrant group on a multi-threaded executor); bad input is answered with
+any number at once (a reentrant group on a multi-threaded executor), heavy ones one at a time (refused as
+busy when their turn does not come soon; docs/reliability.md); bad input is answered with
 success=false and a message naming the problem. With ``simulate.enabled`` the simulation
 (``simulation``) publishes joint_states; with ``bodies.enabled`` tracked bodies are judged (``bodies``).
 Every message uses the joint map's names: ``joints.<limb>``, or with ``urdf.*`` a URDF's joints, whose
@@ -15,9 +16,11 @@ Run: ``human_limits_node --ros-args --params-file config/human_limits.yaml``.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
-from collections.abc import Callable, Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -45,6 +48,9 @@ from .simulation import Simulation
 
 NODE_NAME = "human_limits"
 EXECUTOR_THREADS = 4
+SWITCH_INTERVAL = 0.001  # s a thread holds the GIL while others wait (Python's 5 ms delays the simulator's ticks)
+HEAVY_BATCH = 10_000  # check_batch poses beyond which a request is heavy (tens of ms with gradients)
+HEAVY_WAIT = 0.25  # s a heavy request waits for its turn before it is refused as busy (docs/reliability.md)
 
 
 def answers_bad_input(handler: Callable) -> Callable:
@@ -95,6 +101,7 @@ class HumanLimitsNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
+        self._heavy_turn = threading.Lock()  # heavy requests run one at a time (_heavy)
         services = ReentrantCallbackGroup()  # pure functions of the request: any number may run at once
         for kind, name, callback in ((CheckPose, "~/check_pose", self._check_pose),
                                      (CheckBatch, "~/check_batch", self._check_batch),
@@ -153,6 +160,18 @@ class HumanLimitsNode(Node):
         return [limb_check(joint_map.judge(self.models[limb], v[None], with_gradient), joint_map.names(limb), v)
                 for limb, v in values.items()]  # fmt: skip
 
+    @contextlib.contextmanager
+    def _heavy(self, what: str) -> Iterator[None]:
+        """Heavy requests (solve_ik, check_batch of more than HEAVY_BATCH poses) one at a time, so that the
+        simulator and the light requests keep a core; one that waits longer than HEAVY_WAIT is refused as busy."""
+        if not self._heavy_turn.acquire(timeout=HEAVY_WAIT):
+            raise ValueError(f"node busy: {what} waited {HEAVY_WAIT:g} s for its turn (solve_ik and check_batch of "
+                             f"more than {HEAVY_BATCH} poses run one at a time); try again")  # fmt: skip
+        try:
+            yield
+        finally:
+            self._heavy_turn.release()
+
     @answers_bad_input
     def _check_pose(self, settings: Settings, request: CheckPose.Request, response: CheckPose.Response) -> None:
         joint_map = settings.joint_map
@@ -173,7 +192,8 @@ class HumanLimitsNode(Node):
         count = positions.size // len(names)
         if count > settings.max_batch_size:
             raise ValueError(f"batch of {count} poses exceeds max_batch_size = {settings.max_batch_size}")
-        judged = settings.joint_map.judge(model, positions.reshape(count, len(names)), request.with_gradient)
+        with self._heavy(f"a batch of {count} poses") if count > HEAVY_BATCH else contextlib.nullcontext():
+            judged = settings.joint_map.judge(model, positions.reshape(count, len(names)), request.with_gradient)
         valid_poses = judged.valid
         response.joint_names = list(names)
         response.values = float_array(judged.value)
@@ -226,8 +246,9 @@ class HumanLimitsNode(Node):
                 raise ValueError(f"{spec.name}: initial_positions must hold {len(names)} values ({', '.join(names)}) "
                                  f"or none, got {initial.size}")  # fmt: skip
         margin = requested_margin(request.margin, model)
-        solution = solve_joints_ik(model, joint_map, target, initial, request.enforce_limits,
-                                   settings.bone_lengths[spec.name], margin, settings.ik_restarts)  # fmt: skip
+        with self._heavy("solve_ik"):
+            solution = solve_joints_ik(model, joint_map, target, initial, request.enforce_limits,
+                                       settings.bone_lengths[spec.name], margin, settings.ik_restarts)  # fmt: skip
         response.margin = margin if request.enforce_limits else 0.0
         response.joint_names = list(names)
         response.positions = float_array(solution.values)
@@ -260,6 +281,7 @@ def main(args: Sequence[str] | None = None) -> int:
         print(f"{NODE_NAME}: cannot start: {error}".splitlines()[0], file=sys.stderr)
         return 1
     node = None
+    sys.setswitchinterval(SWITCH_INTERVAL)
     executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
     try:
         node = HumanLimitsNode()

@@ -12,22 +12,31 @@ import threading
 import time
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Point
+from rcl_interfaces.srv import SetParameters
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from human_limits_ros.cli import SERVICE_QOS, LimitsClient
+from human_limits_ros.cli import SERVICE_QOS, LimitsClient, NodeUnavailable
 from human_limits_ros.limbs import LIMBS
-from human_limits_ros.srv import CheckPose
-from human_limits_ros.testing import NodeProcess, running_node
+from human_limits_ros.messages import float_array
+from human_limits_ros.node import HEAVY_BATCH, HEAVY_WAIT
+from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
+from human_limits_ros.testing import NodeProcess, Recorder, running_node
 
 pytestmark = pytest.mark.timeout(120)
 
 ARM = LIMBS["left_arm"]
 HAMMERED = 40  # answers to other clients while one stalls: several times rmw's default queue of 10
 DEFAULT_DEPTH = 10  # rclpy's default service QoS (rmw_qos_profile_services_default)
+PERIOD_NS = 10_000_000  # joint_states at the default 100 Hz
+LOADED_SECONDS = 6.0
 
 
 def neutral_request() -> CheckPose.Request:
@@ -130,3 +139,124 @@ def test_requests_queued_while_the_node_is_stopped_are_all_answered(client, node
         assert all(future.result().success for future in answered)
     finally:
         client.node.destroy_client(handle)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Real time under heavy requests.
+
+
+def nanoseconds(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def diagnostics_of_the_arm(message: DiagnosticArray) -> dict[str, str]:
+    status = next(status for status in message.status if status.hardware_id == "left_arm")
+    return {item.key: item.value for item in status.values}
+
+
+def heavy_requests(rng: np.random.Generator) -> dict[str, object]:
+    """An IK to a point out of reach, the largest light-enough batch with gradients, a projection of a far pose."""
+    poses = ARM.sample_box(5 * HEAVY_BATCH, rng)
+    far = JointState(name=list(ARM.dof_names), position=[3.0, 3.0, 3.0, 3.0])
+    return {"solve_ik": SolveIK.Request(limb="left_arm", target=Point(x=0.5, y=0.5, z=0.5)),
+            "check_batch": CheckBatch.Request(limb="left_arm", positions=float_array(poses), with_gradient=True),
+            "project_pose": ProjectPose.Request(state=far, margin=[float(rng.uniform(0.0, 0.2))])}  # fmt: skip
+
+
+def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
+    """Three threads of another client keep the node busy with heavy requests for LOADED_SECONDS: joint_states stay
+    on their grid (consecutive stamps a whole number of periods apart, at most 1 % of the ticks missing, none
+    skipped by the simulator), the simulated time keeps up with the stamps, and every request is answered."""
+    for service, request in heavy_requests(np.random.default_rng(3)).items():  # warm-up: the first IK draws and
+        client.call(service, request, timeout=30.0)  # evaluates the anchor poses, once (projection.valid_anchors)
+    states = Recorder(client.node, JointState, "/joint_states", depth=1000)
+    diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
+    first = diagnostics_of_the_arm(diagnostics.next(timeout=5.0))
+    stop, answers = threading.Event(), []
+
+    def load(seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        while not stop.is_set():
+            for service, request in heavy_requests(rng).items():
+                try:
+                    answers.append((service, client.call(service, request, timeout=30.0)))
+                except NodeUnavailable as error:  # lost: no answer in 30 s
+                    answers.append((service, error))
+
+    workers = [threading.Thread(target=load, args=(seed,)) for seed in range(3)]
+    seen = len(states.messages)
+    for worker in workers:
+        worker.start()
+    time.sleep(LOADED_SECONDS)
+    stop.set()
+    for worker in workers:
+        worker.join(60.0)
+    last = diagnostics_of_the_arm(diagnostics.next(timeout=5.0))
+    stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages[seen:]])
+    steps = np.diff(stamps)
+    assert np.all(steps > 0) and np.all(steps % PERIOD_NS == 0), np.unique(steps)
+    ticks = (stamps[-1] - stamps[0]) // PERIOD_NS
+    assert len(stamps) - 1 >= 0.99 * ticks, (len(stamps), ticks)
+    assert int(last["skipped_ticks"]) == int(first["skipped_ticks"])
+    simulated = float(last["sim_time"]) - float(first["sim_time"])
+    assert simulated >= 0.99 * (ticks * PERIOD_NS * 1e-9) - 2.0, (simulated, ticks)  # diagnostics come at 1 Hz
+    assert {service for service, _ in answers} == {"solve_ik", "check_batch", "project_pose"}
+    for _, answer in answers:
+        assert not isinstance(answer, NodeUnavailable), answer
+        assert answer.success or answer.message.startswith(("node busy: ", "target not reached")), answer.message
+
+
+def set_publish_rate(client: LimitsClient, rate: float) -> None:
+    handle = client.node.create_client(SetParameters, f"{client.target}/set_parameters", qos_profile=SERVICE_QOS)
+    try:
+        assert handle.wait_for_service(timeout_sec=10.0)
+        request = SetParameters.Request(parameters=[Parameter("simulate.publish_rate", value=rate).to_parameter_msg()])
+        (result,) = handle.call(request, timeout_sec=10.0).results
+        assert result.successful, result.reason
+    finally:
+        client.node.destroy_client(handle)
+
+
+def test_a_new_publish_rate_starts_a_new_grid(client):
+    """simulate.publish_rate 100 -> 40 Hz at run time: the stamps continue from the last tick, 25 ms apart."""
+    states = Recorder(client.node, JointState, "/joint_states", depth=1000)
+    states.next()
+    set_publish_rate(client, 40.0)
+    try:
+        time.sleep(1.5)
+        stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages])
+    finally:
+        set_publish_rate(client, 100.0)
+    steps = np.diff(stamps)
+    switch = int(np.argmax(steps != PERIOD_NS))  # the first step of the new grid
+    assert np.all(steps[:switch] == PERIOD_NS) and np.all(steps[switch:] == 25_000_000), np.unique(steps)
+    assert len(steps) - switch >= 40  # 1.5 s at 40 Hz, less the time the change took
+
+
+def test_heavy_requests_beyond_the_nodes_turns_are_refused_as_busy(client, rng):
+    """Four of the largest batches at once: heavy requests run one at a time, and one that waits longer than
+    HEAVY_WAIT for its turn is answered at once with success=false and says the node is busy."""
+    size = 100_000
+    request = CheckBatch.Request(limb="left_arm", positions=float_array(ARM.sample_box(size, rng)),
+                                 with_gradient=True)  # fmt: skip
+    answers: list = []
+    workers = [threading.Thread(target=lambda: answers.append(client.call("check_batch", request, 30.0)))
+               for _ in range(4)]  # fmt: skip
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join(60.0)
+    assert len(answers) == 4
+    busy = [answer for answer in answers if not answer.success]
+    assert 0 < len(busy) < 4
+    for answer in busy:
+        assert answer.message.startswith(f"node busy: a batch of {size} poses waited {HEAVY_WAIT:g} s for its turn")
+        assert "try again" in answer.message
+    assert client.call("check_pose", neutral_request()).success
+
+
+def test_a_batch_beyond_max_batch_size_is_refused_as_too_large(client):
+    positions = float_array(np.tile(ARM.neutral, 100_001))  # max_batch_size is 100,000 by default
+    answer = client.call("check_batch", CheckBatch.Request(limb="left_arm", positions=positions))
+    assert not answer.success
+    assert answer.message == "batch of 100001 poses exceeds max_batch_size = 100000"
