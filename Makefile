@@ -1,5 +1,6 @@
-# human_limits: make setup | run | test | bench | clean
+# human_limits: make setup | run | test | bench | stress | clean
 #   make test PYTEST_ARGS='-k kinematics -x'
+#   make stress STRESS_ARGS='--clients 8 --seconds 60'
 # The venv is .venv/ at the repository root unless HUMAN_LIMITS_VENV says otherwise.
 
 SHELL := /bin/bash
@@ -12,8 +13,9 @@ unexport _ROS_WHEELS_BOOTSTRAP_COMPLETE
 PYTEST_ARGS ?=
 RUN_ARGS ?=
 BENCH_ARGS ?=
+STRESS_ARGS ?=
 
-.PHONY: setup run test bench clean
+.PHONY: setup run test bench stress clean
 
 setup:
 	@bash "$(ROOT)/scripts/setup.sh"
@@ -34,6 +36,10 @@ test: setup
 
 bench: setup
 	cd "$(ROOT)" && "$(VENV)/bin/human-limits-bench" $(BENCH_ARGS)
+
+# N clients and a fuzzer against a node of its own, loopback only, stopping by itself (docs/reliability.md).
+stress: setup
+	cd "$(ROOT)" && ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST "$(VENV)/bin/python" -m human_limits_ros.stress $(STRESS_ARGS)
 
 clean:
 	rm -rf "$(ROOT)/build" "$(ROOT)/.venv"
