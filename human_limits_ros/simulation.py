@@ -11,6 +11,7 @@ map the limbs stay in their own q and messages are in the URDF's joints (``Joint
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Mapping
@@ -37,6 +38,7 @@ from .parameters import MARKER_RATE, SimulationSettings
 from .sim import LimbSimulator, RandomTorque, SimulationDiverged
 
 DIAGNOSTICS_PERIOD = 1.0  # s, the diagnostics convention
+PRIORITY = 5  # nice levels the simulation thread asks above the node's other threads (needs CAP_SYS_NICE)
 MAX_CATCH_UP = 0.1  # s the ticks may fall behind and catch up; a longer stall is skipped and counted
 
 
@@ -53,7 +55,8 @@ class Simulation:
 
     The thread ticks on a fixed grid at the publish rate (``_run``): each tick steps the limbs to its time,
     publishes joint_states stamped with it, and at their lower rates markers and diagnostics. A stall
-    longer than MAX_CATCH_UP is skipped and counted (skipped_ticks, lagged_steps).
+    longer than MAX_CATCH_UP is skipped and counted (skipped_ticks, lagged_steps). The thread asks for
+    PRIORITY nice levels above the node's others.
     """
 
     def __init__(self, node: Node, settings: SimulationSettings, models: Mapping[str, LimbModel]) -> None:
@@ -117,6 +120,7 @@ class Simulation:
         """Tick k of the grid is due at epoch + k / publish_rate: it steps the limbs to that time, publishes and
         waits for the next (a late tick is followed at once by the next, so the rate holds). Ticks further
         behind than MAX_CATCH_UP (a stall) are skipped: their steps are not taken, and both are counted."""
+        self._raise_priority()
         epoch, tick, stepped, rate = time.monotonic(), 0, 0, 0.0
         stamp_epoch = self._node.get_clock().now().nanoseconds
         next_diagnostics = epoch
@@ -150,6 +154,17 @@ class Simulation:
             stepped += due
             tick += 1
             self._stop.wait(epoch + tick / rate - time.monotonic())
+
+    def _raise_priority(self) -> None:
+        """Ask the scheduler to run this thread before the node's others when the cores are busy: PRIORITY nice
+        levels up (Linux nice is per thread). Without the privilege it runs at the process's priority."""
+        thread = threading.get_native_id()
+        nice = os.getpriority(os.PRIO_PROCESS, thread)
+        try:
+            os.setpriority(os.PRIO_PROCESS, thread, nice - PRIORITY)
+        except PermissionError:
+            self._node.get_logger().info(f"simulation thread at the node's priority (nice {nice}): raising it by "
+                                         f"{PRIORITY} needs CAP_SYS_NICE")  # fmt: skip
 
     def _step(self, count: int) -> None:
         with self._lock:

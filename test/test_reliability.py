@@ -7,10 +7,12 @@ queue, heavy requests beside the simulator, and requests beyond the node's limit
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +29,7 @@ from human_limits_ros.cli import SERVICE_QOS, LimitsClient, NodeUnavailable
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
 from human_limits_ros.node import HEAVY_BATCH, HEAVY_WAIT
+from human_limits_ros.simulation import PRIORITY
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.testing import NodeProcess, Recorder, running_node
 
@@ -161,6 +164,17 @@ def heavy_requests(rng: np.random.Generator) -> dict[str, object]:
     return {"solve_ik": SolveIK.Request(limb="left_arm", target=Point(x=0.5, y=0.5, z=0.5)),
             "check_batch": CheckBatch.Request(limb="left_arm", positions=float_array(poses), with_gradient=True),
             "project_pose": ProjectPose.Request(state=far, margin=[float(rng.uniform(0.0, 0.2))])}  # fmt: skip
+
+
+def test_the_simulation_thread_asks_to_run_before_the_others(node):
+    """One thread of the node PRIORITY nice levels above the process where the privilege allows, else a log line."""
+    pid = node.process.pid
+    base = os.getpriority(os.PRIO_PROCESS, pid)
+    stats = [(task / "stat").read_text() for task in Path(f"/proc/{pid}/task").iterdir()]
+    nices = [int(stat.rsplit(")", 1)[1].split()[16]) for stat in stats]  # field 19 of proc(5)
+    raised = nices.count(base - PRIORITY)
+    refused = node.wait_for_line("simulation thread at the node's priority", 0.0) is not None
+    assert (raised, refused) in {(1, False), (0, True)}, (nices, base)
 
 
 def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
