@@ -37,7 +37,7 @@ TIMEOUT = 5.0  # s a client waits for an answer; none by then = lost
 NOMINAL_RATE = 100.0  # Hz, simulate.publish_rate of the default configuration
 BATCH = 500  # poses of the clients' CheckBatch requests
 MAX_BATCH = 100_000  # max_batch_size of the default configuration
-OUTCOMES = ("answered", "refused", "lost")
+OUTCOMES = ("answered", "refused", "busy", "lost")  # busy: refused because the node had no turn for it in time
 
 
 def load_request(rng: np.random.Generator) -> tuple[str, object]:
@@ -129,12 +129,15 @@ def client_process(index: int, fuzz: bool, warmup: float, seconds: float, result
                 efforts.publish(odd_effort(rng))
             sent = time.monotonic()
             try:
-                outcome = "answered" if client.call(service, request, TIMEOUT).success else "refused"
+                answer = client.call(service, request, TIMEOUT)
+                outcomes = ["answered"] if answer.success else ["refused"]
+                outcomes += ["busy"] if answer.message.startswith("node busy: ") else []
             except NodeUnavailable:
-                outcome = "lost"
+                outcomes = ["lost"]
             if sent >= begin:
                 key = f"fuzz {service}" if fuzz else service
-                tally[key][outcome] += 1
+                for outcome in outcomes:
+                    tally[key][outcome] += 1
                 latencies[key].append(time.monotonic() - sent)
     finally:
         results.put((dict(tally), dict(latencies)))
@@ -199,11 +202,12 @@ def report(figures: dict) -> tuple[list[str], bool]:
                 counts[service][key] += count
         for service, values in latency.items():
             latencies[service] += values
-    lines = ["| service | answered | refused | lost | latency p50 / p99 |", "| --- | --- | --- | --- | --- |"]
+    lines = ["| service | answered | refused (of them busy) | lost | latency p50 / p99 |",
+             "| --- | --- | --- | --- | --- |"]
     for service in sorted(counts):
         p50, p99 = np.percentile(latencies[service], [50, 99]) * 1e3
         row = counts[service]
-        lines.append(f"| {service} | {row['answered']:,} | {row['refused']:,} | {row['lost']} | "
+        lines.append(f"| {service} | {row['answered']:,} | {row['refused']:,} ({row['busy']:,}) | {row['lost']} | "
                      f"{p50:.1f} / {p99:.1f} ms |")  # fmt: skip
     window = figures["window"]
     stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in window])

@@ -21,7 +21,7 @@ def test_a_short_stress_run_loses_nothing_and_keeps_real_time():
     command = [sys.executable, "-m", "human_limits_ros.stress", "--clients", "2", "--seconds", "6", "--warmup", "4"]
     done = subprocess.run(command, capture_output=True, text=True, timeout=150, env=dict(os.environ))
     assert done.returncode == 0, done.stdout + done.stderr
-    table = re.findall(r"^\| ((?:fuzz )?\w+) \| ([\d,]+) \| ([\d,]+) \| (\d+) \|", done.stdout, re.MULTILINE)
+    table = re.findall(r"^\| ((?:fuzz )?\w+) \| ([\d,]+) \| ([\d,]+) \([\d,]+\) \| (\d+) \|", done.stdout, re.MULTILINE)
     rows = {service: tuple(int(count.replace(",", "")) for count in counts) for service, *counts in table}
     assert {"check_pose", "check_batch", "fuzz check_pose", "fuzz check_batch"} <= set(rows), done.stdout
     assert all(lost == 0 for _, _, lost in rows.values())
