@@ -10,7 +10,7 @@ its target:
   gradients (>= 200k poses/s); the oracle's own labels/s;
 - the simulator's figures (``sim_experiments.simulator_benchmark``: >= 20x real
   time, the enforced step <= 2x the box-only step of the same run) and the
-  jitter of the node's joint_states as a subscriber sees it;
+  node's joint_states as a subscriber sees them (jitter, stamp to arrival);
 - projection of 10,000 invalid poses beside one batched evaluation of them (<= 10x).
 Node and client share this machine's cores, so DDS figures include contention.
 ``--bodies`` runs the tracked bodies' benchmark instead (``bench_bodies``).
@@ -181,13 +181,14 @@ def bench_services(client: LimitsClient, quick: bool) -> dict[str, list[Figure]]
 
 
 def bench_joint_states(client: LimitsClient, seconds: float, publish_rate: float) -> list[Figure | str]:
-    """Intervals of joint_states at the subscriber (arrival) and in their stamps (the node's loop alone)."""
+    """Intervals of joint_states at the subscriber, and the time from each stamp (its tick's time on the
+    simulator's grid) to the message's arrival: the loop's lateness and DDS together."""
     progress(f"DDS: joint_states for {seconds:g} s")
-    arrivals, stamps = [], []
+    arrivals, lateness = [], []
 
     def record(message: JointState) -> None:
         arrivals.append(time.monotonic())
-        stamps.append(message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec)
+        lateness.append(time.time() - (message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec))
 
     subscription = client.node.create_subscription(JointState, "/joint_states", record, 10)
     time.sleep(seconds)
@@ -195,13 +196,15 @@ def bench_joint_states(client: LimitsClient, seconds: float, publish_rate: float
     if len(arrivals) < 3:
         return [f"only {len(arrivals)} messages in {seconds:g} s"]
     period = 1.0 / publish_rate
-    figures = [Figure("rate at the subscriber", (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), "Hz")]
-    for what, times in (("arrival", arrivals), ("stamp", stamps)):
-        deviation = np.abs(np.diff(times) - period) * 1e3
-        figures += [Figure(f"{what} jitter |interval - {period * 1e3:g} ms|, p50", np.median(deviation), "ms"),
-                    Figure(f"{what} jitter |interval - {period * 1e3:g} ms|, p99", np.percentile(deviation, 99), "ms"),
-                    Figure(f"{what} jitter |interval - {period * 1e3:g} ms|, max", deviation.max(), "ms")]  # fmt: skip
-    return figures
+    deviation = np.abs(np.diff(arrivals) - period) * 1e3
+    late = np.array(lateness) * 1e3
+    return [Figure("rate at the subscriber", (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), "Hz"),
+            Figure(f"arrival jitter |interval - {period * 1e3:g} ms|, p50", np.median(deviation), "ms"),
+            Figure(f"arrival jitter |interval - {period * 1e3:g} ms|, p99", np.percentile(deviation, 99), "ms"),
+            Figure(f"arrival jitter |interval - {period * 1e3:g} ms|, max", deviation.max(), "ms"),
+            Figure("stamp to arrival, p50", np.median(late), "ms"),
+            Figure("stamp to arrival, p99", np.percentile(late, 99), "ms"),
+            Figure("stamp to arrival, max", late.max(), "ms")]  # fmt: skip
 
 
 def print_section(title: str, rows: Sequence[Figure | str]) -> list[Figure]:
