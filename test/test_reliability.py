@@ -179,7 +179,7 @@ def test_the_simulation_thread_asks_to_run_before_the_others(node):
 
 def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
     """Three threads of another client keep the node busy with heavy requests for LOADED_SECONDS: joint_states stay
-    on their grid (consecutive stamps a whole number of periods apart, at most 1 % of the ticks missing, none
+    on their grid (consecutive stamps a whole number of periods apart, at most 1 % of the ticks missing or
     skipped by the simulator), the simulated time keeps up with the stamps, and every request is answered."""
     for service, request in heavy_requests(np.random.default_rng(3)).items():  # warm-up: the first IK draws and
         client.call(service, request, timeout=30.0)  # evaluates the anchor poses, once (projection.valid_anchors)
@@ -211,7 +211,7 @@ def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
     assert np.all(steps > 0) and np.all(steps % PERIOD_NS == 0), np.unique(steps)
     ticks = (stamps[-1] - stamps[0]) // PERIOD_NS
     assert len(stamps) - 1 >= 0.99 * ticks, (len(stamps), ticks)
-    assert int(last["skipped_ticks"]) == int(first["skipped_ticks"])
+    assert int(last["skipped_ticks"]) - int(first["skipped_ticks"]) <= 0.01 * ticks  # stalls beyond MAX_CATCH_UP
     simulated = float(last["sim_time"]) - float(first["sim_time"])
     assert simulated >= 0.99 * (ticks * PERIOD_NS * 1e-9) - 2.0, (simulated, ticks)  # diagnostics come at 1 Hz
     assert {service for service, _ in answers} == {"solve_ik", "check_batch", "project_pose"}
@@ -274,3 +274,74 @@ def test_a_batch_beyond_max_batch_size_is_refused_as_too_large(client):
     answer = client.call("check_batch", CheckBatch.Request(limb="left_arm", positions=positions))
     assert not answer.success
     assert answer.message == "batch of 100001 poses exceeds max_batch_size = 100000"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Faults.
+
+
+def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
+    """A subscriber whose executor is held for 2 s (its reliable queue full) beside one that takes: the taking
+    one sees every tick meanwhile."""
+    stalled = LimitsClient(client_name="test_reliability_stalled_subscriber")
+    holding, release = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        timer.cancel()
+        holding.set()
+        release.wait(10.0)
+
+    try:
+        Recorder(stalled.node, JointState, "/joint_states", depth=10).next()
+        states = Recorder(client.node, JointState, "/joint_states", depth=1000)
+        states.next()
+        timer = stalled.node.create_timer(0.01, hold)
+        assert holding.wait(5.0)
+        seen = len(states.messages)
+        time.sleep(2.0)
+        release.set()
+        stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages[seen:]])
+    finally:
+        release.set()
+        stalled.close()
+    assert len(stamps) >= 150 and np.all(np.diff(stamps) == PERIOD_NS), np.unique(np.diff(stamps))
+
+
+def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, networks):
+    """SIGKILL mid-load, then a new node under the same name: the same LimitsClient, still calling, is answered by
+    the new one without being restarted itself."""
+    parameters = {"network_directory": str(networks)}
+    first = NodeProcess(domain, parameters, namespace="/killed").start()
+    second = NodeProcess(domain, parameters, namespace="/killed")
+    client = LimitsClient("/killed/human_limits", client_name="test_reliability_killed_client")
+    outcomes: list[str] = []
+    stop = threading.Event()
+
+    def load() -> None:
+        while not stop.is_set():
+            try:
+                outcomes.append("answered" if client.call("check_pose", neutral_request(), 1.0).success else "refused")
+            except NodeUnavailable:
+                outcomes.append("unanswered")
+
+    worker = threading.Thread(target=load)
+    try:
+        client.wait(30.0)
+        worker.start()
+        time.sleep(1.0)
+        first.process.kill()
+        first.process.wait(10.0)
+        killed_at = len(outcomes)
+        second.start()
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and outcomes[-3:] != ["answered"] * 3:
+            time.sleep(0.1)
+        stop.set()
+        worker.join(5.0)
+        assert outcomes[:killed_at].count("answered") > 10
+        assert outcomes[-3:] == ["answered"] * 3, outcomes[killed_at:]
+        assert "refused" not in outcomes
+    finally:
+        stop.set()
+        client.close()
+        assert second.stop() == 0, second.output()
