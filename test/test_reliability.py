@@ -2,7 +2,8 @@
 
 One node in the default configuration (the left arm simulated) for the module, on a private ROS
 domain, called over DDS: stalled clients beside hammering ones, a node stopped while requests
-queue, heavy requests beside the simulator, and requests beyond the node's limits.
+queue, heavy requests beside the simulator, requests beyond the node's limits, and faults (a stalled
+subscriber, a refused parameter change, a second node killed and restarted).
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -220,13 +222,23 @@ def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
         assert answer.success or answer.message.startswith(("node busy: ", "target not reached")), answer.message
 
 
-def set_publish_rate(client: LimitsClient, rate: float) -> None:
+def set_publish_rate(client: LimitsClient, rate: float) -> SetParametersResult:
     handle = client.node.create_client(SetParameters, f"{client.target}/set_parameters", qos_profile=SERVICE_QOS)
     try:
         assert handle.wait_for_service(timeout_sec=10.0)
         request = SetParameters.Request(parameters=[Parameter("simulate.publish_rate", value=rate).to_parameter_msg()])
         (result,) = handle.call(request, timeout_sec=10.0).results
-        assert result.successful, result.reason
+        return result
+    finally:
+        client.node.destroy_client(handle)
+
+
+def publish_rate(client: LimitsClient) -> float:
+    handle = client.node.create_client(GetParameters, f"{client.target}/get_parameters", qos_profile=SERVICE_QOS)
+    try:
+        assert handle.wait_for_service(timeout_sec=10.0)
+        (value,) = handle.call(GetParameters.Request(names=["simulate.publish_rate"]), timeout_sec=10.0).values
+        return value.double_value
     finally:
         client.node.destroy_client(handle)
 
@@ -235,16 +247,28 @@ def test_a_new_publish_rate_starts_a_new_grid(client):
     """simulate.publish_rate 100 -> 40 Hz at run time: the stamps continue from the last tick, 25 ms apart."""
     states = Recorder(client.node, JointState, "/joint_states", depth=1000)
     states.next()
-    set_publish_rate(client, 40.0)
+    assert set_publish_rate(client, 40.0).successful
     try:
         time.sleep(1.5)
         stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages])
     finally:
-        set_publish_rate(client, 100.0)
+        assert set_publish_rate(client, 100.0).successful
     steps = np.diff(stamps)
     switch = int(np.argmax(steps != PERIOD_NS))  # the first step of the new grid
     assert np.all(steps[:switch] == PERIOD_NS) and np.all(steps[switch:] == 25_000_000), np.unique(steps)
     assert len(steps) - switch >= 40  # 1.5 s at 40 Hz, less the time the change took
+
+
+def test_a_refused_publish_rate_leaves_the_old_one_in_force(client):
+    states = Recorder(client.node, JointState, "/joint_states", depth=1000)
+    states.next()
+    result = set_publish_rate(client, 5000.0)
+    assert not result.successful and "simulate.publish_rate: must be in [1, 1000] Hz" in result.reason
+    assert publish_rate(client) == 100.0
+    seen = len(states.messages)
+    time.sleep(0.5)
+    stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages[seen:]])
+    assert len(stamps) >= 30 and np.all(np.diff(stamps) == PERIOD_NS)
 
 
 def test_heavy_requests_beyond_the_nodes_turns_are_refused_as_busy(client, rng):
