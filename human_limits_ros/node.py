@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import sys
+import tempfile
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
@@ -273,10 +275,29 @@ class HumanLimitsNode(Node):
         super().destroy_node()
 
 
+@contextlib.contextmanager
+def rcl_complaints_held() -> Iterator[list[str]]:
+    """Hold back what rcl writes to stderr meanwhile; on the way out the yielded list gets it as its one item.
+    On bad --ros-args rcl logs a line of its own before raising, and a start's failure is to be one line."""
+    held: list[str] = []
+    with tempfile.TemporaryFile() as file:
+        stderr = os.dup(2)
+        os.dup2(file.fileno(), 2)
+        try:
+            yield held
+        finally:
+            os.dup2(stderr, 2)
+            os.close(stderr)
+            file.seek(0)
+            held.append(file.read().decode(errors="replace"))
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """Console script ``human_limits_node``: spin until interrupted; exit 1 with one line if it cannot start."""
     try:
-        rclpy.init(args=args)
+        with rcl_complaints_held() as held:
+            rclpy.init(args=args)
+        sys.stderr.write(held[0])
     except Exception as error:  # rcl reports bad --ros-args (e.g. an unparsable params file) as RCLError
         print(f"{NODE_NAME}: cannot start: {error}".splitlines()[0], file=sys.stderr)
         return 1

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 import threading
 import time
 from collections.abc import Iterator
@@ -18,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point
 from rcl_interfaces.msg import SetParametersResult
@@ -33,7 +35,17 @@ from human_limits_ros.messages import float_array
 from human_limits_ros.node import HEAVY_BATCH, HEAVY_WAIT
 from human_limits_ros.simulation import PRIORITY
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
-from human_limits_ros.testing import NodeProcess, Recorder, running_node
+from human_limits_ros.testing import (
+    NodeProcess,
+    Recorder,
+    child_environment,
+    console_script,
+    copy_networks,
+    default_params_file,
+    private_domain_id,
+    ros_argument,
+    running_node,
+)
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -369,3 +381,49 @@ def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, ne
         stop.set()
         client.close()
         assert second.stop() == 0, second.output()
+
+
+def start_failure(parameters: dict, params_file: Path | None = None) -> list[str]:
+    """The stderr lines of a node that must not start (exit status 1)."""
+    command = [console_script("human_limits_node"), "--ros-args", "--params-file",
+               str(params_file or default_params_file())]  # fmt: skip
+    for name, value in parameters.items():
+        command += ["-p", f"{name}:={ros_argument(value)}"]
+    done = subprocess.run(command, env=child_environment(private_domain_id()), capture_output=True, text=True,
+                          timeout=60)  # fmt: skip
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "Traceback" not in done.stdout + done.stderr
+    return done.stderr.strip().splitlines()
+
+
+@pytest.mark.parametrize(
+    ("fault", "message"),
+    [
+        ("truncated weights", "does not match its model card"),
+        ("truncated card", "left_arm.json: not a valid model card"),
+        ("tampered card", "card is for limb 'right_arm', not 'left_arm'"),
+        ("unparsable parameter file", "cannot start: "),
+        ("bad value in the parameter file", "parameter simulate.margin: must be in"),
+    ],
+)
+def test_a_faulty_network_or_parameter_file_stops_the_start_with_one_line(networks, tmp_path, fault, message):
+    broken = copy_networks(tmp_path / "networks")
+    params_file = None
+    if fault == "truncated weights":
+        weights = broken / "left_arm.npz"
+        weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])
+    elif fault == "truncated card":
+        card = broken / "left_arm.json"
+        card.write_text(card.read_text()[:100])
+    elif fault == "tampered card":
+        card = broken / "left_arm.json"
+        card.write_text(card.read_text().replace('"limb": "left_arm"', '"limb": "right_arm"', 1))
+    else:
+        tree = yaml.safe_load(default_params_file().read_text())
+        tree["/**/human_limits"]["ros__parameters"]["simulate"]["margin"] = 2.0
+        text = yaml.safe_dump(tree) if fault.startswith("bad value") else "/**/human_limits: {ros__parameters: [1,"
+        params_file = tmp_path / "params.yaml"
+        params_file.write_text(text)
+    lines = start_failure({"network_directory": str(broken)}, params_file)
+    assert len(lines) == 1 and lines[0].startswith("human_limits: cannot start: "), lines
+    assert message in lines[0]
