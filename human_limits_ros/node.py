@@ -4,7 +4,8 @@ A thin adapter: messages are converted (``joint_map``, ``messages``) and handed 
 nothing here computes limits. Parameters (``parameters``) are validated into an immutable snapshot at
 start and on every change; a callback reads the snapshot current when it starts, so a change never
 tears a request. Services ``~/check_pose``, ``~/check_batch``, ``~/project_pose``, ``~/solve_ik`` run
-any number at once (a reentrant group on a multi-threaded executor); bad input is answered with
+any number at once (a reentrant group on a multi-threaded executor), heavy ones one at a time (refused as
+busy when their turn does not come soon; docs/reliability.md); bad input is answered with
 success=false and a message naming the problem. With ``simulate.enabled`` the simulation
 (``simulation``) publishes joint_states; with ``bodies.enabled`` tracked bodies are judged (``bodies``).
 Every message uses the joint map's names: ``joints.<limb>``, or with ``urdf.*`` a URDF's joints, whose
@@ -15,9 +16,13 @@ Run: ``human_limits_node --ros-args --params-file config/human_limits.yaml``.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
 import sys
-from collections.abc import Callable, Mapping, Sequence
+import tempfile
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -34,6 +39,7 @@ from human_limits_ros.msg import LimbCheck
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
 from .bodies import Bodies
+from .cli import SERVICE_QOS
 from .joint_map import JointMap, project_joints, solve_joints_ik
 from .limbs import get_limb
 from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
@@ -44,6 +50,9 @@ from .simulation import Simulation
 
 NODE_NAME = "human_limits"
 EXECUTOR_THREADS = 4
+SWITCH_INTERVAL = 0.001  # s a thread holds the GIL while others wait (Python's 5 ms delays the simulator's ticks)
+HEAVY_BATCH = 10_000  # check_batch poses beyond which a request is heavy (tens of ms with gradients)
+HEAVY_WAIT = 0.25  # s a heavy request waits for its turn before it is refused as busy (docs/reliability.md)
 
 
 def answers_bad_input(handler: Callable) -> Callable:
@@ -94,11 +103,13 @@ class HumanLimitsNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
+        self._heavy_turn = threading.Lock()  # heavy requests run one at a time (_heavy)
         services = ReentrantCallbackGroup()  # pure functions of the request: any number may run at once
-        self.create_service(CheckPose, "~/check_pose", self._check_pose, callback_group=services)
-        self.create_service(CheckBatch, "~/check_batch", self._check_batch, callback_group=services)
-        self.create_service(ProjectPose, "~/project_pose", self._project_pose, callback_group=services)
-        self.create_service(SolveIK, "~/solve_ik", self._solve_ik, callback_group=services)
+        for kind, name, callback in ((CheckPose, "~/check_pose", self._check_pose),
+                                     (CheckBatch, "~/check_batch", self._check_batch),
+                                     (ProjectPose, "~/project_pose", self._project_pose),
+                                     (SolveIK, "~/solve_ik", self._solve_ik)):  # fmt: skip
+            self.create_service(kind, name, callback, qos_profile=SERVICE_QOS, callback_group=services)
         try:
             simulation = self.settings.simulation
             self.simulation = Simulation(self, simulation, self.models) if simulation else None
@@ -151,6 +162,18 @@ class HumanLimitsNode(Node):
         return [limb_check(joint_map.judge(self.models[limb], v[None], with_gradient), joint_map.names(limb), v)
                 for limb, v in values.items()]  # fmt: skip
 
+    @contextlib.contextmanager
+    def _heavy(self, what: str) -> Iterator[None]:
+        """Heavy requests (solve_ik, check_batch of more than HEAVY_BATCH poses) one at a time, so that the
+        simulator and the light requests keep a core; one that waits longer than HEAVY_WAIT is refused as busy."""
+        if not self._heavy_turn.acquire(timeout=HEAVY_WAIT):
+            raise ValueError(f"node busy: {what} waited {HEAVY_WAIT:g} s for its turn (solve_ik and check_batch of "
+                             f"more than {HEAVY_BATCH} poses run one at a time); try again")  # fmt: skip
+        try:
+            yield
+        finally:
+            self._heavy_turn.release()
+
     @answers_bad_input
     def _check_pose(self, settings: Settings, request: CheckPose.Request, response: CheckPose.Response) -> None:
         joint_map = settings.joint_map
@@ -171,7 +194,8 @@ class HumanLimitsNode(Node):
         count = positions.size // len(names)
         if count > settings.max_batch_size:
             raise ValueError(f"batch of {count} poses exceeds max_batch_size = {settings.max_batch_size}")
-        judged = settings.joint_map.judge(model, positions.reshape(count, len(names)), request.with_gradient)
+        with self._heavy(f"a batch of {count} poses") if count > HEAVY_BATCH else contextlib.nullcontext():
+            judged = settings.joint_map.judge(model, positions.reshape(count, len(names)), request.with_gradient)
         valid_poses = judged.valid
         response.joint_names = list(names)
         response.values = float_array(judged.value)
@@ -224,8 +248,9 @@ class HumanLimitsNode(Node):
                 raise ValueError(f"{spec.name}: initial_positions must hold {len(names)} values ({', '.join(names)}) "
                                  f"or none, got {initial.size}")  # fmt: skip
         margin = requested_margin(request.margin, model)
-        solution = solve_joints_ik(model, joint_map, target, initial, request.enforce_limits,
-                                   settings.bone_lengths[spec.name], margin, settings.ik_restarts)  # fmt: skip
+        with self._heavy("solve_ik"):
+            solution = solve_joints_ik(model, joint_map, target, initial, request.enforce_limits,
+                                       settings.bone_lengths[spec.name], margin, settings.ik_restarts)  # fmt: skip
         response.margin = margin if request.enforce_limits else 0.0
         response.joint_names = list(names)
         response.positions = float_array(solution.values)
@@ -250,14 +275,34 @@ class HumanLimitsNode(Node):
         super().destroy_node()
 
 
+@contextlib.contextmanager
+def rcl_complaints_held() -> Iterator[list[str]]:
+    """Hold back what rcl writes to stderr meanwhile; on the way out the yielded list gets it as its one item.
+    On bad --ros-args rcl logs a line of its own before raising, and a start's failure is to be one line."""
+    held: list[str] = []
+    with tempfile.TemporaryFile() as file:
+        stderr = os.dup(2)
+        os.dup2(file.fileno(), 2)
+        try:
+            yield held
+        finally:
+            os.dup2(stderr, 2)
+            os.close(stderr)
+            file.seek(0)
+            held.append(file.read().decode(errors="replace"))
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """Console script ``human_limits_node``: spin until interrupted; exit 1 with one line if it cannot start."""
     try:
-        rclpy.init(args=args)
+        with rcl_complaints_held() as held:
+            rclpy.init(args=args)
+        sys.stderr.write(held[0])
     except Exception as error:  # rcl reports bad --ros-args (e.g. an unparsable params file) as RCLError
         print(f"{NODE_NAME}: cannot start: {error}".splitlines()[0], file=sys.stderr)
         return 1
     node = None
+    sys.setswitchinterval(SWITCH_INTERVAL)
     executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
     try:
         node = HumanLimitsNode()

@@ -1,0 +1,429 @@
+"""The node under load loses no answer, keeps real time and bounds heavy work (docs/reliability.md).
+
+One node in the default configuration (the left arm simulated) for the module, on a private ROS
+domain, called over DDS: stalled clients beside hammering ones, a node stopped while requests
+queue, heavy requests beside the simulator, requests beyond the node's limits, and faults (a stalled
+subscriber, a refused parameter change, a second node killed and restarted).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Point
+from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from human_limits_ros.cli import SERVICE_QOS, LimitsClient, NodeUnavailable
+from human_limits_ros.limbs import LIMBS
+from human_limits_ros.messages import float_array
+from human_limits_ros.node import HEAVY_BATCH, HEAVY_WAIT
+from human_limits_ros.simulation import PRIORITY
+from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
+from human_limits_ros.testing import (
+    NodeProcess,
+    Recorder,
+    child_environment,
+    console_script,
+    copy_networks,
+    default_params_file,
+    private_domain_id,
+    ros_argument,
+    running_node,
+)
+
+pytestmark = pytest.mark.timeout(120)
+
+ARM = LIMBS["left_arm"]
+HAMMERED = 40  # answers to other clients while one stalls: several times rmw's default queue of 10
+DEFAULT_DEPTH = 10  # rclpy's default service QoS (rmw_qos_profile_services_default)
+PERIOD_NS = 10_000_000  # joint_states at the default 100 Hz
+LOADED_SECONDS = 6.0
+
+
+def neutral_request() -> CheckPose.Request:
+    return CheckPose.Request(state=JointState(name=list(ARM.dof_names), position=ARM.neutral.tolist()))
+
+
+@pytest.fixture(scope="module")
+def node(domain, networks) -> Iterator[NodeProcess]:
+    with running_node(domain, networks) as process:
+        yield process
+
+
+@pytest.fixture(scope="module")
+def client(ros, node) -> Iterator[LimitsClient]:
+    client = LimitsClient(client_name="test_reliability_client")
+    client.wait(30.0)
+    yield client
+    client.close()
+
+
+# ---------------------------------------------------------------------------------------------------------
+# No answer lost.
+
+
+@pytest.mark.parametrize(("depth", "kept"), [(DEFAULT_DEPTH, False), (SERVICE_QOS.depth, True)])
+def test_a_stalled_client_keeps_its_answer_only_with_a_deep_response_queue(client, depth, kept):
+    """rmw_fastrtps hands every response of a service to every client of it: while one client takes nothing,
+    another's answers fill its queue. With rclpy's default depth of 10 its own answer is pushed out and lost
+    (the loss of issue 13, made deterministic); with the library's SERVICE_QOS it waits there."""
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)  # fmt: skip
+    stalled = rclpy.create_node(f"test_reliability_stalled_{depth}")
+    executor = SingleThreadedExecutor()
+    executor.add_node(stalled)
+    try:
+        handle = stalled.create_client(CheckPose, f"{client.target}/check_pose", qos_profile=qos)
+        assert handle.wait_for_service(timeout_sec=10.0)
+        warm_up = handle.call_async(neutral_request())  # the path works: an answer taken at once arrives
+        executor.spin_until_future_complete(warm_up, timeout_sec=5.0)
+        assert warm_up.done() and warm_up.result().success
+        own = handle.call_async(neutral_request())  # sent; nobody takes its answer while the others come
+        for _ in range(HAMMERED):
+            assert client.call("check_pose", neutral_request()).success
+        executor.spin_until_future_complete(own, timeout_sec=3.0)
+        assert own.done() == kept
+        if kept:
+            assert own.result().success
+    finally:
+        executor.shutdown()
+        stalled.destroy_node()
+
+
+def test_a_library_client_whose_executor_stalls_still_gets_its_answer(ros, client):
+    """LimitsClient (the CLI's, the benchmark's) with a callback of its own that holds its executor while another
+    client is answered HAMMERED times: its call still returns the node's answer."""
+    stalled = LimitsClient(client_name="test_reliability_stalled_library_client")
+    holding, release = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        timer.cancel()
+        holding.set()
+        release.wait(10.0)
+
+    try:
+        stalled.wait(10.0)
+        timer = stalled.node.create_timer(0.01, hold)
+        assert holding.wait(5.0)
+        answers: list = []
+        caller = threading.Thread(target=lambda: answers.append(stalled.call("check_pose", neutral_request(), 10.0)))
+        caller.start()
+        time.sleep(0.1)  # the request is out (call_async sends at once); its answer waits in the queue
+        for _ in range(HAMMERED):
+            assert client.call("check_pose", neutral_request()).success
+        release.set()
+        caller.join(12.0)
+        assert len(answers) == 1 and answers[0].success, answers
+    finally:
+        release.set()
+        stalled.close()
+
+
+def test_requests_queued_while_the_node_is_stopped_are_all_answered(client, node):
+    """The node descheduled (SIGSTOP) while one client sends more requests than rclpy's default queue holds:
+    after SIGCONT every one is answered (the node's request queues are as deep as the clients')."""
+    count = 3 * DEFAULT_DEPTH
+    handle = client.node.create_client(CheckPose, f"{client.target}/check_pose", qos_profile=SERVICE_QOS)
+    try:
+        assert handle.wait_for_service(timeout_sec=10.0)
+        node.process.send_signal(signal.SIGSTOP)
+        try:
+            futures = [handle.call_async(neutral_request()) for _ in range(count)]
+            time.sleep(0.3)
+        finally:
+            node.process.send_signal(signal.SIGCONT)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not all(future.done() for future in futures):
+            time.sleep(0.05)
+        answered = [future for future in futures if future.done()]
+        assert len(answered) == count
+        assert all(future.result().success for future in answered)
+    finally:
+        client.node.destroy_client(handle)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Real time under heavy requests.
+
+
+def nanoseconds(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def diagnostics_of_the_arm(message: DiagnosticArray) -> dict[str, str]:
+    status = next(status for status in message.status if status.hardware_id == "left_arm")
+    return {item.key: item.value for item in status.values}
+
+
+def heavy_requests(rng: np.random.Generator) -> dict[str, object]:
+    """An IK to a point out of reach, the largest light-enough batch with gradients, a projection of a far pose."""
+    poses = ARM.sample_box(5 * HEAVY_BATCH, rng)
+    far = JointState(name=list(ARM.dof_names), position=[3.0, 3.0, 3.0, 3.0])
+    return {"solve_ik": SolveIK.Request(limb="left_arm", target=Point(x=0.5, y=0.5, z=0.5)),
+            "check_batch": CheckBatch.Request(limb="left_arm", positions=float_array(poses), with_gradient=True),
+            "project_pose": ProjectPose.Request(state=far, margin=[float(rng.uniform(0.0, 0.2))])}  # fmt: skip
+
+
+def test_the_simulation_thread_asks_to_run_before_the_others(node):
+    """One thread of the node PRIORITY nice levels above the process where the privilege allows, else a log line."""
+    pid = node.process.pid
+    base = os.getpriority(os.PRIO_PROCESS, pid)
+    stats = [(task / "stat").read_text() for task in Path(f"/proc/{pid}/task").iterdir()]
+    nices = [int(stat.rsplit(")", 1)[1].split()[16]) for stat in stats]  # field 19 of proc(5)
+    raised = nices.count(base - PRIORITY)
+    refused = node.wait_for_line("simulation thread at the node's priority", 0.0) is not None
+    assert (raised, refused) in {(1, False), (0, True)}, (nices, base)
+
+
+def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
+    """Three threads of another client keep the node busy with heavy requests for LOADED_SECONDS: joint_states stay
+    on their grid (consecutive stamps a whole number of periods apart, at most 1 % of the ticks missing or
+    skipped by the simulator), the simulated time keeps up with the stamps, and every request is answered."""
+    for service, request in heavy_requests(np.random.default_rng(3)).items():  # warm-up: the first IK draws and
+        client.call(service, request, timeout=30.0)  # evaluates the anchor poses, once (projection.valid_anchors)
+    states = Recorder(client.node, JointState, "/joint_states", depth=1000)
+    diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
+    first = diagnostics_of_the_arm(diagnostics.next(timeout=5.0))
+    stop, answers = threading.Event(), []
+
+    def load(seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        while not stop.is_set():
+            for service, request in heavy_requests(rng).items():
+                try:
+                    answers.append((service, client.call(service, request, timeout=30.0)))
+                except NodeUnavailable as error:  # lost: no answer in 30 s
+                    answers.append((service, error))
+
+    workers = [threading.Thread(target=load, args=(seed,)) for seed in range(3)]
+    seen = len(states.messages)
+    for worker in workers:
+        worker.start()
+    time.sleep(LOADED_SECONDS)
+    stop.set()
+    for worker in workers:
+        worker.join(60.0)
+    last = diagnostics_of_the_arm(diagnostics.next(timeout=5.0))
+    stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages[seen:]])
+    steps = np.diff(stamps)
+    assert np.all(steps > 0) and np.all(steps % PERIOD_NS == 0), np.unique(steps)
+    ticks = (stamps[-1] - stamps[0]) // PERIOD_NS
+    assert len(stamps) - 1 >= 0.99 * ticks, (len(stamps), ticks)
+    assert int(last["skipped_ticks"]) - int(first["skipped_ticks"]) <= 0.01 * ticks  # stalls beyond MAX_CATCH_UP
+    simulated = float(last["sim_time"]) - float(first["sim_time"])
+    assert simulated >= 0.99 * (ticks * PERIOD_NS * 1e-9) - 2.0, (simulated, ticks)  # diagnostics come at 1 Hz
+    assert {service for service, _ in answers} == {"solve_ik", "check_batch", "project_pose"}
+    for _, answer in answers:
+        assert not isinstance(answer, NodeUnavailable), answer
+        assert answer.success or answer.message.startswith(("node busy: ", "target not reached")), answer.message
+
+
+def set_publish_rate(client: LimitsClient, rate: float) -> SetParametersResult:
+    handle = client.node.create_client(SetParameters, f"{client.target}/set_parameters", qos_profile=SERVICE_QOS)
+    try:
+        assert handle.wait_for_service(timeout_sec=10.0)
+        request = SetParameters.Request(parameters=[Parameter("simulate.publish_rate", value=rate).to_parameter_msg()])
+        (result,) = handle.call(request, timeout_sec=10.0).results
+        return result
+    finally:
+        client.node.destroy_client(handle)
+
+
+def publish_rate(client: LimitsClient) -> float:
+    handle = client.node.create_client(GetParameters, f"{client.target}/get_parameters", qos_profile=SERVICE_QOS)
+    try:
+        assert handle.wait_for_service(timeout_sec=10.0)
+        (value,) = handle.call(GetParameters.Request(names=["simulate.publish_rate"]), timeout_sec=10.0).values
+        return value.double_value
+    finally:
+        client.node.destroy_client(handle)
+
+
+def test_a_new_publish_rate_starts_a_new_grid(client):
+    """simulate.publish_rate 100 -> 40 Hz at run time: the stamps continue from the last tick, 25 ms apart."""
+    states = Recorder(client.node, JointState, "/joint_states", depth=1000)
+    states.next()
+    assert set_publish_rate(client, 40.0).successful
+    try:
+        time.sleep(1.5)
+        stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages])
+    finally:
+        assert set_publish_rate(client, 100.0).successful
+    steps = np.diff(stamps)
+    switch = int(np.argmax(steps != PERIOD_NS))  # the first step of the new grid
+    assert np.all(steps[:switch] == PERIOD_NS) and np.all(steps[switch:] == 25_000_000), np.unique(steps)
+    assert len(steps) - switch >= 40  # 1.5 s at 40 Hz, less the time the change took
+
+
+def test_a_refused_publish_rate_leaves_the_old_one_in_force(client):
+    states = Recorder(client.node, JointState, "/joint_states", depth=1000)
+    states.next()
+    result = set_publish_rate(client, 5000.0)
+    assert not result.successful and "simulate.publish_rate: must be in [1, 1000] Hz" in result.reason
+    assert publish_rate(client) == 100.0
+    seen = len(states.messages)
+    time.sleep(0.5)
+    stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages[seen:]])
+    assert len(stamps) >= 30 and np.all(np.diff(stamps) == PERIOD_NS)
+
+
+def test_heavy_requests_beyond_the_nodes_turns_are_refused_as_busy(client, rng):
+    """Four of the largest batches at once: heavy requests run one at a time, and one that waits longer than
+    HEAVY_WAIT for its turn is answered at once with success=false and says the node is busy."""
+    size = 100_000
+    request = CheckBatch.Request(limb="left_arm", positions=float_array(ARM.sample_box(size, rng)),
+                                 with_gradient=True)  # fmt: skip
+    answers: list = []
+    workers = [threading.Thread(target=lambda: answers.append(client.call("check_batch", request, 30.0)))
+               for _ in range(4)]  # fmt: skip
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join(60.0)
+    assert len(answers) == 4
+    busy = [answer for answer in answers if not answer.success]
+    assert 0 < len(busy) < 4
+    for answer in busy:
+        assert answer.message.startswith(f"node busy: a batch of {size} poses waited {HEAVY_WAIT:g} s for its turn")
+        assert "try again" in answer.message
+    assert client.call("check_pose", neutral_request()).success
+
+
+def test_a_batch_beyond_max_batch_size_is_refused_as_too_large(client):
+    positions = float_array(np.tile(ARM.neutral, 100_001))  # max_batch_size is 100,000 by default
+    answer = client.call("check_batch", CheckBatch.Request(limb="left_arm", positions=positions))
+    assert not answer.success
+    assert answer.message == "batch of 100001 poses exceeds max_batch_size = 100000"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Faults.
+
+
+def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
+    """A subscriber whose executor is held for 2 s (its reliable queue full) beside one that takes: the taking
+    one sees every tick meanwhile."""
+    stalled = LimitsClient(client_name="test_reliability_stalled_subscriber")
+    holding, release = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        timer.cancel()
+        holding.set()
+        release.wait(10.0)
+
+    try:
+        Recorder(stalled.node, JointState, "/joint_states", depth=10).next()
+        states = Recorder(client.node, JointState, "/joint_states", depth=1000)
+        states.next()
+        timer = stalled.node.create_timer(0.01, hold)
+        assert holding.wait(5.0)
+        seen = len(states.messages)
+        time.sleep(2.0)
+        release.set()
+        stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages[seen:]])
+    finally:
+        release.set()
+        stalled.close()
+    assert len(stamps) >= 150 and np.all(np.diff(stamps) == PERIOD_NS), np.unique(np.diff(stamps))
+
+
+def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, networks):
+    """SIGKILL mid-load, then a new node under the same name: the same LimitsClient, still calling, is answered by
+    the new one without being restarted itself."""
+    parameters = {"network_directory": str(networks)}
+    first = NodeProcess(domain, parameters, namespace="/killed").start()
+    second = NodeProcess(domain, parameters, namespace="/killed")
+    client = LimitsClient("/killed/human_limits", client_name="test_reliability_killed_client")
+    outcomes: list[str] = []
+    stop = threading.Event()
+
+    def load() -> None:
+        while not stop.is_set():
+            try:
+                outcomes.append("answered" if client.call("check_pose", neutral_request(), 1.0).success else "refused")
+            except NodeUnavailable:
+                outcomes.append("unanswered")
+
+    worker = threading.Thread(target=load)
+    try:
+        client.wait(30.0)
+        worker.start()
+        time.sleep(1.0)
+        first.process.kill()
+        first.process.wait(10.0)
+        killed_at = len(outcomes)
+        second.start()
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and outcomes[-3:] != ["answered"] * 3:
+            time.sleep(0.1)
+        stop.set()
+        worker.join(5.0)
+        assert outcomes[:killed_at].count("answered") > 10
+        assert outcomes[-3:] == ["answered"] * 3, outcomes[killed_at:]
+        assert "refused" not in outcomes
+    finally:
+        stop.set()
+        client.close()
+        assert second.stop() == 0, second.output()
+
+
+def start_failure(parameters: dict, params_file: Path | None = None) -> list[str]:
+    """The stderr lines of a node that must not start (exit status 1)."""
+    command = [console_script("human_limits_node"), "--ros-args", "--params-file",
+               str(params_file or default_params_file())]  # fmt: skip
+    for name, value in parameters.items():
+        command += ["-p", f"{name}:={ros_argument(value)}"]
+    done = subprocess.run(command, env=child_environment(private_domain_id()), capture_output=True, text=True,
+                          timeout=60)  # fmt: skip
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "Traceback" not in done.stdout + done.stderr
+    return done.stderr.strip().splitlines()
+
+
+@pytest.mark.parametrize(
+    ("fault", "message"),
+    [
+        ("truncated weights", "does not match its model card"),
+        ("truncated card", "left_arm.json: not a valid model card"),
+        ("tampered card", "card is for limb 'right_arm', not 'left_arm'"),
+        ("unparsable parameter file", "cannot start: "),
+        ("bad value in the parameter file", "parameter simulate.margin: must be in"),
+    ],
+)
+def test_a_faulty_network_or_parameter_file_stops_the_start_with_one_line(networks, tmp_path, fault, message):
+    broken = copy_networks(tmp_path / "networks")
+    params_file = None
+    if fault == "truncated weights":
+        weights = broken / "left_arm.npz"
+        weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])
+    elif fault == "truncated card":
+        card = broken / "left_arm.json"
+        card.write_text(card.read_text()[:100])
+    elif fault == "tampered card":
+        card = broken / "left_arm.json"
+        card.write_text(card.read_text().replace('"limb": "left_arm"', '"limb": "right_arm"', 1))
+    else:
+        tree = yaml.safe_load(default_params_file().read_text())
+        tree["/**/human_limits"]["ros__parameters"]["simulate"]["margin"] = 2.0
+        text = yaml.safe_dump(tree) if fault.startswith("bad value") else "/**/human_limits: {ros__parameters: [1,"
+        params_file = tmp_path / "params.yaml"
+        params_file.write_text(text)
+    lines = start_failure({"network_directory": str(broken)}, params_file)
+    assert len(lines) == 1 and lines[0].startswith("human_limits: cannot start: "), lines
+    assert message in lines[0]
