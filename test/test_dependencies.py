@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import re
 import sys
 import xml.etree.ElementTree as ElementTree
@@ -93,7 +94,11 @@ def test_every_imported_package_is_declared():
     module_of = {"dartpy": "dartpy", "yaml": "pyyaml"}
     imported = set()
     for source in (REPOSITORY / "human_limits_ros").rglob("*.py"):
-        imported |= set(re.findall(r"^\s*(?:from|import) (\w+)", source.read_text(), re.MULTILINE))
+        for node in ast.walk(ast.parse(source.read_text())):  # the import statements, not words in docstrings
+            if isinstance(node, ast.Import):
+                imported |= {alias.name.split(".")[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                imported.add(node.module.split(".")[0])
     third_party = {name for name in imported if name not in sys.stdlib_module_names and name != "human_limits_ros"}
     assert {module_of.get(name, name) for name in third_party} <= declared
 
