@@ -14,7 +14,7 @@ from ..model import SHIPPED_NETWORKS, LimbModel
 from ..sampling import oracle_categories
 from ..training import classification_metrics
 from .context import EvalContext, Section, every_limb
-from .figures import LEARNED_COLOUR, ORACLE_COLOUR, FigureWriter, count, limb_panels, number, percent, table
+from .figures import ORACLE_COLOUR, FigureWriter, count, limb_panels, number, percent, table
 
 # ---------------------------------------------------------------------------------------------------------
 # Confusion matrices
@@ -135,8 +135,12 @@ def measure_learning_curve(ctx: EvalContext, model: LimbModel) -> dict:
         return {"missing": f"{path.name} not found beside the network", "training": settings}
     with path.open(newline="") as file:
         rows = list(csv.DictReader(file))
-    columns = {key: [float(row[key]) for row in rows] for key in ("train_loss", "test_loss", "test_accuracy")}
-    return {"epoch": [int(row["epoch"]) for row in rows], **columns, "training": settings}
+    # The training terms as recorded: train_loss/test_loss (the paper's), or train_sign/train_distance/
+    # train_eikonal (the distance's, docs/distance.md).
+    losses = {key: [float(row[key]) for row in rows] for key in rows[0] if key not in ("epoch", "test_accuracy")}
+    losses = {key: values for key, values in losses.items() if any(values)}  # a term the training did not use: 0
+    return {"epoch": [int(row["epoch"]) for row in rows], "losses": losses,
+            "test_accuracy": [float(row["test_accuracy"]) for row in rows], "training": settings}  # fmt: skip
 
 
 def render_learning_curves(ctx: EvalContext, results: dict[str, dict], figures: FigureWriter) -> str:
@@ -145,12 +149,14 @@ def render_learning_curves(ctx: EvalContext, results: dict[str, dict], figures: 
     for axis, (limb, curve) in zip(axes[0], results.items(), strict=True):
         settings = curve["training"]
         axis.set_title(f"{limb} ({count(settings['samples'])} samples)", fontsize=9)
-        final = ["n/a"] * 3
+        final = ["n/a"] * 2
         if "missing" in curve:
             axis.text(0.5, 0.5, curve["missing"], ha="center", va="center", transform=axis.transAxes, fontsize=8)
         else:
-            axis.plot(curve["epoch"], curve["train_loss"], label="train loss", color=LEARNED_COLOUR)
-            axis.plot(curve["epoch"], curve["test_loss"], label="test loss", color="tab:red")
+            losses = curve["losses"]
+            for name, values in losses.items():
+                axis.plot(curve["epoch"], values, label=name.replace("_", " "))
+            axis.set_yscale("log")
             axis.set_xlabel("epoch")
             axis.set_ylabel("loss")  # the distance networks' is more than a cross-entropy (docs/distance.md)
             accuracy_axis = axis.twinx()
@@ -158,8 +164,7 @@ def render_learning_curves(ctx: EvalContext, results: dict[str, dict], figures: 
             accuracy_axis.set_ylabel("test accuracy", color=ORACLE_COLOUR)
             axis.legend(fontsize=7, loc="center right")
             final = [
-                number(curve["train_loss"][-1], 4),
-                number(curve["test_loss"][-1], 4),
+                ", ".join(f"{name.replace('_', ' ')} {number(values[-1], 4)}" for name, values in losses.items()),
                 percent(curve["test_accuracy"][-1], 2),
             ]
         rows.append([limb, count(settings["samples"]), settings["epochs"], *final, settings["seed"]])
@@ -175,8 +180,7 @@ def render_learning_curves(ctx: EvalContext, results: dict[str, dict], figures: 
                 "limb",
                 "training samples",
                 "epochs",
-                "final train loss",
-                "final test loss",
+                "final loss terms",
                 "final test accuracy",
                 "training seed",
             ],
