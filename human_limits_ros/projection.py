@@ -14,6 +14,7 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .kinematics import check_poses
 from .model import LimbModel
@@ -72,6 +73,20 @@ def joint_distance(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray
     difference = a - b
     difference = np.where(model.spec.periodic, (difference + np.pi) % (2.0 * np.pi) - np.pi, difference)
     return np.linalg.norm(difference, axis=-1)
+
+
+def nearest_anchors(model: LimbModel, q: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """For each pose of the box (N, n_dof), the nearest anchor by joint_distance: a k-d tree on the torus of
+    the full-circle DOFs (the bounded ones shifted to start at 0, their period wider than twice their range)."""
+    spec = model.spec
+    period = np.where(spec.periodic, 2.0 * np.pi, 2.0 * (spec.upper - spec.lower) + 1.0)
+    start = np.where(spec.periodic, 0.0, spec.lower)
+
+    def on_torus(poses: np.ndarray) -> np.ndarray:
+        return np.mod(poses - start, period)
+
+    _, index = cKDTree(on_torus(anchors), boxsize=period).query(on_torus(q))
+    return anchors[index]
 
 
 def _newton(
@@ -133,8 +148,7 @@ def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float = 0.0) -> P
     value = np.empty(len(q))
     evaluated, stuck = _newton(model, q, value, np.arange(len(q)), margin)
     if stuck.size:
-        anchors = valid_anchors(model, margin)
-        nearest = anchors[np.argmin(joint_distance(model, q0[stuck, None], anchors[None]), axis=1)]
+        nearest = nearest_anchors(model, spec.clip_to_box(q0[stuck]), valid_anchors(model, margin))
         q[stuck], spent = _first_at_margin(model, q[stuck], nearest, margin)
         evaluated += spent + _newton(model, q, value, stuck, margin)[0]  # evaluates them there first
     return Projection(

@@ -5,7 +5,7 @@ import pytest
 
 from human_limits_ros.margins import perturbed_valid_poses
 from human_limits_ros.model import load_limb_model
-from human_limits_ros.projection import joint_distance, project_to_valid
+from human_limits_ros.projection import joint_distance, nearest_anchors, project_to_valid
 from human_limits_ros.sampling import oracle_valid
 
 ORACLE_VALID = 0.99  # issue 11: projections at the safety margin are oracle-valid at least this often
@@ -77,3 +77,12 @@ def test_outside_the_box_is_brought_inside(model):
 def test_margins_that_mean_nothing_are_refused(model, margin):
     with pytest.raises(ValueError, match="margin must be a finite number of radians"):
         project_to_valid(model, model.spec.neutral[None], margin=margin)
+
+
+def test_nearest_anchors_are_the_nearest_by_joint_distance(model, rng):
+    """The k-d tree on the torus finds what a search of every anchor by joint_distance finds."""
+    anchors = model.spec.sample_box(500, rng)
+    q = model.spec.sample_box(300, rng)
+    brute = anchors[np.argmin(joint_distance(model, q[:, None], anchors[None]), axis=1)]
+    found = nearest_anchors(model, q, anchors)
+    np.testing.assert_allclose(joint_distance(model, q, found), joint_distance(model, q, brute), atol=1e-12)
