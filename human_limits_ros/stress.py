@@ -192,8 +192,9 @@ def plain_request() -> CheckPose.Request:
     return CheckPose.Request(state=JointState(name=list(arm.dof_names), position=arm.neutral.tolist()))
 
 
-def report(figures: dict) -> tuple[list[str], bool]:
-    """The table's lines and whether the run passed (nothing lost, joint_states >= 99 % of nominal, node alive)."""
+def report(figures: dict, min_rate: float = 0.99 * NOMINAL_RATE) -> tuple[list[str], bool]:
+    """The table's lines and whether the run passed (nothing lost, joint_states by their stamps at least
+    ``min_rate``, node alive)."""
     counts: dict[str, dict[str, int]] = defaultdict(lambda: dict.fromkeys(OUTCOMES, 0))
     latencies: dict[str, list[float]] = defaultdict(list)
     for tally, latency in figures["tallies"]:
@@ -220,7 +221,7 @@ def report(figures: dict) -> tuple[list[str], bool]:
                   f"(nominal {NOMINAL_RATE:g}); {len(stamps):,} messages in {figures['seconds']:g} s",
               f"node RSS: {start:.1f} MB after warm-up, {end:.1f} MB at the end ({100 * (end / start - 1):+.1f} %)",
               f"lost: {lost}; the node {'alive and answering' if figures['alive'] else 'DEAD or silent'}"]  # fmt: skip
-    passed = lost == 0 and by_stamps >= 0.99 * NOMINAL_RATE and figures["alive"]
+    passed = lost == 0 and by_stamps >= min_rate and figures["alive"]
     return lines, passed
 
 
@@ -231,12 +232,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=60.0, help="measured seconds after the warm-up (default 60)")
     parser.add_argument("--warmup", type=float, default=10.0, help="seconds of load before measuring (default 10)")
     parser.add_argument("--no-fuzz", action="store_true", help="no fuzzing process")
+    parser.add_argument("--min-rate", type=float, default=0.99 * NOMINAL_RATE,
+                        help="joint_states rate by their stamps (Hz) the run must keep to pass (default 99 %% of "
+                             "nominal; 0: report it only)")  # fmt: skip
     args = parser.parse_args(argv)
     if args.clients < 0 or not 2.0 <= args.seconds <= 3600.0 or args.warmup < 0:
         parser.error("--clients >= 0, --seconds in [2, 3600], --warmup >= 0")
     print(f"human-limits-stress: {args.clients} clients{'' if args.no_fuzz else ' + a fuzzer'}, "
           f"{args.warmup:g} s warm-up, {args.seconds:g} s measured", flush=True)  # fmt: skip
-    lines, passed = report(stress(args.clients, args.seconds, args.warmup, fuzz=not args.no_fuzz))
+    lines, passed = report(stress(args.clients, args.seconds, args.warmup, fuzz=not args.no_fuzz), args.min_rate)
     print("\n".join(lines))
     return 0 if passed else 1
 

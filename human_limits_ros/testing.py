@@ -190,7 +190,8 @@ def running_node(domain_id: int, networks: Path, **options: Any) -> Iterator[Nod
     try:
         yield process
     finally:
-        assert process.stop() == 0, process.output()
+        status = process.stop(timeout=30.0)
+        assert status == 0, f"exit status {status} after Ctrl-C:\n{process.output()}"
 
 
 class Recorder:
