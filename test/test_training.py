@@ -90,7 +90,7 @@ def test_survey_measures_a_trained_network_again(trained, tmp_path, capsys):
     assert "left_arm: safety margin" in capsys.readouterr().out
 
 
-def test_survey_refuses_a_classifier(tmp_path, capsys):
+def test_survey_refuses_a_classifier(oracle, tmp_path, capsys):  # the tables load first: skipped without them
     for path in (SHIPPED_NETWORKS / "paper").glob("left_arm.*"):
         shutil.copy2(path, tmp_path / path.name)
     assert main(["--limb", "left_arm", "--survey", "--output", str(tmp_path)]) == 2
