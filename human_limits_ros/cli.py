@@ -52,6 +52,9 @@ SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabilit
                          durability=DurabilityPolicy.VOLATILE)  # fmt: skip
 
 
+FIRST_ANSWER_WAIT = 1.0  # s: a first request unanswered this long is sent again (LimitsClient.call)
+
+
 class NodeUnavailable(RuntimeError):
     """No human_limits node answered in time."""
 
@@ -74,6 +77,7 @@ class LimitsClient:
         self.node: Node = rclpy.create_node(client_name or f"human_limits_cli_{os.getpid()}")
         self._clients = {name: self.node.create_client(kind, f"{self.target}/{name}", qos_profile=SERVICE_QOS)
                          for name, kind in SERVICES.items()}  # fmt: skip
+        self._answered: set[str] = set()  # services that have answered this client
         self._executor = SingleThreadedExecutor()
         self._executor.add_node(self.node)
         self._spinner = threading.Thread(target=self._spin, name="human_limits_client", daemon=True)
@@ -91,13 +95,22 @@ class LimitsClient:
                 raise NodeUnavailable(self._unavailable(f"{self.target}/{name} is not offered", timeout))
 
     def call(self, service: str, request: Any, timeout: float = 5.0) -> Any:
-        """The node's response, or NodeUnavailable if the service is absent or silent for ``timeout`` s."""
+        """The node's response, or NodeUnavailable if the service is absent or silent for ``timeout`` s.
+
+        Until a service has answered this client once, a request unanswered after FIRST_ANSWER_WAIT s is
+        sent again (within ``timeout``): discovery reports a service once its request reader matches ours,
+        and a response sent before its writer matches our reader is lost (docs/reliability.md). Every
+        request of the node is a query, so a repeat changes nothing but the load."""
         client = self._clients[service]
         if not client.service_is_ready():
             self.wait(timeout, (service,))
-        response = client.call(request, timeout_sec=timeout)
+        deadline, response = time.monotonic() + timeout, None
+        while response is None and (remaining := deadline - time.monotonic()) > 0:
+            patience = remaining if service in self._answered else min(remaining, FIRST_ANSWER_WAIT)
+            response = client.call(request, timeout_sec=patience)
         if response is None:
             raise NodeUnavailable(self._unavailable(f"{self.target}/{service} did not answer", timeout))
+        self._answered.add(service)
         return response
 
     def _unavailable(self, what: str, timeout: float) -> str:
