@@ -106,10 +106,8 @@ def test_a_stalled_client_keeps_its_answer_only_with_a_deep_response_queue(clien
         stalled.destroy_node()
 
 
-def test_a_library_client_whose_executor_stalls_still_gets_its_answer(ros, client):
-    """LimitsClient (the CLI's, the benchmark's) with a callback of its own that holds its executor while another
-    client is answered HAMMERED times: its call still returns the node's answer."""
-    stalled = LimitsClient(client_name="test_reliability_stalled_library_client")
+def hold_executor(stalled: LimitsClient) -> threading.Event:
+    """Hold ``stalled``'s executor in a callback of its own until the returned event is set (at most 10 s)."""
     holding, release = threading.Event(), threading.Event()
 
     def hold() -> None:
@@ -117,10 +115,19 @@ def test_a_library_client_whose_executor_stalls_still_gets_its_answer(ros, clien
         holding.set()
         release.wait(10.0)
 
+    timer = stalled.node.create_timer(0.01, hold)
+    assert holding.wait(5.0)
+    return release
+
+
+def test_a_library_client_whose_executor_stalls_still_gets_its_answer(ros, client):
+    """LimitsClient (the CLI's, the benchmark's) with a callback of its own that holds its executor while another
+    client is answered HAMMERED times: its call still returns the node's answer."""
+    stalled = LimitsClient(client_name="test_reliability_stalled_library_client")
+    release = threading.Event()
     try:
         stalled.wait(10.0)
-        timer = stalled.node.create_timer(0.01, hold)
-        assert holding.wait(5.0)
+        release = hold_executor(stalled)
         answers: list = []
         caller = threading.Thread(target=lambda: answers.append(stalled.call("check_pose", neutral_request(), 10.0)))
         caller.start()
@@ -320,19 +327,12 @@ def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
     """A subscriber whose executor is held for 2 s (its reliable queue full) beside one that takes: the taking
     one sees every tick meanwhile."""
     stalled = LimitsClient(client_name="test_reliability_stalled_subscriber")
-    holding, release = threading.Event(), threading.Event()
-
-    def hold() -> None:
-        timer.cancel()
-        holding.set()
-        release.wait(10.0)
-
+    release = threading.Event()
     try:
         Recorder(stalled.node, JointState, "/joint_states", depth=10).next()
         states = Recorder(client.node, JointState, "/joint_states", depth=1000)
         states.next()
-        timer = stalled.node.create_timer(0.01, hold)
-        assert holding.wait(5.0)
+        release = hold_executor(stalled)
         seen = len(states.messages)
         time.sleep(2.0)
         release.set()
