@@ -48,7 +48,8 @@ if(HUMAN_LIMITS_INSTALL_PYTHON)
       "# Console script ${CMAKE_MATCH_1} of setup.cfg, written by CMakeLists.txt.\n"
       "import sys\n\n"
       "from ${CMAKE_MATCH_2} import ${CMAKE_MATCH_3}\n\n"
-      "sys.exit(${CMAKE_MATCH_3}())\n")
+      "if __name__ == \"__main__\":  # multiprocessing's spawn imports it again as __mp_main__\n"
+      "    sys.exit(${CMAKE_MATCH_3}())\n")
     install(PROGRAMS "${_script}" DESTINATION lib/${PROJECT_NAME})
   endforeach()
 

@@ -46,7 +46,7 @@ from .messages import describe_checks, float_array, held_note, limb_check, radia
 from .model import LimbModel, ModelError, load_limb_model
 from .parameters import PARAMETERS, PARAMETERS_BY_NAME, Settings
 from .projection import check_margin
-from .simulation import Simulation
+from .simulation_process import Simulation
 
 NODE_NAME = "human_limits"
 EXECUTOR_THREADS = 4
@@ -95,10 +95,14 @@ class HumanLimitsNode(Node):
             self.settings = Settings.from_parameters(values)
         except (ParameterException, ValueError) as error:
             raise StartupError(str(error)) from None
+        simulation = self.settings.simulation  # its process loads while this one does (simulation_process)
+        self.simulation = Simulation(self, simulation, self.settings.network_directory) if simulation else None
         try:
             self.models = {limb: load_limb_model(limb, self.settings.network_directory)
                            for limb in self.settings.joint_map.limbs}  # fmt: skip
         except ModelError as error:
+            if self.simulation:
+                self.simulation.stop()
             raise StartupError(str(error)) from None
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -111,9 +115,9 @@ class HumanLimitsNode(Node):
                                      (SolveIK, "~/solve_ik", self._solve_ik)):  # fmt: skip
             self.create_service(kind, name, callback, qos_profile=SERVICE_QOS, callback_group=services)
         try:
-            simulation = self.settings.simulation
-            self.simulation = Simulation(self, simulation, self.models) if simulation else None
-        except (ValueError, RuntimeError) as error:  # the simulator refuses a network (e.g. no valid pose)
+            if self.simulation:
+                self.simulation.wait_until_stepping()
+        except RuntimeError as error:  # e.g. the simulator refuses a network (no valid pose)
             raise StartupError(f"simulator: {error}") from None
         self.bodies = Bodies(self, self.settings.bodies, self.models) if self.settings.bodies else None
         if self.settings.urdf:
@@ -268,11 +272,13 @@ class HumanLimitsNode(Node):
         response.message += held_note(joint_map, [spec.name])
 
     def destroy_node(self) -> None:
-        if self.simulation:
-            self.simulation.stop()
+        """The node's entities first, then the simulation process (it may take a second to end: requests that
+        come meanwhile must find no service of a node half torn down)."""
         if self.bodies:
             self.bodies.stop()
         super().destroy_node()
+        if self.simulation:
+            self.simulation.stop()
 
 
 @contextlib.contextmanager

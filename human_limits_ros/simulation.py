@@ -1,11 +1,12 @@
-"""The node's simulation: the simulated limbs, stepped in real time by a thread of their own.
+"""The simulated limbs stepped in real time, as a ROS bridge: the loop the simulation process runs.
 
-A bridge between ``sim.LimbSimulator`` and ROS: ``joint_states`` (reliable, depth 10; effort = the
-torque applied in the last step), ``~/markers`` and ``/diagnostics`` out; ``~/effort_command`` (all of a
-limb's joints, by name, applied until the next command naming them, exploration torques added on top),
-``~/reset`` and ``~/set_enforcement`` (std_srvs) in. The simulator's scheme: docs/simulator.md. With a URDF
-map the limbs stay in their own q and messages are in the URDF's joints (``JointMap.joint_motion``,
-``limb_torque``; docs/urdf.md).
+``SimulationLoop`` owns ``sim.LimbSimulator``s and a thread that steps them on a fixed grid, publishing
+``joint_states`` (reliable, depth 10; effort = the torque applied in the last step), ``~/markers`` and
+``/diagnostics``, and takes ``~/effort_command`` (all of a limb's joints, by name, applied until the next
+command naming them, exploration torques added on top). It runs in a process of its own, on a node of
+its own under the served node's names (``simulation_process``: why, and the reset / configure protocol).
+The simulator's scheme: docs/simulator.md. With a URDF map the limbs stay in their own q and messages
+are in the URDF's joints (``JointMap.joint_motion``, ``limb_torque``; docs/urdf.md).
 """
 
 from __future__ import annotations
@@ -21,16 +22,12 @@ import numpy as np
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA
-from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .cli import SERVICE_QOS
 from .limbs import get_limb
 from .messages import float_array, radians_and_degrees
 from .model import LimbModel
@@ -42,6 +39,17 @@ PRIORITY = 5  # nice levels the simulation thread asks above the node's other th
 MAX_CATCH_UP = 0.1  # s the ticks may fall behind and catch up; a longer stall is skipped and counted
 
 
+@dataclass(frozen=True)
+class SimulationNames:
+    """The served node's name (diagnostics name their limbs by it) and the topics, fully resolved by that node."""
+
+    node: str
+    joint_states: str
+    markers: str
+    effort_command: str
+    diagnostics: str = "/diagnostics"
+
+
 @dataclass
 class _SimulatedLimb:
     simulator: LimbSimulator
@@ -50,8 +58,8 @@ class _SimulatedLimb:
     divergences: int = 0
 
 
-class Simulation:
-    """The simulated limbs, stepped in real time by their own thread; commands and services come from the executor.
+class SimulationLoop:
+    """The simulated limbs, stepped in real time by their own thread; effort commands come from the executor.
 
     The thread ticks on a fixed grid at the publish rate (``_run``): each tick steps the limbs to its time,
     publishes joint_states stamped with it, and at their lower rates markers and diagnostics. A stall
@@ -59,8 +67,9 @@ class Simulation:
     PRIORITY nice levels above the node's others.
     """
 
-    def __init__(self, node: Node, settings: SimulationSettings, models: Mapping[str, LimbModel]) -> None:
-        self._node = node
+    def __init__(self, node: Node, settings: SimulationSettings, models: Mapping[str, LimbModel],
+                 names: SimulationNames) -> None:  # fmt: skip
+        self._node, self._names = node, names
         self._lock = threading.Lock()  # one tick's steps against reset, commands and reconfiguration
         self.settings = settings
         self.limbs = {
@@ -76,14 +85,10 @@ class Simulation:
         self._published: dict[str, np.ndarray] = {}  # each limb's joint values last published: the next seed
         self.configure(settings)
         self._reset_all()
-        control = MutuallyExclusiveCallbackGroup()  # these change the simulation: one at a time
-        self._joint_states = node.create_publisher(JointState, "joint_states", 10)
-        self._markers = node.create_publisher(MarkerArray, "~/markers", 10)
-        self._diagnostics = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        node.create_subscription(JointState, "~/effort_command", self._on_effort_command, 10, callback_group=control)
-        node.create_service(Trigger, "~/reset", self._on_reset, qos_profile=SERVICE_QOS, callback_group=control)
-        node.create_service(SetBool, "~/set_enforcement", self._on_set_enforcement, qos_profile=SERVICE_QOS,
-                            callback_group=control)
+        self._joint_states = node.create_publisher(JointState, names.joint_states, 10)
+        self._markers = node.create_publisher(MarkerArray, names.markers, 10)
+        self._diagnostics = node.create_publisher(DiagnosticArray, names.diagnostics, 10)
+        node.create_subscription(JointState, names.effort_command, self._on_effort_command, 10)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="human_limits_simulation", daemon=True)
         self._thread.start()
@@ -102,6 +107,13 @@ class Simulation:
                     simulated.exploration = RandomTorque(
                         get_limb(limb), settings.amplitudes[limb], settings.correlation_time, seed=settings.seed + index
                     )
+
+    def reset(self) -> str:
+        """Every limb to its initial pose, commands to zero, counters cleared; what was done, in words."""
+        self._reset_all()
+        return "reset " + ", ".join(
+            f"{limb} to {np.round(self.settings.initial_positions[limb], 3).tolist()}" for limb in self.limbs
+        )
 
     def _reset_all(self) -> None:
         with self._lock:
@@ -256,13 +268,13 @@ class Simulation:
                 }
                 message.status.append(DiagnosticStatus(
                     level=DiagnosticStatus.OK if valid else DiagnosticStatus.WARN,
-                    name=f"{self._node.get_name()}: {limb}", hardware_id=limb,
+                    name=f"{self._names.node}: {limb}", hardware_id=limb,
                     message=f"{'valid' if valid else 'outside the learned limits'} (C = {radians_and_degrees(value)})",
                     values=[KeyValue(key=key, value=text) for key, text in fields.items()],
                 ))  # fmt: skip
         self._diagnostics.publish(message)
 
-    # -- commands and services ------------------------------------------------------------------------
+    # -- commands ------------------------------------------------------------------------
     def _on_effort_command(self, message: JointState) -> None:
         try:
             efforts = self.settings.joint_map.split(message.name, message.effort, what="efforts")
@@ -281,20 +293,3 @@ class Simulation:
                 if values is None:
                     values = joint_map.from_limb(limb, self.limbs[limb].simulator.state.positions)[0]
                 self.limbs[limb].command = joint_map.limb_torque(limb, values, effort)
-
-    def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        self._reset_all()
-        response.success = True
-        response.message = "reset " + ", ".join(
-            f"{limb} to {np.round(self.settings.initial_positions[limb], 3).tolist()}" for limb in self.limbs
-        )
-        return response
-
-    def _on_set_enforcement(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
-        """Goes through the parameter, so simulate.enforce_learned_limits always tells the truth."""
-        result = self._node.set_parameters([Parameter("simulate.enforce_learned_limits", value=bool(request.data))])[0]
-        response.success, response.message = (
-            result.successful,
-            result.reason or ("learned limits enforced" if request.data else "box limits only"),
-        )
-        return response

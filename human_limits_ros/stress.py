@@ -5,8 +5,9 @@ runs ``--clients`` client processes (each waits for its answer, 5 s at most, bef
 mostly CheckPose, some CheckBatch of 500 poses, projections and IK) and one fuzzing process (malformed
 requests to all four services, malformed ``~/effort_command``) for ``--seconds`` after ``--warmup``.
 Prints answered / refused / lost per service, latency p50 / p99, the joint_states rate (from stamps and
-at the subscriber) and the node's RSS after warm-up and at the end. Exit status 1 if a request was lost,
-joint_states fell below 99 % of nominal or the node died. Why and what it found: docs/reliability.md.
+at the subscriber) and the node's RSS (with its simulation process) after warm-up, every 30 s and at the
+end. Exit status 1 if a request was lost, joint_states fell below 99 % of nominal, the RSS grew by more
+than 5 % or the node died. Why and what it found: docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -31,12 +32,14 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from .cli import LimitsClient, NodeUnavailable
 from .limbs import LIMBS
 from .messages import float_array
-from .testing import Recorder, copy_networks, private_domain_id, running_node
+from .testing import Recorder, copy_networks, private_domain_id, process_tree, running_node
 
 TIMEOUT = 5.0  # s a client waits for an answer; none by then = lost
 NOMINAL_RATE = 100.0  # Hz, simulate.publish_rate of the default configuration
 BATCH = 500  # poses of the clients' CheckBatch requests
 MAX_BATCH = 100_000  # max_batch_size of the default configuration
+RSS_PERIOD = 30.0  # s between the node's RSS samples
+MAX_GROWTH = 5.0  # % the node's RSS may grow from the end of the warm-up to the end
 OUTCOMES = ("answered", "refused", "busy", "lost")  # busy: refused because the node had no turn for it in time
 
 
@@ -146,11 +149,12 @@ def client_process(index: int, fuzz: bool, warmup: float, seconds: float, result
 
 
 def rss_mb(pid: int) -> float:
-    """The resident set of a process, MB (/proc)."""
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
+    """The resident set of a process and its descendants, MB (/proc)."""
+    total = 0
+    for process in process_tree(pid):
+        lines = Path(f"/proc/{process}/status").read_text().splitlines()
+        total += sum(int(line.split()[1]) for line in lines if line.startswith("VmRSS:"))
+    return total / 1024
 
 
 def stress(clients: int, seconds: float, warmup: float, fuzz: bool = True) -> dict:
@@ -174,9 +178,11 @@ def stress(clients: int, seconds: float, warmup: float, fuzz: bool = True) -> di
             for worker in workers:
                 worker.start()
             time.sleep(warmup + 1.0)  # the workers' own start, then their warm-up
-            rss_start, first = rss_mb(node.process.pid), len(states.messages)
-            time.sleep(seconds - 1.0)
-            rss_end, window = rss_mb(node.process.pid), states.messages[first:]
+            rss, first, began = [rss_mb(node.process.pid)], len(states.messages), time.monotonic()
+            while (left := began + seconds - 1.0 - time.monotonic()) > 0:
+                time.sleep(min(RSS_PERIOD, left))
+                rss.append(rss_mb(node.process.pid))
+            window = states.messages[first:]
             tallies = [results.get(timeout=60.0) for _ in workers]
             for worker in workers:
                 worker.join(30.0)
@@ -184,7 +190,7 @@ def stress(clients: int, seconds: float, warmup: float, fuzz: bool = True) -> di
         finally:
             watcher.close()
             rclpy.try_shutdown()
-    return {"tallies": tallies, "window": window, "rss": (rss_start, rss_end), "alive": alive, "seconds": seconds}
+    return {"tallies": tallies, "window": window, "rss": rss, "alive": alive, "seconds": seconds}
 
 
 def plain_request() -> CheckPose.Request:
@@ -192,9 +198,10 @@ def plain_request() -> CheckPose.Request:
     return CheckPose.Request(state=JointState(name=list(arm.dof_names), position=arm.neutral.tolist()))
 
 
-def report(figures: dict, min_rate: float = 0.99 * NOMINAL_RATE) -> tuple[list[str], bool]:
+def report(figures: dict, min_rate: float = 0.99 * NOMINAL_RATE, max_growth: float = MAX_GROWTH
+           ) -> tuple[list[str], bool]:  # fmt: skip
     """The table's lines and whether the run passed (nothing lost, joint_states by their stamps at least
-    ``min_rate``, node alive)."""
+    ``min_rate``, the node's RSS grown by at most ``max_growth`` %, node alive)."""
     counts: dict[str, dict[str, int]] = defaultdict(lambda: dict.fromkeys(OUTCOMES, 0))
     latencies: dict[str, list[float]] = defaultdict(list)
     for tally, latency in figures["tallies"]:
@@ -215,13 +222,16 @@ def report(figures: dict, min_rate: float = 0.99 * NOMINAL_RATE) -> tuple[list[s
     arrivals = np.array([arrived for arrived, _ in window])
     by_stamps = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 2 else 0.0
     at_subscriber = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]) if len(arrivals) > 2 else 0.0
-    start, end = figures["rss"]
+    rss = figures["rss"]
+    growth = 100 * (rss[-1] / rss[0] - 1)
+    samples = f"; every {RSS_PERIOD:g} s: {', '.join(f'{value:.0f}' for value in rss)} MB" if len(rss) > 2 else ""
     lost = sum(row["lost"] for row in counts.values())
     lines += ["", f"joint_states: {by_stamps:.2f} Hz by their stamps, {at_subscriber:.2f} Hz at the subscriber "
                   f"(nominal {NOMINAL_RATE:g}); {len(stamps):,} messages in {figures['seconds']:g} s",
-              f"node RSS: {start:.1f} MB after warm-up, {end:.1f} MB at the end ({100 * (end / start - 1):+.1f} %)",
+              f"node RSS (with its simulation process): {rss[0]:.1f} MB after warm-up, {rss[-1]:.1f} MB at the end "
+              f"({growth:+.1f} %){samples}",
               f"lost: {lost}; the node {'alive and answering' if figures['alive'] else 'DEAD or silent'}"]  # fmt: skip
-    passed = lost == 0 and by_stamps >= min_rate and figures["alive"]
+    passed = lost == 0 and by_stamps >= min_rate and growth <= max_growth and figures["alive"]
     return lines, passed
 
 
@@ -235,12 +245,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--min-rate", type=float, default=0.99 * NOMINAL_RATE,
                         help="joint_states rate by their stamps (Hz) the run must keep to pass (default 99 %% of "
                              "nominal; 0: report it only)")  # fmt: skip
+    parser.add_argument("--max-growth", type=float, default=MAX_GROWTH,
+                        help="%% the node's RSS may grow after the warm-up for the run to pass "
+                             "(default %(default)g)")  # fmt: skip
     args = parser.parse_args(argv)
     if args.clients < 0 or not 2.0 <= args.seconds <= 3600.0 or args.warmup < 0:
         parser.error("--clients >= 0, --seconds in [2, 3600], --warmup >= 0")
     print(f"human-limits-stress: {args.clients} clients{'' if args.no_fuzz else ' + a fuzzer'}, "
           f"{args.warmup:g} s warm-up, {args.seconds:g} s measured", flush=True)  # fmt: skip
-    lines, passed = report(stress(args.clients, args.seconds, args.warmup, fuzz=not args.no_fuzz), args.min_rate)
+    figures = stress(args.clients, args.seconds, args.warmup, fuzz=not args.no_fuzz)
+    lines, passed = report(figures, args.min_rate, args.max_growth)
     print("\n".join(lines))
     return 0 if passed else 1
 

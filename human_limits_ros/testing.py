@@ -181,6 +181,13 @@ def first_answer(process: NodeProcess, client: LimitsClient, timeout: float = 60
     return answer, time.monotonic() - process.launched
 
 
+def process_tree(pid: int) -> list[int]:
+    """``pid`` and its descendants (/proc): the node, its simulation process and multiprocessing's tracker."""
+    children = [int(child) for task in Path(f"/proc/{pid}/task").iterdir()
+                for child in (task / "children").read_text().split()]  # fmt: skip
+    return [pid] + [descendant for child in children for descendant in process_tree(child)]
+
+
 @contextlib.contextmanager
 def running_node(domain_id: int, networks: Path, **options: Any) -> Iterator[NodeProcess]:
     """The node on ``domain_id`` with the networks in ``networks``; asserts on the way out that Ctrl-C stops

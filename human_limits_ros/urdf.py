@@ -199,6 +199,14 @@ class UrdfLimb:
     def __post_init__(self) -> None:
         object.__setattr__(self, "_data", self._model.createData())
 
+    def __getstate__(self) -> dict:
+        """Pickled (the simulation process gets the joint map) without its pin.Data and lock: made anew."""
+        return {name: value for name, value in self.__dict__.items() if name not in ("_data", "_lock")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _lock=threading.Lock())
+        self.__post_init__()
+
     @classmethod
     def from_urdf(
         cls,

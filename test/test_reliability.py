@@ -43,6 +43,7 @@ from human_limits_ros.testing import (
     copy_networks,
     default_params_file,
     private_domain_id,
+    process_tree,
     ros_argument,
     running_node,
 )
@@ -187,11 +188,20 @@ def heavy_requests(rng: np.random.Generator) -> dict[str, object]:
             "project_pose": ProjectPose.Request(state=far, margin=[float(rng.uniform(0.0, 0.2))])}  # fmt: skip
 
 
-def test_the_simulation_thread_asks_to_run_before_the_others(node):
-    """One thread of the node PRIORITY nice levels above the process where the privilege allows, else a log line."""
+def simulation_processes(pid: int) -> list[int]:
+    """The processes under ``pid`` that multiprocessing spawned, but its resource tracker."""
+    commands = {child: Path(f"/proc/{child}/cmdline").read_bytes().decode() for child in process_tree(pid)[1:]}
+    return [child for child, command in commands.items()
+            if "spawn_main" in command and "resource_tracker" not in command]  # fmt: skip
+
+
+def test_the_simulation_runs_in_a_process_of_its_own_and_its_thread_asks_to_run_first(node):
+    """The node has one child, the simulation process (simulation_process); one of its threads is PRIORITY nice
+    levels above the node where the privilege allows, else a log line says so."""
     pid = node.process.pid
+    (simulation,) = simulation_processes(pid)
     base = os.getpriority(os.PRIO_PROCESS, pid)
-    stats = [(task / "stat").read_text() for task in Path(f"/proc/{pid}/task").iterdir()]
+    stats = [(task / "stat").read_text() for task in Path(f"/proc/{simulation}/task").iterdir()]
     nices = [int(stat.rsplit(")", 1)[1].split()[16]) for stat in stats]  # field 19 of proc(5)
     raised = nices.count(base - PRIORITY)
     refused = node.wait_for_line("simulation thread at the node's priority", 0.0) is not None

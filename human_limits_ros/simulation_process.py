@@ -1,0 +1,167 @@
+"""The node's simulation, run in a process of its own: ``Simulation`` in the node, ``serve`` in the child.
+
+The child is a second rclpy node, ``<node>_simulation`` in the node's namespace, that runs a
+``simulation.SimulationLoop`` on the names the node resolved (so remappings hold) and publishes
+joint_states itself: heavy requests in the node no longer share an interpreter (GIL) with its ticks.
+The node keeps ``~/reset``, ``~/set_enforcement`` and the ``simulate.*`` parameters and passes them on
+over a pipe; the child ends when told, or when the pipe closes because the node died. Why and what it
+measured: docs/reliability.md.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import signal
+import threading
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+from std_srvs.srv import SetBool, Trigger
+
+from .cli import SERVICE_QOS
+from .model import ModelError, load_limb_model
+from .parameters import SimulationSettings
+from .simulation import SimulationLoop, SimulationNames
+
+START_TIMEOUT = 60.0  # s the node waits for the simulation process to be stepping (imports, DART, models)
+ANSWER_TIMEOUT = 5.0  # s the node waits for the process to answer a reset
+STOP_TIMEOUT = 2.0  # s the process gets to end by itself before it is terminated
+
+
+@dataclass(frozen=True)
+class SimulationStart:
+    """Everything the simulation process starts from (pickled to it)."""
+
+    namespace: str
+    names: SimulationNames
+    settings: SimulationSettings
+    network_directory: str | None  # the node's (model.load_limb_model): the process loads its limbs' networks
+
+
+class Simulation:
+    """The node's side: starts the simulation process, serves ``~/reset`` and ``~/set_enforcement``, passes
+    settings on (``configure``) and ends the process (``stop``).
+
+    The process starts at once and loads while the node does; ``wait_until_stepping`` waits for it (a
+    RuntimeError with the reason if it could not start, for example the simulator refuses a network)."""
+
+    def __init__(self, node: Node, settings: SimulationSettings, network_directory: str | None) -> None:
+        self._node = node
+        names = SimulationNames(node=node.get_name(), joint_states=node.resolve_topic_name("joint_states"),
+                                markers=node.resolve_topic_name("~/markers"),
+                                effort_command=node.resolve_topic_name("~/effort_command"))  # fmt: skip
+        start = SimulationStart(node.get_namespace(), names, settings, network_directory)
+        context = multiprocessing.get_context("spawn")  # a fork would copy the node's DDS threads' state
+        self._connection, child = context.Pipe()
+        self._process = context.Process(target=serve, args=(child, start), name=f"{names.node}_simulation",
+                                        daemon=True)  # fmt: skip
+        self._process.start()
+        child.close()  # the child's end lives in the child alone: its EOF is the node's end
+        self._lock = threading.Lock()  # one exchange on the pipe at a time
+
+    def wait_until_stepping(self) -> None:
+        """Wait until the process steps and publishes, then serve ``~/reset`` and ``~/set_enforcement``;
+        RuntimeError (the process ended) if it cannot."""
+        kind, detail = self._answer(START_TIMEOUT)
+        if kind != "ready":
+            self.stop()
+            raise RuntimeError(detail)
+        node = self._node
+        control = MutuallyExclusiveCallbackGroup()  # these change the simulation: one at a time
+        node.create_service(Trigger, "~/reset", self._on_reset, qos_profile=SERVICE_QOS, callback_group=control)
+        node.create_service(SetBool, "~/set_enforcement", self._on_set_enforcement, qos_profile=SERVICE_QOS,
+                            callback_group=control)  # fmt: skip
+
+    @property
+    def pid(self) -> int | None:
+        return self._process.pid
+
+    def configure(self, settings: SimulationSettings) -> None:
+        """Apply runtime-changeable settings (enforcement, margin, exploration, rates) in the process."""
+        with self._lock:
+            self._connection.send(("configure", settings))
+
+    def stop(self) -> None:
+        with self._lock, contextlib.suppress(OSError):  # OSError: the process is already gone
+            self._connection.send(("stop", None))
+        self._process.join(STOP_TIMEOUT)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(STOP_TIMEOUT)
+        self._connection.close()
+
+    def _answer(self, timeout: float) -> tuple[str, str]:
+        try:
+            if self._connection.poll(timeout):
+                return self._connection.recv()
+        except (EOFError, OSError):
+            return "failed", f"the simulation process ended (exit code {self._process.exitcode})"
+        return "failed", f"the simulation process did not answer within {timeout:g} s"
+
+    def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            try:
+                self._connection.send(("reset", None))
+            except OSError as error:
+                response.success, response.message = False, f"the simulation process is gone: {error}"
+                return response
+            kind, detail = self._answer(ANSWER_TIMEOUT)
+        response.success, response.message = kind == "reset", detail
+        return response
+
+    def _on_set_enforcement(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        """Goes through the parameter, so simulate.enforce_learned_limits always tells the truth."""
+        result = self._node.set_parameters([Parameter("simulate.enforce_learned_limits", value=bool(request.data))])[0]
+        response.success, response.message = (
+            result.successful,
+            result.reason or ("learned limits enforced" if request.data else "box limits only"),
+        )
+        return response
+
+
+def serve(connection: Connection, start: SimulationStart) -> None:
+    """The simulation process: a node of its own running the loop until told to stop or the pipe closes."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the node ends this process
+    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = Node(f"{start.names.node}_simulation", namespace=start.namespace, start_parameter_services=False)
+        try:
+            models = {limb: load_limb_model(limb, start.network_directory) for limb in start.settings.limbs}
+            loop = SimulationLoop(node, start.settings, models, start.names)
+        except (ModelError, ValueError, RuntimeError) as error:  # the simulator refuses a network (no valid pose)
+            connection.send(("failed", str(error)))
+            return
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spinner = threading.Thread(target=executor.spin, name="human_limits_simulation_executor", daemon=True)
+        spinner.start()
+        connection.send(("ready", ""))
+        _follow(connection, loop)
+        loop.stop()
+        executor.shutdown()
+        spinner.join(STOP_TIMEOUT)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
+def _follow(connection: Connection, loop: SimulationLoop) -> None:
+    """Carry out the node's commands until "stop" or the pipe's end."""
+    while True:
+        try:
+            command, argument = connection.recv()
+        except (EOFError, OSError):
+            return
+        if command == "stop":
+            return
+        if command == "configure":
+            loop.configure(argument)
+        elif command == "reset":
+            connection.send(("reset", loop.reset()))
