@@ -41,7 +41,8 @@ MAX_CATCH_UP = 0.1  # s the ticks may fall behind and catch up; a longer stall i
 
 @dataclass(frozen=True)
 class SimulationNames:
-    """The served node's name (diagnostics name their limbs by it) and the topics, fully resolved by that node."""
+    """The served node's fully qualified name (diagnostics name their limbs by it: ``/ns/human_limits: left_arm``)
+    and the topics, fully resolved by that node."""
 
     node: str
     joint_states: str

@@ -54,7 +54,8 @@ class Simulation:
 
     def __init__(self, node: Node, settings: SimulationSettings, network_directory: str | None) -> None:
         self._node = node
-        names = SimulationNames(node=node.get_name(), joint_states=node.resolve_topic_name("joint_states"),
+        names = SimulationNames(node=node.get_fully_qualified_name(),
+                                joint_states=node.resolve_topic_name("joint_states"),
                                 markers=node.resolve_topic_name("~/markers"),
                                 effort_command=node.resolve_topic_name("~/effort_command"))  # fmt: skip
         start = SimulationStart(node.get_namespace(), names, settings, network_directory)
@@ -78,10 +79,6 @@ class Simulation:
         node.create_service(Trigger, "~/reset", self._on_reset, qos_profile=SERVICE_QOS, callback_group=control)
         node.create_service(SetBool, "~/set_enforcement", self._on_set_enforcement, qos_profile=SERVICE_QOS,
                             callback_group=control)  # fmt: skip
-
-    @property
-    def pid(self) -> int | None:
-        return self._process.pid
 
     def configure(self, settings: SimulationSettings) -> None:
         """Apply runtime-changeable settings (enforcement, margin, exploration, rates) in the process."""
@@ -131,7 +128,8 @@ def serve(connection: Connection, start: SimulationStart) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the node ends this process
     rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     try:
-        node = Node(f"{start.names.node}_simulation", namespace=start.namespace, start_parameter_services=False)
+        name = start.names.node.rsplit("/", 1)[1]
+        node = Node(f"{name}_simulation", namespace=start.namespace, start_parameter_services=False)
         try:
             models = {limb: load_limb_model(limb, start.network_directory) for limb in start.settings.limbs}
             loop = SimulationLoop(node, start.settings, models, start.names)
