@@ -24,11 +24,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rcl_interfaces.msg import Parameter as ParameterMessage
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from human_limits_ros.srv import CheckPose
 
-from .cli import LimitsClient
+from .cli import SERVICE_QOS, LimitsClient
 from .limbs import LIMBS
 from .model import SHIPPED_NETWORKS
 
@@ -189,6 +192,17 @@ def process_tree(pid: int) -> list[int]:
 
 
 @contextlib.contextmanager
+def connected_client(client_name: str, node: str = "/human_limits", timeout: float = 30.0) -> Iterator[LimitsClient]:
+    """A LimitsClient of ``node`` (rclpy initialised) once its services are discovered; closed on the way out."""
+    client = LimitsClient(node, client_name=client_name)
+    try:
+        client.wait(timeout)
+        yield client
+    finally:
+        client.close()
+
+
+@contextlib.contextmanager
 def running_node(domain_id: int, networks: Path, **options: Any) -> Iterator[NodeProcess]:
     """The node on ``domain_id`` with the networks in ``networks``; asserts on the way out that Ctrl-C stops
     it cleanly (exit status 0). ``options``: NodeProcess's, ``parameters`` added to network_directory."""
@@ -232,3 +246,26 @@ class Recorder:
             seen = len(self.messages)
             assert self._arrived.wait_for(lambda: len(self.messages) > seen, timeout), "no message in time"
             return self.messages[seen][1]
+
+
+def call_service(client: LimitsClient, kind: Any, service: str, request: Any, timeout: float = 10.0) -> Any:
+    """A service of the node beyond the four LimitsClient knows (std_srvs, parameters): its response."""
+    handle = client.node.create_client(kind, f"{client.target}/{service}", qos_profile=SERVICE_QOS)
+    try:
+        assert handle.wait_for_service(timeout_sec=timeout), f"{service} not offered"
+        response = handle.call(request, timeout_sec=timeout)
+        assert response is not None, f"{service} did not answer"
+        return response
+    finally:
+        client.node.destroy_client(handle)
+
+
+def set_parameters(client: LimitsClient, values: Mapping[str, Any]) -> list[Any]:
+    """SetParameters results, one per value."""
+    parameters = [Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]
+    return call_service(client, SetParameters, "set_parameters", SetParameters.Request(parameters=parameters)).results
+
+
+def get_parameter(client: LimitsClient, name: str) -> Any:
+    (value,) = call_service(client, GetParameters, "get_parameters", GetParameters.Request(names=[name])).values
+    return Parameter.from_parameter_msg(ParameterMessage(name=name, value=value)).value

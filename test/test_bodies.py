@@ -16,17 +16,15 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from human_limits_ros.cli import SERVICE_QOS, LimitsClient
+from human_limits_ros.cli import LimitsClient
 from human_limits_ros.joint_map import project_joints
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.msg import BodyLimits
 from human_limits_ros.srv import CheckPose
-from human_limits_ros.testing import NodeProcess, Recorder, running_node
+from human_limits_ros.testing import NodeProcess, Recorder, connected_client, running_node, set_parameters
 from human_limits_ros.urdf_joints import UrdfJointMap, body_topic, urdf_joint_map
 
 pytestmark = pytest.mark.timeout(120)
@@ -62,20 +60,8 @@ def node(domain, networks, urdf_file) -> Iterator[NodeProcess]:
 
 @pytest.fixture(scope="module")
 def client(ros, node) -> Iterator[LimitsClient]:
-    client = LimitsClient(client_name="test_bodies_client")
-    client.wait(30.0)
-    yield client
-    client.close()
-
-
-def set_parameter(client: LimitsClient, name: str, value) -> bool:
-    handle = client.node.create_client(SetParameters, "/human_limits/set_parameters", qos_profile=SERVICE_QOS)
-    try:
-        assert handle.wait_for_service(timeout_sec=10.0)
-        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-        return handle.call(request, timeout_sec=10.0).results[0].successful
-    finally:
-        client.node.destroy_client(handle)
+    with connected_client("test_bodies_client") as client:
+        yield client
 
 
 def all_joints(urdf: str, body_id: str) -> list[str]:
@@ -210,7 +196,7 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
 
         # bodies.with_gradient, changed at run time: gradients dC/dq_urdf = dC/dq J.
         alice = trackers["alice"]
-        assert set_parameter(client, "bodies.with_gradient", True)
+        assert set_parameters(client, {"bodies.with_gradient": True})[0].successful
         renamed = body_map.for_body("alice")
         message, answer = answered(limits["alice"], alice, body_pose(body_map, alice.names, "alice", rng))
         while not answer.limbs[0].gradient:  # an answer to a message sent before the change
@@ -220,7 +206,7 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
             q, jac = body_map.maps[check.limb].to_limb(values[check.limb][None])
             _, gradient = models[check.limb].evaluate(q)
             np.testing.assert_allclose(check.gradient, np.einsum("ni,nij->nj", gradient, jac)[0], rtol=1e-4, atol=1e-6)
-        assert set_parameter(client, "bodies.with_gradient", False)
+        assert set_parameters(client, {"bodies.with_gradient": False})[0].successful
 
         # A malformed message is dropped with a warning; the body keeps being judged.
         bad = body_pose(body_map, alice.names, "alice", rng)

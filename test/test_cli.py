@@ -9,8 +9,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from human_limits_ros.ik import end_point
+from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.model import load_limb_model
+from human_limits_ros.projection import project_to_valid
 from human_limits_ros.testing import NodeProcess, child_environment, console_script, running_node
 
 pytestmark = pytest.mark.timeout(90)
@@ -61,38 +62,71 @@ def test_check_json_with_gradient(node, arm):
     np.testing.assert_allclose(check["gradient"], gradient[0], atol=1e-12)
 
 
-def test_ik_answers_with_a_valid_pose(node, arm, rng):
+def test_ik_answers_with_the_librarys_valid_pose(node, arm, rng):
+    """A target reached by a pose beyond the safety margin: the CLI succeeds with solve_ik's answer."""
     candidates = arm.spec.sample_box(500, rng)
-    reachable = candidates[arm.value(candidates) > 0.1][:1]
+    reachable = candidates[arm.value(candidates) > arm.safety_margin + 0.05][:1]
     target = end_point(arm, reachable, None, jacobian=False)[0][0]
     done = human_limits(node, "ik", "--json", "left_arm", *map(str, target))
+    assert done.returncode == 0, done.stdout + done.stderr
     answer = json.loads(done.stdout)
-    assert done.returncode == (0 if answer["success"] else 1)
-    assert answer["valid"] and arm.is_valid(np.array([answer["positions"]]))[0]
+    expected = solve_ik(arm, target[None])
+    assert answer["success"] and answer["reach_error"] <= 0.01
+    np.testing.assert_allclose(answer["positions"], expected.positions[0], atol=1e-9)
+    assert answer["valid"] and arm.value(np.array([answer["positions"]]))[0] >= arm.safety_margin - 1e-6
     text = human_limits(node, "ik", "left_arm", *map(str, target))
-    assert text.stdout.startswith("left_arm: ") and "left_elbow" in text.stdout
+    assert text.returncode == 0 and text.stdout.startswith("left_arm: wrist within ")
+    printed = [float(line.split()[1]) for line in text.stdout.splitlines()[1:]]
+    np.testing.assert_allclose(printed, expected.positions[0], atol=1e-4)  # printed to 4 decimals
 
 
-def test_project_moves_an_invalid_pose_to_a_valid_one(node, arm, rng):
+def test_ik_from_an_initial_pose_with_box_limits_only(node, arm):
+    """--initial and --box-only reach the node: the answer is solve_ik's from that pose without the limits."""
+    start, target = np.array([0.3, 0.2, -0.5, 1.0]), np.array([0.25, -0.35, 0.1])
+    initial = ["--initial", *map(str, start)]
+    done = human_limits(node, "ik", "--json", "--box-only", "left_arm", *map(str, target), *initial)
+    answer = json.loads(done.stdout)
+    expected = solve_ik(arm, target[None], start[None], enforce_limits=False)
+    np.testing.assert_allclose(answer["positions"], expected.positions[0], atol=1e-9)
+    assert answer["reach_error"] == pytest.approx(expected.reach_error[0], abs=1e-9)
+    assert answer["valid"] == bool(expected.valid[0])
+    assert done.returncode == (0 if expected.reach_error[0] <= 0.01 else 1)
+    enforced = json.loads(human_limits(node, "ik", "--json", "left_arm", *map(str, target), *initial).stdout)
+    np.testing.assert_allclose(enforced["positions"], solve_ik(arm, target[None], start[None]).positions[0], atol=1e-9)
+
+
+def test_project_moves_an_invalid_pose_to_the_librarys_projection(node, arm, rng):
     candidates = arm.spec.sample_box(500, rng)
     invalid = candidates[arm.value(candidates) < -0.1][0]
     done = human_limits(node, "project", "--json", "--margin", "0.05", *pairs(dict(zip(POSE, invalid, strict=True))))
+    assert done.returncode == 0, done.stdout + done.stderr
     answer = json.loads(done.stdout)
-    assert done.returncode == (0 if answer["success"] else 1)
-    if answer["success"]:
-        assert arm.value(np.array([answer["projected"]["position"]]))[0] >= 0.05 - 1e-6
+    expected = project_to_valid(arm, invalid[None], 0.05)
+    assert answer["success"] and expected.success[0]
+    np.testing.assert_allclose(answer["projected"]["position"], expected.positions[0], atol=1e-12)
+    assert arm.value(np.array([answer["projected"]["position"]]))[0] >= 0.05 - 1e-6
 
 
-def test_watch_echoes_joint_states_with_c(node):
+def test_watch_echoes_joint_states_with_the_models_c(node, arm):
     done = human_limits(node, "watch", "--count", "2")
     assert done.returncode == 0, done.stderr
     blocks = done.stdout.split("--- /joint_states stamp ")[1:]
     assert len(blocks) == 2, done.stdout
     assert all("left_arm: " in block and "(C = " in block and "rad/s" in block for block in blocks), done.stdout
-    as_json = human_limits(node, "watch", "--json", "--count", "1")
+    as_json = human_limits(node, "watch", "--json", "--topic", "/joint_states", "--rate", "4", "--count", "3")
     assert as_json.returncode == 0, as_json.stderr
-    record = json.loads(as_json.stdout)
-    assert record["state"]["name"] == list(POSE) and record["check"]["success"]
+    records = [json.loads(line) for line in as_json.stdout.splitlines()]
+    assert len(records) == 3
+    for record in records:
+        assert record["state"]["name"] == list(POSE) and record["check"]["success"]
+        (check,) = record["check"]["limbs"]
+        assert check["value"] == pytest.approx(arm.value(np.array([record["state"]["position"]]))[0], abs=1e-12)
+    assert np.all(np.diff([record["stamp"] for record in records]) >= 0.25 - 0.011)  # at most 4 a second
+
+
+def test_watch_of_a_topic_without_messages_says_so(node):
+    done = human_limits(node, "watch", "--topic", "/nothing_here", "--timeout", "1", "--count", "1")
+    assert done.returncode == 3 and "no message on /nothing_here within 1 s" in done.stderr
 
 
 def test_watch_into_a_pipe_that_closes_exits_quietly(node):

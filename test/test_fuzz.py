@@ -25,7 +25,7 @@ from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
-from human_limits_ros.testing import NodeProcess, Recorder, running_node
+from human_limits_ros.testing import NodeProcess, Recorder, connected_client, running_node
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -69,10 +69,8 @@ def node(domain, networks) -> Iterator[NodeProcess]:
 
 @pytest.fixture(scope="module")
 def client(ros, node) -> Iterator[LimitsClient]:
-    client = LimitsClient(client_name="test_fuzz_client")
-    client.wait(30.0)
-    yield client
-    client.close()
+    with connected_client("test_fuzz_client") as client:
+        yield client
     assert node.process.poll() is None, node.output()
 
 

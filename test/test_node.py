@@ -15,39 +15,42 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point
-from rcl_interfaces.msg import Parameter as ParameterMessage
-from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rcl_interfaces.srv import DescribeParameters
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from human_limits_ros.cli import SERVICE_QOS, LimitsClient
+from human_limits_ros.cli import LimitsClient
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
 from human_limits_ros.model import load_limb_model
-from human_limits_ros.parameters import PARAMETERS
+from human_limits_ros.parameters import PARAMETERS, PARAMETERS_BY_NAME
 from human_limits_ros.projection import project_to_valid
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.testing import (
     FIRST_ANSWER_WITHIN,
     NodeProcess,
+    call_service,
     child_environment,
+    connected_client,
     console_script,
     copy_networks,
     default_params_file,
     first_answer,
+    get_parameter,
     private_domain_id,
     ros_argument,
     running_node,
+    set_parameters,
 )
 
 pytestmark = pytest.mark.timeout(90)
@@ -94,18 +97,14 @@ def remapped_node(domain, networks) -> Iterator[NodeProcess]:
 
 @pytest.fixture(scope="module")
 def client(ros, node) -> Iterator[LimitsClient]:
-    client = LimitsClient(client_name="test_node_client")
-    client.wait(30.0)
-    yield client
-    client.close()
+    with connected_client("test_node_client") as client:
+        yield client
 
 
 @pytest.fixture(scope="module")
 def remapped_client(ros, remapped_node) -> Iterator[LimitsClient]:
-    client = LimitsClient("/remapped/human_limits", client_name="test_node_remapped_client")
-    client.wait(30.0)
-    yield client
-    client.close()
+    with connected_client("test_node_remapped_client", "/remapped/human_limits") as client:
+        yield client
 
 
 class Topic:
@@ -139,29 +138,6 @@ class Topic:
 @pytest.fixture(scope="module")
 def joint_states(client) -> Topic:
     return Topic(client, JointState, "/joint_states")
-
-
-def call(client: LimitsClient, kind, service: str, request, timeout: float = 10.0):
-    """A service of the node outside the four LimitsClient knows (std_srvs, parameters)."""
-    handle = client.node.create_client(kind, f"{client.target}/{service}", qos_profile=SERVICE_QOS)
-    try:
-        assert handle.wait_for_service(timeout_sec=timeout), f"{service} not offered"
-        response = handle.call(request, timeout_sec=timeout)
-        assert response is not None, f"{service} did not answer"
-        return response
-    finally:
-        client.node.destroy_client(handle)
-
-
-def set_parameters(client: LimitsClient, values: dict):
-    """SetParameters results, one per value."""
-    parameters = [Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]
-    return call(client, SetParameters, "set_parameters", SetParameters.Request(parameters=parameters)).results
-
-
-def get_parameter(client: LimitsClient, name: str):
-    (value,) = call(client, GetParameters, "get_parameters", GetParameters.Request(names=[name])).values
-    return Parameter.from_parameter_msg(ParameterMessage(name=name, value=value)).value
 
 
 def assert_still_answering(client: LimitsClient) -> None:
@@ -210,7 +186,7 @@ def test_parameter_file_holds_every_default():
 
 def test_parameters_are_described(client):
     names = [spec.name for spec in PARAMETERS]
-    described = call(client, DescribeParameters, "describe_parameters", DescribeParameters.Request(names=names))
+    described = call_service(client, DescribeParameters, "describe_parameters", DescribeParameters.Request(names=names))
     for descriptor in described.descriptors:
         assert descriptor.description, descriptor.name
     assert {d.name for d in described.descriptors if d.read_only} >= {"limbs", "network_directory", "simulate.dt"}
@@ -219,7 +195,8 @@ def test_parameters_are_described(client):
 def test_parameter_clients_see_the_ranges(client):
     """DescribeParameters: each range as the descriptor's closed range, its words as additional_constraints."""
     request = DescribeParameters.Request(names=[spec.name for spec in PARAMETERS])
-    described = {d.name: d for d in call(client, DescribeParameters, "describe_parameters", request).descriptors}
+    answer = call_service(client, DescribeParameters, "describe_parameters", request)
+    described = {descriptor.name: descriptor for descriptor in answer.descriptors}
     for spec in PARAMETERS:
         assert described[spec.name].additional_constraints == spec.needs, spec.name
         assert bool(described[spec.name].floating_point_range or described[spec.name].integer_range) == bool(
@@ -500,15 +477,29 @@ def test_remapped_simulation_publishes_the_remapped_names(remapped_client):
 # The simulator.
 
 
-def test_joint_states_arrive_at_the_publish_rate(joint_states):
+def stamp_ns(message) -> int:
+    return message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
+
+
+PERIOD_NS = round(1e9 / PARAMETERS_BY_NAME["simulate.publish_rate"].default)
+
+
+def missing_ticks(messages: list[tuple[float, JointState]]) -> tuple[int, int]:
+    """Ticks of the publish grid missing between the first and the last of ``messages``, and the grid's ticks;
+    AssertionError unless the stamps increase by whole periods."""
+    steps = np.diff([stamp_ns(message) for _, message in messages]) / PERIOD_NS
+    assert np.all(steps >= 1) and np.allclose(steps, np.round(steps), atol=1e-6), steps
+    return int(np.round(steps).sum()) - len(steps), int(np.round(steps).sum())
+
+
+def test_joint_states_are_stamped_on_the_publish_grid(joint_states):
     arrived = joint_states.during(2.0)
-    assert 140 <= len(arrived) <= 230, len(arrived)  # 100 Hz nominal; the machine is shared
     for _, message in arrived:
         assert list(message.name) == list(ARM.dof_names)
         assert len(message.position) == len(message.velocity) == len(message.effort) == 4
         assert np.all(np.isfinite(message.position))
-    stamps = [message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec for _, message in arrived]
-    assert np.all(np.diff(stamps) > 0)
+    missing, ticks = missing_ticks(arrived)
+    assert ticks > 0 and missing <= 0.01 * ticks, (missing, ticks)
 
 
 def test_services_answer_while_the_simulation_steps(client, joint_states, rng):
@@ -528,37 +519,109 @@ def test_services_answer_while_the_simulation_steps(client, joint_states, rng):
     finished = time.monotonic()
     assert check.success and answers and answers[0].success
     assert checked < finished - 0.05, "check_pose waited for the batch"
-    published = len(joint_states.messages) - published_before
-    assert published >= 0.6 * 100 * (finished - started), (published, finished - started)
+    missing, ticks = missing_ticks(joint_states.messages[published_before:])
+    assert ticks * PERIOD_NS * 1e-9 >= 0.9 * (finished - started) and missing <= 0.01 * ticks, (missing, ticks)
 
 
-def test_markers_draw_the_limb_in_the_body_frame(client):
+def pose_when_published(joint_states: Topic, message) -> np.ndarray:
+    """The arm's pose in the tick that published ``message`` (markers, diagnostics): the simulation publishes
+    joint_states first, stamped with the tick's due time, then the others at the same pose, stamped later."""
+    time.sleep(0.1)  # the tick's joint_states have arrived too
+    stamp = stamp_ns(message)
+    before = [state for _, state in joint_states.messages if stamp_ns(state) <= stamp]
+    assert before, "no joint_states before the message"
+    return np.array(max(before, key=stamp_ns).position)
+
+
+def arm_diagnostics(diagnostics: Topic, timeout: float = 3.0) -> tuple[DiagnosticArray, DiagnosticStatus]:
+    """The next /diagnostics message with this node's left arm, and its status (the remapped node's go there too)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        message = diagnostics.next(timeout=max(0.0, deadline - time.monotonic()))
+        status = next((s for s in message.status if s.name == "/human_limits: left_arm"), None)
+        if status is not None:
+            return message, status
+
+
+def label_value(label: Marker) -> float:
+    """C in radians from the label ``left_arm C = -0.6°``."""
+    return math.radians(float(label.text.rsplit("=", 1)[1].rstrip("°")))
+
+
+@pytest.fixture
+def held_arm(client, joint_states) -> Iterator[Callable[..., None]]:
+    """A function that puts the arm at rest in a pose (exploration off, ~/reset to it) with the learned limits on
+    or off at a margin; afterwards the defaults come back."""
+
+    def hold(pose: Sequence[float], enforce: bool, margin: float = 0.0) -> None:
+        results = set_parameters(client, {"simulate.exploration.enabled": False, "simulate.margin": margin,
+                                          "simulate.enforce_learned_limits": enforce,
+                                          "simulate.initial_positions.left_arm": [float(x) for x in pose]})
+        assert all(result.successful for result in results), results
+        assert call_service(client, Trigger, "reset", Trigger.Request()).success
+        time.sleep(1.0)  # settled: gravity against the box or the learned limit
+
+    yield hold
+    defaults = ("simulate.exploration.enabled", "simulate.margin", "simulate.enforce_learned_limits",
+                "simulate.initial_positions.left_arm")  # fmt: skip
+    assert all(result.successful for result in set_parameters(client, {name: PARAMETERS_BY_NAME[name].default
+                                                                       for name in defaults}))  # fmt: skip
+    assert call_service(client, Trigger, "reset", Trigger.Request()).success
+
+
+SIM_DT = PARAMETERS_BY_NAME["simulate.dt"].default
+STRAIGHT_HANGING_TWISTED = (0.0, 0.0, -2.0, 0.0)  # at rest under gravity (on the elbow's box face); C = -0.55°
+HELD_MARGIN = math.radians(2.0)
+
+
+@pytest.mark.parametrize("enforce", [False, True], ids=["box-only-invalid", "held-at-a-margin"])
+def test_markers_and_diagnostics_report_the_published_pose(client, models, joint_states, held_arm, enforce):
+    """The arm at rest where the network calls it invalid (box limits only), or held by the learned limit at a
+    margin (2°) from neutral: markers and diagnostics report C of the pose of their tick, as the model
+    computes it; red and WARN when invalid, green and OK when valid; the counters are what they must be."""
+    pose, margin = (STRAIGHT_HANGING_TWISTED, 0.0) if not enforce else (ARM.neutral, HELD_MARGIN)
+    held_arm(pose, enforce, margin)
     markers = Topic(client, MarkerArray, "/human_limits/markers").next().markers
     strip = next(marker for marker in markers if marker.type == Marker.LINE_STRIP)
     label = next(marker for marker in markers if marker.type == Marker.TEXT_VIEW_FACING)
+    value = float(models["left_arm"].evaluate(pose_when_published(joint_states, label)[None], gradient=False)[0][0])
+    assert label_value(label) == pytest.approx(value, abs=math.radians(0.06))  # the label rounds to 0.1°
     assert strip.ns == "left_arm" and strip.header.frame_id == "human_limits_body"
     points = np.array([[p.x, p.y, p.z] for p in strip.points])
     np.testing.assert_allclose(points[0], ARM.root, atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(np.diff(points, axis=0), axis=1), ARM.segment_lengths, atol=1e-6)
-    value = float(label.text.rsplit("=", 1)[1].rstrip("°"))
-    if abs(value) > 0.1:  # the label rounds C to a tenth of a degree
-        assert (strip.color.g > strip.color.r) == (value > 0)  # valid is green, invalid red
+    red, green = (strip.color.r, strip.color.g) if not enforce else (strip.color.g, strip.color.r)
+    assert red > 0.5 > green, strip.color  # invalid red, valid green
     assert label.color == strip.color
 
-
-def test_diagnostics_report_c_and_violations(client):
-    topic = Topic(client, DiagnosticArray, "/diagnostics")
-    status = next(s for s in topic.next(timeout=3.0).status if s.name == "human_limits: left_arm")
-    values = {item.key: item.value for item in status.values}
-    assert float(values["C_deg"]) == pytest.approx(np.degrees(float(values["C"])), abs=1e-3)
-    assert int(values["violations"]) >= 0 and values["enforce_learned_limits"] == "True"
+    diagnostics = Topic(client, DiagnosticArray, "/diagnostics")
+    ours = [arm_diagnostics(diagnostics) for _ in range(2)]
+    (first, _), (second, _) = ours
+    values = [{item.key: item.value for item in status.values} | {"level": status.level} for _, status in ours]
+    published = [pose_when_published(joint_states, message) for message, _ in ours]
+    for fields, pose_then in zip(values, published, strict=True):
+        value = float(models["left_arm"].evaluate(pose_then[None], gradient=False)[0][0])
+        assert float(fields["C"]) == pytest.approx(value, abs=2e-6)
+        assert float(fields["C_deg"]) == pytest.approx(np.degrees(float(fields["C"])), abs=1e-3)
+        assert fields["valid"] == str(value > 0.0) == str(enforce)
+        assert fields["level"] == (DiagnosticStatus.OK if enforce else DiagnosticStatus.WARN)
+        assert float(fields["margin"]) == pytest.approx(margin, abs=1e-6)
+        assert fields["enforce_learned_limits"] == str(enforce)
+        assert int(fields["steps"]) == pytest.approx(float(fields["sim_time"]) / SIM_DT, abs=1.0)
+        assert fields["divergences"] == "0"
+        if enforce:
+            assert value >= margin - math.radians(0.5)  # held at the margin, to the simulator's tolerance
+        else:
+            assert fields["violations"] == fields["activations"] == "0"  # no enforced step at all
+    stepped = (int(values[1]["steps"]) - int(values[0]["steps"])) * SIM_DT
+    assert stepped == pytest.approx((stamp_ns(second) - stamp_ns(first)) * 1e-9, abs=0.05)  # simulated time keeps up
 
 
 @pytest.fixture
 def quiet_arm(client, joint_states) -> Iterator[Topic]:
     """Exploration off and the arm reset: only effort commands and gravity move it."""
     assert set_parameters(client, {"simulate.exploration.enabled": False})[0].successful
-    assert call(client, Trigger, "reset", Trigger.Request()).success
+    assert call_service(client, Trigger, "reset", Trigger.Request()).success
     yield joint_states
     assert set_parameters(client, {"simulate.exploration.enabled": True})[0].successful
 
@@ -615,7 +678,7 @@ def test_effort_command_moves_the_limb_and_bad_commands_do_not(client, node, qui
 def test_reset_returns_to_the_initial_pose(client, quiet_arm, effort_publisher):
     command(effort_publisher, ARM.dof_names, [0.0, 0.0, 0.0, 6.0])
     time.sleep(0.5)
-    answer = call(client, Trigger, "reset", Trigger.Request())
+    answer = call_service(client, Trigger, "reset", Trigger.Request())
     assert answer.success and "left_arm" in answer.message
     moved = np.asarray(quiet_arm.next().position) - ARM.neutral
     np.testing.assert_allclose(np.angle(np.exp(1j * moved)), 0.0, atol=0.05)  # periodic DOFs wrap into [0, 2 pi)
@@ -624,15 +687,15 @@ def test_reset_returns_to_the_initial_pose(client, quiet_arm, effort_publisher):
 def test_set_enforcement_switches_the_learned_limits(client):
     topic = Topic(client, DiagnosticArray, "/diagnostics")
     try:
-        answer = call(client, SetBool, "set_enforcement", SetBool.Request(data=False))
+        answer = call_service(client, SetBool, "set_enforcement", SetBool.Request(data=False))
         assert answer.success and "box limits only" in answer.message
         assert get_parameter(client, "simulate.enforce_learned_limits") is False
         for _ in range(3):  # diagnostics come at 1 Hz; one may have left before the switch
-            status = next(s for s in topic.next(timeout=3.0).status if s.name == "human_limits: left_arm")
+            _, status = arm_diagnostics(topic)
             if {item.key: item.value for item in status.values}["enforce_learned_limits"] == "False":
                 break
         else:
             pytest.fail("diagnostics still report the learned limits enforced")
     finally:
-        assert call(client, SetBool, "set_enforcement", SetBool.Request(data=True)).success
+        assert call_service(client, SetBool, "set_enforcement", SetBool.Request(data=True)).success
     assert get_parameter(client, "simulate.enforce_learned_limits") is True

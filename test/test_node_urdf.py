@@ -31,6 +31,7 @@ from human_limits_ros.testing import (
     NodeProcess,
     Recorder,
     child_environment,
+    connected_client,
     console_script,
     default_params_file,
     private_domain_id,
@@ -66,10 +67,8 @@ def node(domain, networks) -> Iterator[NodeProcess]:
 
 @pytest.fixture(scope="module")
 def client(ros, node) -> Iterator[LimitsClient]:
-    client = LimitsClient(client_name="test_node_urdf_client")
-    client.wait(30.0)
-    yield client
-    client.close()
+    with connected_client("test_node_urdf_client") as client:
+        yield client
 
 
 def urdf_poses(joint_map: UrdfJointMap, limb: str, count: int, rng: np.random.Generator) -> np.ndarray:

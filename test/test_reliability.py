@@ -22,10 +22,7 @@ import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point
-from rcl_interfaces.msg import SetParametersResult
-from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
@@ -39,13 +36,16 @@ from human_limits_ros.testing import (
     NodeProcess,
     Recorder,
     child_environment,
+    connected_client,
     console_script,
     copy_networks,
     default_params_file,
+    get_parameter,
     private_domain_id,
     process_tree,
     ros_argument,
     running_node,
+    set_parameters,
 )
 
 pytestmark = pytest.mark.timeout(120)
@@ -69,10 +69,8 @@ def node(domain, networks) -> Iterator[NodeProcess]:
 
 @pytest.fixture(scope="module")
 def client(ros, node) -> Iterator[LimitsClient]:
-    client = LimitsClient(client_name="test_reliability_client")
-    client.wait(30.0)
-    yield client
-    client.close()
+    with connected_client("test_reliability_client") as client:
+        yield client
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -251,37 +249,16 @@ def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
         assert answer.success or answer.message.startswith(("node busy: ", "target not reached")), answer.message
 
 
-def set_publish_rate(client: LimitsClient, rate: float) -> SetParametersResult:
-    handle = client.node.create_client(SetParameters, f"{client.target}/set_parameters", qos_profile=SERVICE_QOS)
-    try:
-        assert handle.wait_for_service(timeout_sec=10.0)
-        request = SetParameters.Request(parameters=[Parameter("simulate.publish_rate", value=rate).to_parameter_msg()])
-        (result,) = handle.call(request, timeout_sec=10.0).results
-        return result
-    finally:
-        client.node.destroy_client(handle)
-
-
-def publish_rate(client: LimitsClient) -> float:
-    handle = client.node.create_client(GetParameters, f"{client.target}/get_parameters", qos_profile=SERVICE_QOS)
-    try:
-        assert handle.wait_for_service(timeout_sec=10.0)
-        (value,) = handle.call(GetParameters.Request(names=["simulate.publish_rate"]), timeout_sec=10.0).values
-        return value.double_value
-    finally:
-        client.node.destroy_client(handle)
-
-
 def test_a_new_publish_rate_starts_a_new_grid(client):
     """simulate.publish_rate 100 -> 40 Hz at run time: the stamps continue from the last tick, 25 ms apart."""
     states = Recorder(client.node, JointState, "/joint_states", depth=1000)
     states.next()
-    assert set_publish_rate(client, 40.0).successful
+    assert set_parameters(client, {"simulate.publish_rate": 40.0})[0].successful
     try:
         time.sleep(1.5)
         stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages])
     finally:
-        assert set_publish_rate(client, 100.0).successful
+        assert set_parameters(client, {"simulate.publish_rate": 100.0})[0].successful
     steps = np.diff(stamps)
     switch = int(np.argmax(steps != PERIOD_NS))  # the first step of the new grid
     assert np.all(steps[:switch] == PERIOD_NS) and np.all(steps[switch:] == 25_000_000), np.unique(steps)
@@ -291,9 +268,9 @@ def test_a_new_publish_rate_starts_a_new_grid(client):
 def test_a_refused_publish_rate_leaves_the_old_one_in_force(client):
     states = Recorder(client.node, JointState, "/joint_states", depth=1000)
     states.next()
-    result = set_publish_rate(client, 5000.0)
+    (result,) = set_parameters(client, {"simulate.publish_rate": 5000.0})
     assert not result.successful and "simulate.publish_rate: must be in [1, 1000] Hz" in result.reason
-    assert publish_rate(client) == 100.0
+    assert get_parameter(client, "simulate.publish_rate") == 100.0
     seen = len(states.messages)
     time.sleep(0.5)
     stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages[seen:]])

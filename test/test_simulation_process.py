@@ -1,0 +1,187 @@
+"""The node's simulation process over DDS: two simulated limbs, what commands and runtime parameters do to them.
+
+One node simulates the left arm and the left leg without exploration; each test drives the arm with
+``~/effort_command`` and reads joint_states, markers and diagnostics as a user would, and compares
+with the model and the library (human_limits_ros.simulation_process, docs/reliability.md).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Point
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import MarkerArray
+
+from human_limits_ros.cli import LimitsClient
+from human_limits_ros.ik import end_point, solve_ik
+from human_limits_ros.limbs import LIMBS
+from human_limits_ros.model import load_limb_model
+from human_limits_ros.parameters import PARAMETERS_BY_NAME
+from human_limits_ros.srv import SolveIK
+from human_limits_ros.testing import NodeProcess, Recorder, call_service, connected_client, running_node, set_parameters
+
+pytestmark = pytest.mark.timeout(120)
+
+ARM, LEG = LIMBS["left_arm"], LIMBS["left_leg"]
+SIMULATED = {"simulate.limbs": ["left_arm", "left_leg"], "simulate.exploration.enabled": False}
+PUSH = 1.5  # s a torque is applied for
+SHOULDER_TORQUE = [8.0, 0.0, 0.0, 0.0]  # N m: from neutral into poses the network calls deeply invalid (-61°)
+
+
+@pytest.fixture(scope="module")
+def node(domain, networks) -> Iterator[NodeProcess]:
+    with running_node(domain, networks, parameters=SIMULATED, namespace="/two") as process:
+        yield process
+
+
+@pytest.fixture(scope="module")
+def client(ros, node) -> Iterator[LimitsClient]:
+    with connected_client("test_simulation_process_client", "/two/human_limits") as client:
+        yield client
+
+
+@pytest.fixture(scope="module")
+def arm(networks):
+    return load_limb_model("left_arm", networks)
+
+
+@pytest.fixture(scope="module")
+def joint_states(client) -> Recorder:
+    return Recorder(client.node, JointState, "/two/joint_states", depth=1000)
+
+
+@pytest.fixture(scope="module")
+def effort(client):
+    publisher = client.node.create_publisher(JointState, "/two/human_limits/effort_command", 10)
+    deadline = time.monotonic() + 5.0
+    while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert publisher.get_subscription_count() > 0, "the simulation process does not subscribe to ~/effort_command"
+
+    def command(torque) -> None:
+        publisher.publish(JointState(name=list(ARM.dof_names), effort=[float(x) for x in torque]))
+
+    return command
+
+
+@pytest.fixture(autouse=True)
+def rested(client, effort) -> Iterator[None]:
+    """Each test starts and leaves the arm commanded zero, at its initial pose, with the learned limits on."""
+    effort([0.0] * ARM.n_dof)
+    assert call_service(client, SetBool, "set_enforcement", SetBool.Request(data=True)).success
+    assert call_service(client, Trigger, "reset", Trigger.Request()).success
+    yield
+    effort([0.0] * ARM.n_dof)
+    assert call_service(client, SetBool, "set_enforcement", SetBool.Request(data=True)).success
+    assert call_service(client, Trigger, "reset", Trigger.Request()).success
+
+
+def arm_poses(joint_states: Recorder, since: float) -> np.ndarray:
+    """The arm's columns of every joint_states message arrived since ``since`` (time.monotonic())."""
+    names = list(joint_states.messages[-1][1].name)
+    columns = [names.index(name) for name in ARM.dof_names]
+    return np.array([np.asarray(m.position)[columns] for arrived, m in joint_states.messages if arrived >= since])
+
+
+def test_both_limbs_are_published_with_their_diagnostics_and_markers(client, joint_states):
+    state = joint_states.next()
+    assert list(state.name) == [*ARM.dof_names, *LEG.dof_names]
+    assert len(state.position) == len(state.velocity) == len(state.effort) == ARM.n_dof + LEG.n_dof
+    status = Recorder(client.node, DiagnosticArray, "/diagnostics").wait_for(
+        lambda message: any(s.name.startswith("/two/human_limits: ") for s in message.status))  # fmt: skip
+    assert [s.name for s in status.status] == ["/two/human_limits: left_arm", "/two/human_limits: left_leg"]
+    markers = Recorder(client.node, MarkerArray, "/two/human_limits/markers").next().markers
+    assert {marker.ns for marker in markers} == {"left_arm", "left_leg"}
+
+
+def test_the_learned_limit_holds_the_pushed_arm_and_box_limits_let_it_through(client, arm, joint_states, effort):
+    """The same torque for PUSH s from the same pose: with the learned limits the arm stops at C = 0 (to the
+    simulator's 0.5° tolerance); after ~/set_enforcement false it goes deep into what the network calls invalid."""
+    lowest = {}
+    for enforce in (True, False):
+        assert call_service(client, SetBool, "set_enforcement", SetBool.Request(data=enforce)).success
+        assert call_service(client, Trigger, "reset", Trigger.Request()).success
+        since = time.monotonic()
+        effort(SHOULDER_TORQUE)
+        time.sleep(PUSH)
+        effort([0.0] * ARM.n_dof)
+        lowest[enforce] = float(arm.value(arm_poses(joint_states, since)).min())
+    assert lowest[True] >= -math.radians(0.5), np.degrees(lowest[True])
+    assert lowest[False] < -math.radians(20.0), np.degrees(lowest[False])
+
+
+def test_joint_states_report_the_commanded_effort(joint_states, effort):
+    effort([0.0, 0.0, 0.0, 3.0])
+    state = joint_states.wait_for(lambda message: message.effort[ARM.n_dof - 1] == 3.0, timeout=5.0)
+    assert state is not None, "the command's effort never appeared"
+    assert list(state.effort) == [0.0, 0.0, 0.0, 3.0] + [0.0] * LEG.n_dof  # no exploration: the command alone
+
+
+def test_max_effort_and_frame_id_take_effect_at_run_time(client, node, joint_states, effort):
+    assert all(result.successful for result in set_parameters(client, {"simulate.max_effort": 5.0,
+                                                                       "simulate.frame_id": "elsewhere"}))  # fmt: skip
+    try:
+        lines = len(node.lines)
+        effort([0.0, 0.0, 0.0, 6.0])  # beyond 5 N m: rejected
+        assert node.wait_for_line("beyond simulate.max_effort = 5 N m", 5.0, start=lines), node.output()
+        effort([0.0, 0.0, 0.0, 4.0])
+        state = joint_states.wait_for(lambda message: message.effort[ARM.n_dof - 1] == 4.0, timeout=5.0)
+        assert state is not None and 6.0 not in state.effort
+        markers = Recorder(client.node, MarkerArray, "/two/human_limits/markers").next().markers
+        assert {marker.header.frame_id for marker in markers} == {"elsewhere"}
+    finally:
+        defaults = {name: PARAMETERS_BY_NAME[name].default for name in ("simulate.max_effort", "simulate.frame_id")}
+        assert all(result.successful for result in set_parameters(client, defaults))
+
+
+def test_a_diverging_limb_is_reset_to_its_initial_pose_and_counted(client, node, joint_states, effort):
+    """10^5 N m makes the arm diverge (|v| >= 1000 rad/s) within steps: the simulation resets it to its initial
+    pose, counts and logs the divergence, joint_states stay finite, and ~/reset brings the arm back."""
+    assert set_parameters(client, {"simulate.max_effort": 1e6})[0].successful
+    try:
+        lines = len(node.lines)
+        effort([1e5, 0.0, 0.0, 0.0])
+        assert node.wait_for_line("the last sane state is kept", 5.0, start=lines), node.output()
+        effort([0.0] * ARM.n_dof)
+        since = time.monotonic()
+        time.sleep(0.3)
+        assert np.all(np.isfinite(arm_poses(joint_states, since)))
+        status = Recorder(client.node, DiagnosticArray, "/diagnostics").wait_for(
+            lambda message: any(s.hardware_id == "left_arm" for s in message.status))  # fmt: skip
+        fields = {item.key: item.value for s in status.status if s.hardware_id == "left_arm" for item in s.values}
+        assert int(fields["divergences"]) >= 1
+        assert call_service(client, Trigger, "reset", Trigger.Request()).success
+        since = time.monotonic()
+        joint_states.next()
+        back = arm_poses(joint_states, since)[0]
+        np.testing.assert_allclose(np.angle(np.exp(1j * (back - ARM.neutral))), 0.0, atol=0.05)
+    finally:
+        assert set_parameters(client, {"simulate.max_effort": PARAMETERS_BY_NAME["simulate.max_effort"].default})[0]
+
+
+def test_ik_parameters_take_effect_at_run_time(client, arm, rng):
+    """ik.restarts, ik.bone_lengths and ik.tolerance changed over DDS: the answers are the library's with them."""
+    candidates = arm.spec.sample_box(500, rng)
+    reachable = candidates[arm.value(candidates) > arm.safety_margin + 0.05][:1]
+    lengths = [0.33, 0.29]
+    target = end_point(arm, reachable, lengths, jacobian=False)[0][0]
+    request = SolveIK.Request(limb="left_arm", target=Point(x=target[0], y=target[1], z=target[2]), enforce_limits=True)
+    changed = {"ik.restarts": 2, "ik.bone_lengths.left_arm": lengths, "ik.tolerance": 1e-12}
+    assert all(result.successful for result in set_parameters(client, changed))
+    try:
+        answer = client.call("solve_ik", request, timeout=30.0)
+        expected = solve_ik(arm, target[None], lengths=lengths, restarts=2)
+        np.testing.assert_allclose(answer.positions, expected.positions[0], atol=1e-9)
+        assert answer.reach_error == pytest.approx(expected.reach_error[0], abs=1e-9)
+        assert not answer.success and "target not reached" in answer.message  # nothing is within 1e-12 m
+    finally:
+        defaults = {name: PARAMETERS_BY_NAME[name].default for name in changed}
+        assert all(result.successful for result in set_parameters(client, defaults))
+    assert client.call("solve_ik", request, timeout=30.0).reach_error > 0.0
