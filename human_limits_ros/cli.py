@@ -52,7 +52,7 @@ SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabilit
                          durability=DurabilityPolicy.VOLATILE)  # fmt: skip
 
 
-FIRST_ANSWER_WAIT = 1.0  # s: a first request unanswered this long is sent again (LimitsClient.call)
+FIRST_ANSWER_WAIT = 1.0  # s: a first request unanswered this long is sent again; also how often call checks
 
 
 class NodeUnavailable(RuntimeError):
@@ -97,21 +97,36 @@ class LimitsClient:
     def call(self, service: str, request: Any, timeout: float = 5.0) -> Any:
         """The node's response, or NodeUnavailable if the service is absent or silent for ``timeout`` s.
 
-        Until a service has answered this client once, a request unanswered after FIRST_ANSWER_WAIT s is
-        sent again (within ``timeout``): discovery reports a service once its request reader matches ours,
-        and a response sent before its writer matches our reader is lost (docs/reliability.md). Every
-        request of the node is a query, so a repeat changes nothing but the load."""
-        client = self._clients[service]
+        The request is sent again (within ``timeout``) when it cannot be answered any more: until a service
+        has answered this client once, after FIRST_ANSWER_WAIT s (discovery reports a service once its
+        request reader matches ours, and a response sent before its writer matches our reader is lost),
+        and whenever the number of the service's servers changes while we wait (the node died, or a new
+        one came under its name: a request the dead one took is never answered). Checked every
+        FIRST_ANSWER_WAIT s; docs/reliability.md. Every request of the node is a query, so a repeat changes
+        nothing but the load."""
+        client, name = self._clients[service], f"{self.target}/{service}"
         if not client.service_is_ready():
             self.wait(timeout, (service,))
-        deadline, response = time.monotonic() + timeout, None
-        while response is None and (remaining := deadline - time.monotonic()) > 0:
-            patience = remaining if service in self._answered else min(remaining, FIRST_ANSWER_WAIT)
-            response = client.call(request, timeout_sec=patience)
-        if response is None:
-            raise NodeUnavailable(self._unavailable(f"{self.target}/{service} did not answer", timeout))
+        deadline, answered = time.monotonic() + timeout, threading.Event()
+
+        def send() -> Any:
+            sent = client.call_async(request)
+            sent.add_done_callback(lambda _: answered.set())
+            return sent
+
+        future, servers = send(), self.node.count_services(name)
+        while not future.done() and (remaining := deadline - time.monotonic()) > 0:
+            if answered.wait(min(remaining, FIRST_ANSWER_WAIT)) and future.done():
+                break
+            now_serving = self.node.count_services(name)
+            if service not in self._answered or now_serving != servers:
+                client.remove_pending_request(future)
+                future, servers = send(), now_serving
+        if not future.done():
+            client.remove_pending_request(future)
+            raise NodeUnavailable(self._unavailable(f"{name} did not answer", timeout))
         self._answered.add(service)
-        return response
+        return future.result()
 
     def _unavailable(self, what: str, timeout: float) -> str:
         domain = os.environ.get("ROS_DOMAIN_ID", "0")

@@ -8,6 +8,7 @@ subscriber, a refused parameter change, a second node killed and restarted).
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -332,11 +333,16 @@ def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
 
 def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, networks):
     """SIGKILL mid-load, then a new node under the same name: the same LimitsClient, still calling, is answered by
-    the new one without being restarted itself."""
+    the new one without being restarted itself, and so is a ``human-limits watch`` left running; the killed
+    node's simulation process ends by itself (its pipe closed) instead of publishing on."""
     parameters = {"network_directory": str(networks)}
     first = NodeProcess(domain, parameters, namespace="/killed").start()
     second = NodeProcess(domain, parameters, namespace="/killed")
     client = LimitsClient("/killed/human_limits", client_name="test_reliability_killed_client")
+    watch = subprocess.Popen([console_script("human-limits"), "watch", "--json", "--node", "/killed/human_limits",
+                              "--timeout", "30"], env=child_environment(domain), stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    (orphan,) = simulation_processes(first.process.pid)
     outcomes: list[str] = []
     stop = threading.Event()
 
@@ -352,9 +358,15 @@ def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, ne
         client.wait(30.0)
         worker.start()
         time.sleep(1.0)
+        assert "stamp" in json.loads(watch.stdout.readline()), "watch printed nothing before the kill"
         first.process.kill()
         first.process.wait(10.0)
-        killed_at = len(outcomes)
+        killed_at, killed_ns = len(outcomes), time.time_ns()
+        deadline = time.monotonic() + 5.0
+        while Path(f"/proc/{orphan}").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not Path(f"/proc/{orphan}").exists() or " Z " in Path(f"/proc/{orphan}/stat").read_text(), \
+            "the killed node's simulation process lives on"
         second.start()
         deadline = time.monotonic() + 20.0
         while time.monotonic() < deadline and outcomes[-3:] != ["answered"] * 3:
@@ -364,9 +376,16 @@ def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, ne
         assert outcomes[:killed_at].count("answered") > 10
         assert outcomes[-3:] == ["answered"] * 3, outcomes[killed_at:]
         assert "refused" not in outcomes
+        lines = [watch.stdout.readline() for _ in range(30)]  # 10 a second: the new node's by now
+        assert all(line.startswith("{") for line in lines), [line for line in lines if not line.startswith("{")]
+        watched = [json.loads(line) for line in lines]
+        after = [record for record in watched if record["stamp"] * 1e9 > killed_ns]
+        assert after and all(record["check"]["success"] for record in after), watched[-1]
     finally:
         stop.set()
         client.close()
+        watch.kill()
+        watch.wait(10.0)
         assert second.stop() == 0, second.output()
 
 
