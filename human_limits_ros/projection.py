@@ -68,11 +68,15 @@ def valid_anchors(model: LimbModel, margin: float) -> np.ndarray:
     return q[value >= margin + ANCHOR_CLEARANCE][:ANCHOR_COUNT]
 
 
+def joint_difference(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a - b, the full-circle DOFs' parts the short way round the circle (in [-pi, pi))."""
+    difference = a - b
+    return np.where(model.spec.periodic, (difference + np.pi) % (2.0 * np.pi) - np.pi, difference)
+
+
 def joint_distance(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N,) the joint-space distance of docs/distance.md: Euclidean, full-circle DOFs on the circle."""
-    difference = a - b
-    difference = np.where(model.spec.periodic, (difference + np.pi) % (2.0 * np.pi) - np.pi, difference)
-    return np.linalg.norm(difference, axis=-1)
+    return np.linalg.norm(joint_difference(model, a, b), axis=-1)
 
 
 def nearest_anchors(model: LimbModel, q: np.ndarray, anchors: np.ndarray) -> np.ndarray:
@@ -123,11 +127,12 @@ def _newton(
 
 
 def _first_at_margin(model: LimbModel, start: np.ndarray, anchor: np.ndarray, margin: float) -> tuple[np.ndarray, int]:
-    """On each segment start -> anchor (the anchor beyond the margin), a point with C >= margin close to the
+    """On each segment start -> anchor (the anchor beyond the margin; the segment takes the short way round the
+    full-circle DOFs, as nearest_anchors measures), a point with C >= margin close to the
     first one: the inner points of a grid of SEGMENT_POINTS steps, then BISECTIONS halvings of the step that
     crosses the margin. Returns the points and the poses evaluated (the anchor is not evaluated again)."""
     grid = np.linspace(0.0, 1.0, SEGMENT_POINTS + 1)[1:]
-    direction = anchor - start
+    direction = joint_difference(model, anchor, start)  # the short way round on full-circle DOFs
     inner = start[:, None] + grid[None, :-1, None] * direction[:, None]
     reached = model.value(inner.reshape(-1, start.shape[1])).reshape(len(start), -1) >= margin
     high = grid[np.argmax(np.concatenate([reached, np.ones((len(start), 1), bool)], axis=1), axis=1)]

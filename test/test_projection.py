@@ -5,7 +5,13 @@ import pytest
 
 from human_limits_ros.margins import perturbed_valid_poses
 from human_limits_ros.model import load_limb_model
-from human_limits_ros.projection import joint_distance, nearest_anchors, project_to_valid
+from human_limits_ros.projection import (
+    _first_at_margin,
+    joint_distance,
+    nearest_anchors,
+    project_to_valid,
+    valid_anchors,
+)
 from human_limits_ros.sampling import oracle_valid
 
 ORACLE_VALID = 0.99  # issue 11: projections at the safety margin are oracle-valid at least this often
@@ -86,3 +92,16 @@ def test_nearest_anchors_are_the_nearest_by_joint_distance(model, rng):
     brute = anchors[np.argmin(joint_distance(model, q[:, None], anchors[None]), axis=1)]
     found = nearest_anchors(model, q, anchors)
     np.testing.assert_allclose(joint_distance(model, q, found), joint_distance(model, q, brute), atol=1e-12)
+
+
+def test_the_way_to_an_anchor_goes_the_short_way_round_a_full_circle_dof(model):
+    """A start 0.3 rad past an anchor across 2 pi on the first (full-circle) DOF: the point found on the way lies
+    on that 0.3 rad arc, not on the 2 pi - 0.3 rad one the other way round."""
+    assert model.spec.periodic[0]
+    anchors = valid_anchors(model, 0.0)
+    anchor = anchors[np.argmax(anchors[:, 0])]  # the closest to 2 pi
+    start = anchor.copy()
+    start[0] = anchor[0] + 0.3 - 2.0 * np.pi  # a little above 0: 0.3 rad away round the circle
+    (found,), _ = _first_at_margin(model, start[None], anchor[None], 0.0)
+    assert joint_distance(model, found[None], start[None])[0] <= 0.3 + 1e-9
+    assert joint_distance(model, found[None], anchor[None])[0] <= 0.3 + 1e-9
