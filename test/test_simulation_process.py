@@ -24,13 +24,15 @@ from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.parameters import PARAMETERS_BY_NAME
+from human_limits_ros.sim import RandomTorque
 from human_limits_ros.srv import SolveIK
 from human_limits_ros.testing import NodeProcess, Recorder, call_service, connected_client, running_node, set_parameters
 
 pytestmark = pytest.mark.timeout(120)
 
 ARM, LEG = LIMBS["left_arm"], LIMBS["left_leg"]
-SIMULATED = {"simulate.limbs": ["left_arm", "left_leg"], "simulate.exploration.enabled": False}
+SIMULATED_EXPLORATION = {"simulate.exploration.enabled": False}
+SIMULATED = {"simulate.limbs": ["left_arm", "left_leg"], **SIMULATED_EXPLORATION}
 PUSH = 1.5  # s a torque is applied for
 SHOULDER_TORQUE = [8.0, 0.0, 0.0, 0.0]  # N m: from neutral into poses the network calls deeply invalid (-61°)
 
@@ -185,3 +187,31 @@ def test_ik_parameters_take_effect_at_run_time(client, arm, rng):
         defaults = {name: PARAMETERS_BY_NAME[name].default for name in changed}
         assert all(result.successful for result in set_parameters(client, defaults))
     assert client.call("solve_ik", request, timeout=30.0).reach_error > 0.0
+
+
+def test_exploration_settings_take_effect_as_the_seeded_torques(client, joint_states):
+    """Exploration on with an elbow-only amplitude at run time: the efforts published are the torques of a
+    RandomTorque with that amplitude, the correlation time and seed (simulate.exploration.seed + the limb's
+    index), sampled every dt: every tenth step's at 100 Hz, zero on the other joints."""
+    amplitude = [0.0, 0.0, 0.0, 2.0]
+    changed = {"simulate.exploration.enabled": True, "simulate.exploration.amplitude.left_arm": amplitude}
+    assert all(result.successful for result in set_parameters(client, changed))
+    try:
+        since = time.monotonic()
+        time.sleep(0.5)
+        published = [message for arrived, message in joint_states.messages if arrived >= since]
+    finally:
+        defaults = {name: PARAMETERS_BY_NAME[name].default for name in changed}
+        assert all(result.successful for result in set_parameters(client, defaults | SIMULATED_EXPLORATION))
+    explored = [message for message in published if message.effort[ARM.n_dof - 1] != 0.0]
+    assert len(explored) > 20
+    efforts = np.array([message.effort[: ARM.n_dof] for message in explored])
+    assert np.all(efforts[:, :-1] == 0.0)
+    source = RandomTorque(ARM, amplitude, PARAMETERS_BY_NAME["simulate.exploration.correlation_time"].default,
+                          seed=PARAMETERS_BY_NAME["simulate.exploration.seed"].default)  # fmt: skip
+    dt = PARAMETERS_BY_NAME["simulate.dt"].default
+    torques = np.array([source.sample(dt)[-1] for _ in range(20_000)])
+    (first,) = np.flatnonzero(torques == efforts[0, -1])  # where the first published one was drawn
+    stamps = np.array([message.header.stamp.sec * 10**9 + message.header.stamp.nanosec for message in explored])
+    steps = first + np.round((stamps - stamps[0]) * 1e-9 / dt).astype(int)
+    np.testing.assert_array_equal(efforts[:, -1], torques[steps])
