@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import signal
 import sys
 import tempfile
 import threading
@@ -33,6 +34,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from human_limits_ros.msg import LimbCheck
@@ -51,6 +53,7 @@ from .simulation_process import Simulation
 NODE_NAME = "human_limits"
 EXECUTOR_THREADS = 4
 SWITCH_INTERVAL = 0.001  # s a thread holds the GIL while others wait (Python's 5 ms delays the simulator's ticks)
+SPIN_PERIOD = 0.1  # s: the longest the main thread waits in the executor before it sees Ctrl-C (main)
 HEAVY_BATCH = 10_000  # check_batch poses beyond which a request is heavy (tens of ms with gradients)
 HEAVY_WAIT = 0.25  # s a heavy request waits for its turn before it is refused as busy (docs/reliability.md)
 
@@ -298,22 +301,33 @@ def rcl_complaints_held() -> Iterator[list[str]]:
             held.append(file.read().decode(errors="replace"))
 
 
+def interrupted(_signal: int, _frame: Any) -> None:
+    """SIGTERM as Ctrl-C: the main thread leaves its spin and shuts down in order."""
+    raise KeyboardInterrupt
+
+
 def main(args: Sequence[str] | None = None) -> int:
-    """Console script ``human_limits_node``: spin until interrupted; exit 1 with one line if it cannot start."""
+    """Console script ``human_limits_node``: spin until interrupted; exit 1 with one line if it cannot start.
+
+    Ctrl-C and SIGTERM are Python's, not rclpy's: rclpy's signal thread triggers the executor's guard
+    condition while the main thread, already interrupted, destroys it (a segmentation fault in 5 of
+    about 80 stops here); spinning in SPIN_PERIOD slices lets the interrupt reach the main thread."""
     try:
         with rcl_complaints_held() as held:
-            rclpy.init(args=args)
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         sys.stderr.write(held[0])
     except Exception as error:  # rcl reports bad --ros-args (e.g. an unparsable params file) as RCLError
         print(f"{NODE_NAME}: cannot start: {error}".splitlines()[0], file=sys.stderr)
         return 1
     node = None
     sys.setswitchinterval(SWITCH_INTERVAL)
+    signal.signal(signal.SIGTERM, interrupted)
     executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
     try:
         node = HumanLimitsNode()
         executor.add_node(node)
-        executor.spin()
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
     except StartupError as error:
         print(f"{NODE_NAME}: cannot start: {error}", file=sys.stderr)
         return 1

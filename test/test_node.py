@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -652,23 +653,19 @@ def test_effort_command_moves_the_limb_and_bad_commands_do_not(client, node, qui
     time.sleep(0.6)
     flexed = elbow(quiet_arm)
     assert flexed > resting + 0.3
-    log_start = len(node.lines)
     bad = [
-        (ARM.dof_names, [0.0, 0.0, 0.0]),  # three efforts for four names
-        (ARM.dof_names, [0.0, 0.0, math.nan, 0.0]),
-        (ARM.dof_names[:2], [0.0, 0.0]),  # a partial limb
-        (["head_pan"], [1.0]),  # no simulated joint
-        ((*ARM.dof_names, "left_elbow"), [0.0] * 5),  # a duplicate
-        (ARM.dof_names, [0.0, 0.0, 0.0, -1e6]),  # beyond max_effort
+        (ARM.dof_names, [0.0, 0.0, 0.0], "4 joint names but 3 efforts"),
+        (ARM.dof_names, [0.0, 0.0, math.nan, 0.0], "efforts not finite: left_shoulder_y = nan"),
+        (ARM.dof_names[:2], [0.0, 0.0], "joints only partly present"),
+        (["head_pan"], [1.0], "no joints of a served limb"),
+        ((*ARM.dof_names, "left_elbow"), [0.0] * 5, "duplicate joint names"),
+        (ARM.dof_names, [0.0, 0.0, 0.0, -1e6], "beyond simulate.max_effort = 200 N m"),
     ]
-    for names, efforts in bad:
+    for names, efforts, expected in bad:
+        lines = len(node.lines)
         command(effort_publisher, names, efforts)
-        time.sleep(1.1)  # the warning is throttled to one a second
-    warnings = [line for line in node.lines[log_start:] if "effort_command rejected" in line]
-    for expected in ("4 joint names but 3 efforts", "efforts not finite: left_shoulder_y = nan",
-                     "joints only partly present", "no joints of a served limb", "duplicate joint names",
-                     "beyond simulate.max_effort = 200 N m"):  # fmt: skip
-        assert any(expected in line for line in warnings), (expected, warnings)
+        assert node.wait_for_line(f"effort_command rejected: .*{re.escape(expected)}", 5.0, start=lines), expected
+        time.sleep(1.05)  # the warning is throttled to one a second from the one logged
     assert elbow(quiet_arm) > resting + 0.3  # the +6 N m command still holds the elbow flexed
     command(effort_publisher, ARM.dof_names, [0.0, 0.0, 0.0, -6.0])
     time.sleep(0.6)

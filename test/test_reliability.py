@@ -389,6 +389,15 @@ def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, ne
         assert second.stop() == 0, second.output()
 
 
+def test_sigterm_stops_the_node_and_its_simulation_process_cleanly(domain, networks):
+    """SIGTERM (what a launcher sends after Ctrl-C) is a clean stop too: exit status 0, no simulator left."""
+    process = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/terminated").start()
+    (simulation,) = simulation_processes(process.process.pid)
+    process.process.terminate()
+    assert process.process.wait(10.0) == 0, process.output()
+    assert not Path(f"/proc/{simulation}").exists() or " Z " in Path(f"/proc/{simulation}/stat").read_text()
+
+
 def start_failure(parameters: dict, params_file: Path | None = None) -> list[str]:
     """The stderr lines of a node that must not start (exit status 1)."""
     command = [console_script("human_limits_node"), "--ros-args", "--params-file",
