@@ -111,10 +111,10 @@ def remapped_client(ros, remapped_node) -> Iterator[LimitsClient]:
 class Topic:
     """The messages of one topic as they arrive (the client's executor spins in the background)."""
 
-    def __init__(self, client: LimitsClient, kind, name: str) -> None:
+    def __init__(self, client: LimitsClient, kind, name: str, depth: int = 10) -> None:
         self.messages: list[tuple[float, object]] = []
         self._arrived = threading.Condition()
-        self._subscription = client.node.create_subscription(kind, name, self._record, 10)
+        self._subscription = client.node.create_subscription(kind, name, self._record, depth)
 
     def _record(self, message) -> None:
         with self._arrived:
@@ -138,7 +138,8 @@ class Topic:
 
 @pytest.fixture(scope="module")
 def joint_states(client) -> Topic:
-    return Topic(client, JointState, "/joint_states")
+    """Deep enough that a busy test process loses none (DDS keeps them while the executor is late)."""
+    return Topic(client, JointState, "/joint_states", depth=1000)
 
 
 def assert_still_answering(client: LimitsClient) -> None:
