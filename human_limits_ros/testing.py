@@ -240,6 +240,14 @@ class Recorder:
                     return match
                 self._arrived.wait(remaining)
 
+    def during(self, seconds: float) -> list[tuple[float, Any]]:
+        """The messages (with their arrival times) that arrive in the next ``seconds``."""
+        with self._arrived:
+            seen = len(self.messages)
+        time.sleep(seconds)
+        with self._arrived:
+            return self.messages[seen:]
+
     def next(self, timeout: float = 10.0) -> Any:
         """The first message that arrives from now on (AssertionError if none does in time)."""
         with self._arrived:

@@ -40,6 +40,7 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.testing import (
     FIRST_ANSWER_WITHIN,
     NodeProcess,
+    Recorder,
     call_service,
     child_environment,
     connected_client,
@@ -108,38 +109,10 @@ def remapped_client(ros, remapped_node) -> Iterator[LimitsClient]:
         yield client
 
 
-class Topic:
-    """The messages of one topic as they arrive (the client's executor spins in the background)."""
-
-    def __init__(self, client: LimitsClient, kind, name: str, depth: int = 10) -> None:
-        self.messages: list[tuple[float, object]] = []
-        self._arrived = threading.Condition()
-        self._subscription = client.node.create_subscription(kind, name, self._record, depth)
-
-    def _record(self, message) -> None:
-        with self._arrived:
-            self.messages.append((time.monotonic(), message))
-            self._arrived.notify_all()
-
-    def next(self, timeout: float = 5.0):
-        """The first message that arrives from now on."""
-        with self._arrived:
-            seen = len(self.messages)
-            assert self._arrived.wait_for(lambda: len(self.messages) > seen, timeout), "no message in time"
-            return self.messages[seen][1]
-
-    def during(self, seconds: float) -> list[tuple[float, object]]:
-        with self._arrived:
-            seen = len(self.messages)
-        time.sleep(seconds)
-        with self._arrived:
-            return self.messages[seen:]
-
-
 @pytest.fixture(scope="module")
-def joint_states(client) -> Topic:
+def joint_states(client) -> Recorder:
     """Deep enough that a busy test process loses none (DDS keeps them while the executor is late)."""
-    return Topic(client, JointState, "/joint_states", depth=1000)
+    return Recorder(client.node, JointState, "/joint_states", depth=1000)
 
 
 def assert_still_answering(client: LimitsClient) -> None:
@@ -232,10 +205,31 @@ def test_parameter_clients_see_the_ranges(client):
     ],
 )
 def test_bad_runtime_parameters_are_refused_with_a_reason(client, values, reason):
+    """Refused with the reason, and read back the old value stays in force."""
+    before = {name: get_parameter(client, name) for name in values}
     (result,) = set_parameters(client, values)
     assert not result.successful
     assert reason in result.reason
+    assert {name: get_parameter(client, name) for name in values} == before
     assert_still_answering(client)
+
+
+def test_joint_names_renamed_at_run_time_are_used_in_and_out(client, joint_states, models, rng):
+    """joints.left_arm changed over DDS: check_pose takes the new names (and no longer the old ones), and the
+    simulator publishes them."""
+    renamed = [f"arm_{index}" for index in range(ARM.n_dof)]
+    assert set_parameters(client, {"joints.left_arm": renamed})[0].successful
+    try:
+        q = ARM.sample_box(1, rng)[0]
+        answer = client.call("check_pose", CheckPose.Request(state=JointState(name=renamed, position=q.tolist())))
+        assert answer.success, answer.message
+        assert answer.limbs[0].value == pytest.approx(models["left_arm"].value(q[None])[0], abs=1e-12)
+        old_names = client.call("check_pose", CheckPose.Request(state=pose_state({"left_arm": q})))
+        assert not old_names.success and "no joints of a served limb" in old_names.message
+        state = joint_states.wait_for(lambda message: list(message.name) == renamed, timeout=5.0)
+        assert state is not None, "joint_states never used the new names"
+    finally:
+        assert set_parameters(client, {"joints.left_arm": list(ARM.dof_names)})[0].successful
 
 
 def test_runtime_parameter_change_takes_effect(client):
@@ -471,7 +465,7 @@ def test_unserved_limb_is_refused(remapped_client):
 
 
 def test_remapped_simulation_publishes_the_remapped_names(remapped_client):
-    message = Topic(remapped_client, JointState, "/remapped/joint_states").next()
+    message = Recorder(remapped_client.node, JointState, "/remapped/joint_states").next()
     assert list(message.name) == REMAPPED_ARM
 
 
@@ -525,7 +519,7 @@ def test_services_answer_while_the_simulation_steps(client, joint_states, rng):
     assert ticks * PERIOD_NS * 1e-9 >= 0.9 * (finished - started) and missing <= 0.01 * ticks, (missing, ticks)
 
 
-def pose_when_published(joint_states: Topic, message) -> np.ndarray:
+def pose_when_published(joint_states: Recorder, message) -> np.ndarray:
     """The arm's pose in the tick that published ``message`` (markers, diagnostics): the simulation publishes
     joint_states first, stamped with the tick's due time, then the others at the same pose, stamped later."""
     time.sleep(0.1)  # the tick's joint_states have arrived too
@@ -535,7 +529,7 @@ def pose_when_published(joint_states: Topic, message) -> np.ndarray:
     return np.array(max(before, key=stamp_ns).position)
 
 
-def arm_diagnostics(diagnostics: Topic, timeout: float = 3.0) -> tuple[DiagnosticArray, DiagnosticStatus]:
+def arm_diagnostics(diagnostics: Recorder, timeout: float = 3.0) -> tuple[DiagnosticArray, DiagnosticStatus]:
     """The next /diagnostics message with this node's left arm, and its status (the remapped node's go there too)."""
     deadline = time.monotonic() + timeout
     while True:
@@ -583,7 +577,7 @@ def test_markers_and_diagnostics_report_the_published_pose(client, models, joint
     computes it; red and WARN when invalid, green and OK when valid; the counters are what they must be."""
     pose, margin = (STRAIGHT_HANGING_TWISTED, 0.0) if not enforce else (ARM.neutral, HELD_MARGIN)
     held_arm(pose, enforce, margin)
-    markers = Topic(client, MarkerArray, "/human_limits/markers").next().markers
+    markers = Recorder(client.node, MarkerArray, "/human_limits/markers").next().markers
     strip = next(marker for marker in markers if marker.type == Marker.LINE_STRIP)
     label = next(marker for marker in markers if marker.type == Marker.TEXT_VIEW_FACING)
     value = float(models["left_arm"].evaluate(pose_when_published(joint_states, label)[None], gradient=False)[0][0])
@@ -596,7 +590,7 @@ def test_markers_and_diagnostics_report_the_published_pose(client, models, joint
     assert red > 0.5 > green, strip.color  # invalid red, valid green
     assert label.color == strip.color
 
-    diagnostics = Topic(client, DiagnosticArray, "/diagnostics")
+    diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
     ours = [arm_diagnostics(diagnostics) for _ in range(2)]
     (first, _), (second, _) = ours
     values = [{item.key: item.value for item in status.values} | {"level": status.level} for _, status in ours]
@@ -620,7 +614,7 @@ def test_markers_and_diagnostics_report_the_published_pose(client, models, joint
 
 
 @pytest.fixture
-def quiet_arm(client, joint_states) -> Iterator[Topic]:
+def quiet_arm(client, joint_states) -> Iterator[Recorder]:
     """Exploration off and the arm reset: only effort commands and gravity move it."""
     assert set_parameters(client, {"simulate.exploration.enabled": False})[0].successful
     assert call_service(client, Trigger, "reset", Trigger.Request()).success
@@ -628,7 +622,7 @@ def quiet_arm(client, joint_states) -> Iterator[Topic]:
     assert set_parameters(client, {"simulate.exploration.enabled": True})[0].successful
 
 
-def elbow(topic: Topic) -> float:
+def elbow(topic: Recorder) -> float:
     return topic.next().position[3]
 
 
@@ -683,7 +677,7 @@ def test_reset_returns_to_the_initial_pose(client, quiet_arm, effort_publisher):
 
 
 def test_set_enforcement_switches_the_learned_limits(client):
-    topic = Topic(client, DiagnosticArray, "/diagnostics")
+    topic = Recorder(client.node, DiagnosticArray, "/diagnostics")
     try:
         answer = call_service(client, SetBool, "set_enforcement", SetBool.Request(data=False))
         assert answer.success and "box limits only" in answer.message
