@@ -52,6 +52,7 @@ SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabilit
                          durability=DurabilityPolicy.VOLATILE)  # fmt: skip
 
 
+SPIN_PERIOD = 0.1  # s: the client's executor spins in slices this long, so that close stops it between them
 FIRST_ANSWER_WAIT = 1.0  # s: a first request unanswered this long is sent again; also how often call checks
 
 
@@ -80,12 +81,16 @@ class LimitsClient:
         self._answered: set[str] = set()  # services that have answered this client
         self._executor = SingleThreadedExecutor()
         self._executor.add_node(self.node)
+        self._closing = threading.Event()
         self._spinner = threading.Thread(target=self._spin, name="human_limits_client", daemon=True)
         self._spinner.start()
 
     def _spin(self) -> None:
+        """Spin in SPIN_PERIOD slices until ``close``: shutting the executor down under a spin raced rclpy's own
+        teardown of its guard conditions (an AttributeError in this thread)."""
         with contextlib.suppress(ExternalShutdownException):  # the context may shut down under the spin
-            self._executor.spin()
+            while not self._closing.is_set():
+                self._executor.spin_once(timeout_sec=SPIN_PERIOD)
 
     def wait(self, timeout: float, services: Sequence[str] = tuple(SERVICES)) -> None:
         """Block until the services are discovered, or raise NodeUnavailable."""
@@ -133,8 +138,9 @@ class LimitsClient:
         return f"{what} within {timeout:g} s: is human_limits_node running (ROS_DOMAIN_ID={domain})?"
 
     def close(self) -> None:
-        self._executor.shutdown()
+        self._closing.set()
         self._spinner.join(timeout=2.0)
+        self._executor.shutdown()
         self.node.destroy_node()
 
 
