@@ -52,7 +52,7 @@ SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabilit
                          durability=DurabilityPolicy.VOLATILE)  # fmt: skip
 
 
-SPIN_PERIOD = 0.1  # s: the client's executor spins in slices this long, so that close stops it between them
+SPIN_PERIOD = 0.1  # s: executors spin in slices this long (the client's, the node's main): close or Ctrl-C between
 FIRST_ANSWER_WAIT = 1.0  # s: a first request unanswered this long is sent again; also how often call checks
 
 

@@ -41,7 +41,7 @@ from human_limits_ros.msg import LimbCheck
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
 from .bodies import Bodies
-from .cli import SERVICE_QOS
+from .cli import SERVICE_QOS, SPIN_PERIOD
 from .joint_map import JointMap, project_joints, solve_joints_ik
 from .limbs import get_limb
 from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
@@ -53,7 +53,6 @@ from .simulation_process import Simulation
 NODE_NAME = "human_limits"
 EXECUTOR_THREADS = 4
 SWITCH_INTERVAL = 0.001  # s a thread holds the GIL while others wait (Python's 5 ms delays the simulator's ticks)
-SPIN_PERIOD = 0.1  # s: the longest the main thread waits in the executor before it sees Ctrl-C (main)
 HEAVY_BATCH = 10_000  # check_batch poses beyond which a request is heavy (tens of ms with gradients)
 HEAVY_WAIT = 0.25  # s a heavy request waits for its turn before it is refused as busy (docs/reliability.md)
 
