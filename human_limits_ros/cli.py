@@ -28,13 +28,13 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import rclpy
 from geometry_msgs.msg import Point
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -52,8 +52,16 @@ SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabilit
                          durability=DurabilityPolicy.VOLATILE)  # fmt: skip
 
 
-SPIN_PERIOD = 0.1  # s: executors spin in slices this long (the client's, the node's main): close or Ctrl-C between
+SPIN_PERIOD = 0.1  # s: the slices executors spin in (spin_until): a close or Ctrl-C acts between them
 FIRST_ANSWER_WAIT = 1.0  # s: a first request unanswered this long is sent again; also how often call checks
+
+
+def spin_until(executor: Executor, done: Callable[[], bool]) -> None:
+    """Spin ``executor`` in SPIN_PERIOD slices until ``done()``. A close or a signal then takes effect between
+    slices: shutting an executor down under a running spin races rclpy's teardown of its guard conditions,
+    and rclpy's own signal thread does the same (docs/reliability.md, "Stopping")."""
+    while not done():
+        executor.spin_once(timeout_sec=SPIN_PERIOD)
 
 
 class NodeUnavailable(RuntimeError):
@@ -86,11 +94,8 @@ class LimitsClient:
         self._spinner.start()
 
     def _spin(self) -> None:
-        """Spin in SPIN_PERIOD slices until ``close``: shutting the executor down under a spin raced rclpy's own
-        teardown of its guard conditions (an AttributeError in this thread)."""
         with contextlib.suppress(ExternalShutdownException):  # the context may shut down under the spin
-            while not self._closing.is_set():
-                self._executor.spin_once(timeout_sec=SPIN_PERIOD)
+            spin_until(self._executor, self._closing.is_set)
 
     def wait(self, timeout: float, services: Sequence[str] = tuple(SERVICES)) -> None:
         """Block until the services are discovered, or raise NodeUnavailable."""

@@ -41,7 +41,7 @@ from human_limits_ros.msg import LimbCheck
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
 from .bodies import Bodies
-from .cli import SERVICE_QOS, SPIN_PERIOD
+from .cli import SERVICE_QOS, spin_until
 from .joint_map import JointMap, project_joints, solve_joints_ik
 from .limbs import get_limb
 from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
@@ -310,7 +310,7 @@ def main(args: Sequence[str] | None = None) -> int:
 
     Ctrl-C and SIGTERM are Python's, not rclpy's: rclpy's signal thread triggers the executor's guard
     condition while the main thread, already interrupted, destroys it (a segmentation fault in 5 of
-    about 80 stops here); spinning in SPIN_PERIOD slices lets the interrupt reach the main thread."""
+    about 80 stops here); spinning in slices (spin_until) lets the interrupt reach the main thread."""
     try:
         with rcl_complaints_held() as held:
             rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -325,8 +325,7 @@ def main(args: Sequence[str] | None = None) -> int:
     try:
         node = HumanLimitsNode()
         executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_PERIOD)
+        spin_until(executor, lambda: not rclpy.ok())
     except StartupError as error:
         print(f"{NODE_NAME}: cannot start: {error}", file=sys.stderr)
         return 1

@@ -275,7 +275,7 @@ class SimulationLoop:
                 ))  # fmt: skip
         self._diagnostics.publish(message)
 
-    # -- commands ------------------------------------------------------------------------
+    # -- commands -------------------------------------------------------------------------------------
     def _on_effort_command(self, message: JointState) -> None:
         try:
             efforts = self.settings.joint_map.split(message.name, message.effort, what="efforts")

@@ -25,7 +25,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import SetBool, Trigger
 
-from .cli import SERVICE_QOS
+from .cli import SERVICE_QOS, spin_until
 from .model import ModelError, load_limb_model
 from .parameters import SimulationSettings
 from .simulation import SimulationLoop, SimulationNames
@@ -39,7 +39,6 @@ STOP_TIMEOUT = 2.0  # s the process gets to end by itself before it is terminate
 class SimulationStart:
     """Everything the simulation process starts from (pickled to it)."""
 
-    namespace: str
     names: SimulationNames
     settings: SimulationSettings
     network_directory: str | None  # the node's (model.load_limb_model): the process loads its limbs' networks
@@ -58,7 +57,7 @@ class Simulation:
                                 joint_states=node.resolve_topic_name("joint_states"),
                                 markers=node.resolve_topic_name("~/markers"),
                                 effort_command=node.resolve_topic_name("~/effort_command"))  # fmt: skip
-        start = SimulationStart(node.get_namespace(), names, settings, network_directory)
+        start = SimulationStart(names, settings, network_directory)
         context = multiprocessing.get_context("spawn")  # a fork would copy the node's DDS threads' state
         self._connection, child = context.Pipe()
         self._process = context.Process(target=serve, args=(child, start), name=f"{names.node}_simulation",
@@ -128,23 +127,25 @@ def serve(connection: Connection, start: SimulationStart) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the node ends this process
     rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     try:
-        name = start.names.node.rsplit("/", 1)[1]
-        node = Node(f"{name}_simulation", namespace=start.namespace, start_parameter_services=False)
+        namespace, name = start.names.node.rsplit("/", 1)  # the served node's, from its fully qualified name
+        node = Node(f"{name}_simulation", namespace=namespace or "/", start_parameter_services=False)
         try:
             models = {limb: load_limb_model(limb, start.network_directory) for limb in start.settings.limbs}
             loop = SimulationLoop(node, start.settings, models, start.names)
         except (ModelError, ValueError, RuntimeError) as error:  # the simulator refuses a network (no valid pose)
             connection.send(("failed", str(error)))
             return
-        executor = SingleThreadedExecutor()
+        executor, stopped = SingleThreadedExecutor(), threading.Event()
         executor.add_node(node)
-        spinner = threading.Thread(target=executor.spin, name="human_limits_simulation_executor", daemon=True)
+        spinner = threading.Thread(target=spin_until, args=(executor, stopped.is_set),
+                                   name="human_limits_simulation_executor", daemon=True)  # fmt: skip
         spinner.start()
         connection.send(("ready", ""))
         _follow(connection, loop)
         loop.stop()
-        executor.shutdown()
+        stopped.set()
         spinner.join(STOP_TIMEOUT)
+        executor.shutdown()
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
