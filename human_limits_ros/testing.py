@@ -184,6 +184,20 @@ def first_answer(process: NodeProcess, client: LimitsClient, timeout: float = 60
     return answer, time.monotonic() - process.launched
 
 
+def stamp_ns(stamp: Any) -> int:
+    """A builtin_interfaces/Time in nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def grid_ticks(messages: Sequence[tuple[float, Any]], period_ns: int) -> tuple[int, int]:
+    """(ticks missing, ticks) of the publish grid between the first and the last of ``messages`` (a Recorder's,
+    stamped); AssertionError unless every stamp is a whole number of periods after the one before."""
+    steps = np.diff([stamp_ns(message.header.stamp) for _, message in messages])
+    assert np.all(steps > 0) and np.all(steps % period_ns == 0), np.unique(steps)
+    ticks = int(steps.sum() // period_ns)
+    return ticks - len(steps), ticks
+
+
 def process_tree(pid: int) -> list[int]:
     """``pid`` and its descendants (/proc): the node, its simulation process and multiprocessing's tracker."""
     children = [int(child) for task in Path(f"/proc/{pid}/task").iterdir()

@@ -49,10 +49,12 @@ from human_limits_ros.testing import (
     default_params_file,
     first_answer,
     get_parameter,
+    grid_ticks,
     private_domain_id,
     ros_argument,
     running_node,
     set_parameters,
+    stamp_ns,
 )
 
 pytestmark = pytest.mark.timeout(90)
@@ -473,19 +475,7 @@ def test_remapped_simulation_publishes_the_remapped_names(remapped_client):
 # The simulator.
 
 
-def stamp_ns(message) -> int:
-    return message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
-
-
 PERIOD_NS = round(1e9 / PARAMETERS_BY_NAME["simulate.publish_rate"].default)
-
-
-def missing_ticks(messages: list[tuple[float, JointState]]) -> tuple[int, int]:
-    """Ticks of the publish grid missing between the first and the last of ``messages``, and the grid's ticks;
-    AssertionError unless the stamps increase by whole periods."""
-    steps = np.diff([stamp_ns(message) for _, message in messages]) / PERIOD_NS
-    assert np.all(steps >= 1) and np.allclose(steps, np.round(steps), atol=1e-6), steps
-    return int(np.round(steps).sum()) - len(steps), int(np.round(steps).sum())
 
 
 def test_joint_states_are_stamped_on_the_publish_grid(joint_states):
@@ -494,7 +484,7 @@ def test_joint_states_are_stamped_on_the_publish_grid(joint_states):
         assert list(message.name) == list(ARM.dof_names)
         assert len(message.position) == len(message.velocity) == len(message.effort) == 4
         assert np.all(np.isfinite(message.position))
-    missing, ticks = missing_ticks(arrived)
+    missing, ticks = grid_ticks(arrived, PERIOD_NS)
     assert ticks > 0 and missing <= 0.01 * ticks, (missing, ticks)
 
 
@@ -515,7 +505,7 @@ def test_services_answer_while_the_simulation_steps(client, joint_states, rng):
     finished = time.monotonic()
     assert check.success and answers and answers[0].success
     assert checked < finished - 0.05, "check_pose waited for the batch"
-    missing, ticks = missing_ticks(joint_states.messages[published_before:])
+    missing, ticks = grid_ticks(joint_states.messages[published_before:], PERIOD_NS)
     assert ticks * PERIOD_NS * 1e-9 >= 0.9 * (finished - started) and missing <= 0.01 * ticks, (missing, ticks)
 
 
@@ -523,10 +513,10 @@ def pose_when_published(joint_states: Recorder, message) -> np.ndarray:
     """The arm's pose in the tick that published ``message`` (markers, diagnostics): the simulation publishes
     joint_states first, stamped with the tick's due time, then the others at the same pose, stamped later."""
     time.sleep(0.1)  # the tick's joint_states have arrived too
-    stamp = stamp_ns(message)
-    before = [state for _, state in joint_states.messages if stamp_ns(state) <= stamp]
+    stamp = stamp_ns(message.header.stamp)
+    before = [state for _, state in joint_states.messages if stamp_ns(state.header.stamp) <= stamp]
     assert before, "no joint_states before the message"
-    return np.array(max(before, key=stamp_ns).position)
+    return np.array(max(before, key=lambda state: stamp_ns(state.header.stamp)).position)
 
 
 def arm_diagnostics(diagnostics: Recorder, timeout: float = 3.0) -> tuple[DiagnosticArray, DiagnosticStatus]:
@@ -610,7 +600,8 @@ def test_markers_and_diagnostics_report_the_published_pose(client, models, joint
         else:
             assert fields["violations"] == fields["activations"] == "0"  # no enforced step at all
     stepped = (int(values[1]["steps"]) - int(values[0]["steps"])) * SIM_DT
-    assert stepped == pytest.approx((stamp_ns(second) - stamp_ns(first)) * 1e-9, abs=0.05)  # simulated time keeps up
+    elapsed = (stamp_ns(second.header.stamp) - stamp_ns(first.header.stamp)) * 1e-9
+    assert stepped == pytest.approx(elapsed, abs=0.05)  # simulated time keeps up
 
 
 @pytest.fixture

@@ -42,11 +42,13 @@ from human_limits_ros.testing import (
     copy_networks,
     default_params_file,
     get_parameter,
+    grid_ticks,
     private_domain_id,
     process_tree,
     ros_argument,
     running_node,
     set_parameters,
+    stamp_ns,
 )
 
 pytestmark = pytest.mark.timeout(120)
@@ -169,10 +171,6 @@ def test_requests_queued_while_the_node_is_stopped_are_all_answered(client, node
 # Real time under heavy requests.
 
 
-def nanoseconds(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 def diagnostics_of_the_arm(message: DiagnosticArray) -> dict[str, str]:
     status = next(status for status in message.status if status.hardware_id == "left_arm")
     return {item.key: item.value for item in status.values}
@@ -236,11 +234,8 @@ def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
     for worker in workers:
         worker.join(60.0)
     last = diagnostics_of_the_arm(diagnostics.next(timeout=5.0))
-    stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages[seen:]])
-    steps = np.diff(stamps)
-    assert np.all(steps > 0) and np.all(steps % PERIOD_NS == 0), np.unique(steps)
-    ticks = (stamps[-1] - stamps[0]) // PERIOD_NS
-    assert len(stamps) - 1 >= 0.99 * ticks, (len(stamps), ticks)
+    missing, ticks = grid_ticks(states.messages[seen:], PERIOD_NS)
+    assert missing <= 0.01 * ticks, (missing, ticks)
     assert int(last["skipped_ticks"]) - int(first["skipped_ticks"]) <= 0.01 * ticks  # stalls beyond MAX_CATCH_UP
     simulated = float(last["sim_time"]) - float(first["sim_time"])
     assert simulated >= 0.99 * (ticks * PERIOD_NS * 1e-9) - 2.0, (simulated, ticks)  # diagnostics come at 1 Hz
@@ -257,7 +252,7 @@ def test_a_new_publish_rate_starts_a_new_grid(client):
     assert set_parameters(client, {"simulate.publish_rate": 40.0})[0].successful
     try:
         time.sleep(1.5)
-        stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages])
+        stamps = np.array([stamp_ns(message.header.stamp) for _, message in states.messages])
     finally:
         assert set_parameters(client, {"simulate.publish_rate": 100.0})[0].successful
     steps = np.diff(stamps)
@@ -274,7 +269,7 @@ def test_a_refused_publish_rate_leaves_the_old_one_in_force(client):
     assert get_parameter(client, "simulate.publish_rate") == 100.0
     seen = len(states.messages)
     time.sleep(0.5)
-    stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages[seen:]])
+    stamps = np.array([stamp_ns(message.header.stamp) for _, message in states.messages[seen:]])
     assert len(stamps) >= 30 and np.all(np.diff(stamps) == PERIOD_NS)
 
 
@@ -324,7 +319,7 @@ def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
         seen = len(states.messages)
         time.sleep(2.0)
         release.set()
-        stamps = np.array([nanoseconds(message.header.stamp) for _, message in states.messages[seen:]])
+        stamps = np.array([stamp_ns(message.header.stamp) for _, message in states.messages[seen:]])
     finally:
         release.set()
         stalled.close()

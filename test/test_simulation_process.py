@@ -26,7 +26,15 @@ from human_limits_ros.model import load_limb_model
 from human_limits_ros.parameters import PARAMETERS_BY_NAME
 from human_limits_ros.sim import RandomTorque
 from human_limits_ros.srv import SolveIK
-from human_limits_ros.testing import NodeProcess, Recorder, call_service, connected_client, running_node, set_parameters
+from human_limits_ros.testing import (
+    NodeProcess,
+    Recorder,
+    call_service,
+    connected_client,
+    running_node,
+    set_parameters,
+    stamp_ns,
+)
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -194,8 +202,9 @@ def test_exploration_settings_take_effect_as_the_seeded_torques(client, joint_st
     RandomTorque with that amplitude, the correlation time and seed (simulate.exploration.seed + the limb's
     index), sampled every dt: every tenth step's at 100 Hz, zero on the other joints."""
     amplitude = [0.0, 0.0, 0.0, 2.0]
-    changed = {"simulate.exploration.enabled": True, "simulate.exploration.amplitude.left_arm": amplitude}
-    assert all(result.successful for result in set_parameters(client, changed))
+    changed = {"simulate.exploration.amplitude.left_arm": amplitude, "simulate.exploration.enabled": True}
+    for name, value in changed.items():  # one at a time, amplitude first: a request's changes apply one by one
+        assert set_parameters(client, {name: value})[0].successful
     try:
         since = time.monotonic()
         time.sleep(0.5)
@@ -212,6 +221,6 @@ def test_exploration_settings_take_effect_as_the_seeded_torques(client, joint_st
     dt = PARAMETERS_BY_NAME["simulate.dt"].default
     torques = np.array([source.sample(dt)[-1] for _ in range(20_000)])
     (first,) = np.flatnonzero(torques == efforts[0, -1])  # where the first published one was drawn
-    stamps = np.array([message.header.stamp.sec * 10**9 + message.header.stamp.nanosec for message in explored])
+    stamps = np.array([stamp_ns(message.header.stamp) for message in explored])
     steps = first + np.round((stamps - stamps[0]) * 1e-9 / dt).astype(int)
     np.testing.assert_array_equal(efforts[:, -1], torques[steps])
