@@ -75,6 +75,27 @@ def _distance_bound(value, anchor, pose, periodic, lipschitz):  # pragma: no cov
 
 
 @njit(cache=True, nogil=True)
+def _row_goal(value_free, gradient, end_pose, positions, margin, dt):  # pragma: no cover - compiled
+    """The learned row's goal, and whether the step begins below the margin: C where it begins is C(q_f)
+    carried back along the free motion to first order; below the margin the goal is an error-reduction step."""
+    value_now = value_free
+    for j in range(end_pose.shape[0]):
+        value_now -= gradient[j] * (end_pose[j] - positions[j])
+    goal = margin + TARGET_CLEARANCE
+    if value_now >= margin:
+        return goal, False
+    return value_now + min(ERROR_REDUCTION * (goal - value_now), MAX_ERROR_REDUCTION_VELOCITY * dt), True
+
+
+@njit(cache=True, nogil=True)
+def _largest_change(after, before):  # pragma: no cover - compiled
+    change = 0.0
+    for j in range(after.shape[0]):
+        change = max(change, abs(after[j] - before[j]))
+    return change
+
+
+@njit(cache=True, nogil=True)
 def _to_project(q, v, signs, periodic, positions, velocities):  # pragma: no cover - compiled
     """DART state to project coordinates (periodic DOFs wrapped into [0, 2 pi)); False if not sane."""
     sane = True
@@ -286,7 +307,6 @@ class LimbSimulator:
         _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt, self._v_free,
                      self._end_pose)  # fmt: skip
         self._value = None
-        goal = self._margin + TARGET_CLEARANCE
         clear = self._lipschitz is not None and _distance_bound(
             self._anchor_value, self._anchor, self._end_pose, self._periodic, self._lipschitz
         ) >= self._margin + SKIP_CLEARANCE
@@ -301,17 +321,14 @@ class LimbSimulator:
             return force
         value_free = self._evaluate(self._end_pose)
         self.evaluations += 1
-        # C where the step begins, to first order from where the free motion ends (C is a smooth distance).
-        value_now = value_free - float(self._gradient @ (self._end_pose - self._positions))
-        if value_now < self._margin:
-            self.violations += 1
-            goal = value_now + min(ERROR_REDUCTION * (goal - value_now), MAX_ERROR_REDUCTION_VELOCITY * dt)
+        goal, below = _row_goal(value_free, self._gradient, self._end_pose, self._positions, self._margin, dt)
+        self.violations += below
         force = None
         if build_rows(self._q, goal, value_free, self._gradient, self._v_free, self._v_free, dt, self._box,
                        self._rows, self._targets):  # fmt: skip
             force, mass = np.empty(self.spec.n_dof), skeleton.getAugMassMatrix()
             solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force, self._v_plus)
-            if dt * np.abs(self._v_plus - self._v_free).max() > RELINEARISATION_MOVE:
+            if dt * _largest_change(self._v_plus, self._v_free) > RELINEARISATION_MOVE:
                 v_at = 0.5 * (self._v_free + self._v_plus)
                 value_at = self._evaluate(self._positions + dt * self._signs * v_at)
                 self.evaluations += 1
