@@ -65,8 +65,10 @@ class TrainConfig:
     fourier_scale: float = 3.0
     frame_softening: float = FRAME_SOFTENING
     bin_channels: int = BIN_CHANNELS
+    bin_subdivision: int = 1  # knots of the bin tables per oracle bin and axis (1: at the bins' centres)
     distance_weight: float = 1.0  # Huber on (C - d) / huber_deg
     huber_deg: float = 1.0
+    overshoot_weight: float = 0.0  # ((C - d) / huber_deg)^2 where C is above the oracle's distance d
     sign_weight: float = 0.5  # binary cross-entropy on C / sign_scale (the logit for SIGMOID)
     sign_scale_deg: float = 1.0
     eikonal_weight: float = 3.0  # (|dC/dq| - 1)^2
@@ -188,7 +190,8 @@ def _fit(spec: LimbSpec, oracle: PosePrior, draws: _Draws, config: TrainConfig, 
     reference = oracle.frame_reference(spec) if ("frames" in parts or "bins2" in parts) else None
     bin_frame = oracle.bin_frame(spec) if "bins" in parts else None
     features = TorchFeatures(spec, config.features, draws.projection, reference, config.frame_softening, bin_frame,
-                             round(180.0 / oracle.bin_deg), config.bin_channels, config.seed).float()  # fmt: skip
+                             config.bin_subdivision * round(180.0 / oracle.bin_deg), config.bin_channels,
+                             config.seed).float()  # fmt: skip
     width = features(torch.zeros(1, spec.n_dof)).shape[1]
     activation = {"tanh": torch.nn.Tanh}[config.activation]
     layers = []
@@ -234,6 +237,9 @@ def _fit(spec: LimbSpec, oracle: PosePrior, draws: _Draws, config: TrainConfig, 
                 error = torch.where(far, torch.relu(floor - torch.sign(goal) * labelled), labelled - goal) / huber
                 weight = torch.where(y[batch] > 0.5, balance, torch.ones_like(goal)) if config.balance_classes else 1.0
                 loss = torch.nn.functional.huber_loss(error, torch.zeros_like(error), delta=1.0, reduction="none")
+                if config.overshoot_weight:  # C above d: closer to the limit than C says; squared, not linear
+                    overshoot = torch.where(far, torch.where(goal < 0, error, 0.0), torch.relu(error))
+                    loss = loss + config.overshoot_weight * overshoot**2
                 terms["distance"] = (weight * loss).mean()
             if config.eikonal_weight:
                 (gradient,) = torch.autograd.grad(value.sum(), q, create_graph=True)
@@ -392,6 +398,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fourier-scale", type=float, help="standard deviation of the Fourier projection")
     parser.add_argument("--eikonal-weight", type=float, help="weight of the (|dC/dq| - 1)^2 term")
     parser.add_argument("--random-rays", type=int, help="random directions of the distance search")
+    parser.add_argument("--bin-subdivision", type=int, help="bin-table knots per oracle bin and axis")
+    parser.add_argument("--overshoot-weight", type=float,
+                        help="weight of the squared penalty on C above the oracle's distance")  # fmt: skip
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -409,6 +418,8 @@ def main(argv: list[str] | None = None) -> int:
         "fourier_scale": args.fourier_scale,
         "eikonal_weight": args.eikonal_weight,
         "random_rays": args.random_rays,
+        "overshoot_weight": args.overshoot_weight,
+        "bin_subdivision": args.bin_subdivision,
     }
     if args.survey:
         for name in names:

@@ -141,3 +141,21 @@ def test_paper_formulation_is_the_papers(oracle, tmp_path):
     assert model.output == SIGMOID and model.safety_margin is None
     value = model.value(model.spec.sample_box(100, np.random.default_rng(0)))
     assert np.all(np.abs(value) < 0.5)
+
+
+def test_loss_and_table_options_reach_the_network_and_its_card(trained, tmp_path):
+    """--bin-subdivision 2 puts two knots per oracle bin on each axis of both leg tables; with --overshoot-weight
+    both are recorded in the card, and the network differs from the same seed's without them."""
+    arguments = ["--limb", "left_leg", "--quick", "--seed", "7", "--output", str(tmp_path), "--no-progress"]
+    assert main([*arguments, "--bin-subdivision", "2", "--overshoot-weight", "1"]) == 0
+    model, plain = load_limb_model("left_leg", tmp_path), load_limb_model("left_leg", trained)
+    assert model.bin_table.shape[:2] == model.bin_table2.shape[:2] == (120, 240)
+    assert plain.bin_table.shape[:2] == (60, 120)
+    training = model.card["training"]
+    assert (training["bin_subdivision"], training["overshoot_weight"]) == (2, 1.0)
+    assert (plain.card["training"]["bin_subdivision"], plain.card["training"]["overshoot_weight"]) == (1, 0.0)
+    q = model.spec.sample_box(200, np.random.default_rng(1))
+    values, gradients = model.evaluate(q)
+    assert np.all(np.isfinite(values)) and not np.allclose(values, plain.value(q))
+    one = np.array([model.evaluate_one(x)[1] for x in q])
+    np.testing.assert_allclose(one, gradients, rtol=1e-4, atol=1e-5)
