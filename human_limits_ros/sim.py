@@ -89,6 +89,7 @@ def _row_goal(value_free, gradient, end_pose, positions, margin, dt):  # pragma:
 
 @njit(cache=True, nogil=True)
 def _largest_change(after, before):  # pragma: no cover - compiled
+    """max |after - before| over the DOFs."""
     change = 0.0
     for j in range(after.shape[0]):
         change = max(change, abs(after[j] - before[j]))

@@ -293,6 +293,8 @@ def train_limb(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: P
     config = dataclasses.replace(config, features=config.features or DEFAULT_FEATURES[spec.kind])
     if config.output not in OUTPUTS or config.features not in FEATURE_SETS:
         raise ValueError(f"unknown output {config.output!r} or features {config.features!r}")
+    if config.bin_subdivision < 1:
+        raise ValueError(f"bin_subdivision must be a positive number of knots per bin, got {config.bin_subdivision}")
     started = time.perf_counter()
     draws = _draws(oracle, spec, config, progress)
     features, mlp, curve = _fit(spec, oracle, draws, config, progress)

@@ -159,3 +159,9 @@ def test_loss_and_table_options_reach_the_network_and_its_card(trained, tmp_path
     assert np.all(np.isfinite(values)) and not np.allclose(values, plain.value(q))
     one = np.array([model.evaluate_one(x)[1] for x in q])
     np.testing.assert_allclose(one, gradients, rtol=1e-4, atol=1e-5)
+
+
+def test_a_bin_subdivision_below_one_is_refused(oracle, tmp_path):
+    config = dataclasses.replace(TrainConfig.quick(), bin_subdivision=0)
+    with pytest.raises(ValueError, match="bin_subdivision must be a positive"):
+        train_limb(LIMBS["left_leg"], oracle, config, tmp_path, progress=False)
