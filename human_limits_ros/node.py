@@ -17,6 +17,7 @@ Run: ``human_limits_node --ros-args --params-file config/human_limits.yaml``.
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import functools
 import os
 import signal
@@ -53,6 +54,7 @@ from .simulation_process import Simulation
 NODE_NAME = "human_limits"
 EXECUTOR_THREADS = 4
 SWITCH_INTERVAL = 0.001  # s a thread holds the GIL while others wait (Python's 5 ms delays the simulator's ticks)
+STOP_DIAGNOSIS = 10.0  # s after Ctrl-C or SIGTERM before a stop not yet ended dumps the threads' stacks
 HEAVY_BATCH = 10_000  # check_batch poses beyond which a request is heavy (tens of ms with gradients)
 HEAVY_WAIT = 0.25  # s a heavy request waits for its turn before it is refused as busy (docs/reliability.md)
 
@@ -332,6 +334,9 @@ def main(args: Sequence[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # A stop that outlasts STOP_DIAGNOSIS writes every thread's stack to stderr (seen once: a node that
+        # had not ended 30 s after Ctrl-C, with nothing said); a stop in time says nothing.
+        faulthandler.dump_traceback_later(STOP_DIAGNOSIS)
         executor.shutdown()
         if node is not None:
             node.destroy_node()
