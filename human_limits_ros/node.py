@@ -303,7 +303,7 @@ def rcl_complaints_held() -> Iterator[list[str]]:
 
 
 def interrupted(_signal: int, _frame: Any) -> None:
-    """SIGTERM as Ctrl-C: the main thread leaves its spin and shuts down in order."""
+    """Ctrl-C or SIGTERM: the main thread leaves its spin and shuts down in order."""
     raise KeyboardInterrupt
 
 
@@ -322,6 +322,9 @@ def main(args: Sequence[str] | None = None) -> int:
         return 1
     node = None
     sys.setswitchinterval(SWITCH_INTERVAL)
+    # Both set here, not left to Python: a process started with SIGINT ignored (a shell's background job,
+    # nohup) keeps it ignored, and such a node would not stop on the Ctrl-C a launcher or a test sends it.
+    signal.signal(signal.SIGINT, interrupted)
     signal.signal(signal.SIGTERM, interrupted)
     executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
     try:
@@ -334,8 +337,7 @@ def main(args: Sequence[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        # A stop that outlasts STOP_DIAGNOSIS writes every thread's stack to stderr (seen once: a node that
-        # had not ended 30 s after Ctrl-C, with nothing said); a stop in time says nothing.
+        # A stop that outlasts STOP_DIAGNOSIS writes every thread's stack to stderr; a stop in time says nothing.
         faulthandler.dump_traceback_later(STOP_DIAGNOSIS)
         executor.shutdown()
         if node is not None:

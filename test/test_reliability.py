@@ -393,6 +393,20 @@ def test_sigterm_stops_the_node_and_its_simulation_process_cleanly(domain, netwo
     assert not Path(f"/proc/{simulation}").exists() or " Z " in Path(f"/proc/{simulation}/stat").read_text()
 
 
+def test_ctrl_c_stops_a_node_started_with_sigint_ignored(domain, networks):
+    """A shell's background job (and nohup) starts its children with SIGINT ignored, which a Python program
+    keeps: the node must take Ctrl-C all the same (seen: a node that ignored it, killed after 30 s)."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # the child inherits the disposition
+    try:
+        process = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/ignoring").start()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    ignored = int(next(line for line in Path(f"/proc/{process.process.pid}/status").read_text().splitlines()
+                       if line.startswith("SigIgn:")).split()[1], 16)  # fmt: skip
+    assert process.stop(timeout=30.0) == 0, process.output()
+    assert not ignored & (1 << (signal.SIGINT - 1))
+
+
 def start_failure(parameters: dict, params_file: Path | None = None) -> list[str]:
     """The stderr lines of a node that must not start (exit status 1)."""
     command = [console_script("human_limits_node"), "--ros-args", "--params-file",
