@@ -505,6 +505,11 @@ def test_services_answer_while_the_simulation_steps(client, joint_states, rng):
     finished = time.monotonic()
     assert check.success and answers and answers[0].success
     assert checked < finished - 0.05, "check_pose waited for the batch"
+    # Delivery may lag (this process deserialises the batch's answer meanwhile): wait for the stamps to span
+    # the batch's time, then require them on the grid without gaps.
+    first = stamp_ns(joint_states.messages[published_before][1].header.stamp)
+    span = int(0.9 * (finished - started) * 1e9)
+    assert joint_states.wait_for(lambda message: stamp_ns(message.header.stamp) - first >= span), "joint_states stopped"
     missing, ticks = grid_ticks(joint_states.messages[published_before:], PERIOD_NS)
     assert ticks * PERIOD_NS * 1e-9 >= 0.9 * (finished - started) and missing <= 0.01 * ticks, (missing, ticks)
 
