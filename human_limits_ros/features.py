@@ -4,8 +4,11 @@ Features are taken in canonical (left-limb) coordinates, so a right pose and its
 left give the same features. Feature sets, joined by "+" (e.g. ``angles+directions+fourier+bins``):
 ``angles`` (the paper's encoding), ``directions`` (the unit segment directions, which the oracle's
 labels are a function of), ``frames`` (the second bone in the oracle's local frame), ``fourier``
-(random Fourier features of the directions) and ``bins`` (a learned B-spline table over the first
-bone's oracle bin, last). What each is, and why: docs/features.md.
+(random Fourier features of the directions), ``bins`` (a learned B-spline table over the first
+bone's oracle bin), ``bins2`` (one over the second bone's) and ``planes`` (linear functions of the
+second bone's local direction whose coefficients the ``bins`` table holds, as the oracle's plane and box
+tests are; ``planes2`` likewise of the third bone's, from the ``bins2`` table), last. What each is, and
+why: docs/features.md.
 """
 
 from __future__ import annotations
@@ -28,10 +31,29 @@ FEATURE_SETS = (
     "angles+directions+frames+fourier",
     "angles+directions+fourier+bins",
     "angles+directions+frames+fourier+bins+bins2",
+    "angles+directions+fourier+bins+planes",
+    "angles+directions+frames+fourier+bins+bins2+planes",
+    "angles+directions+frames+fourier+bins+bins2+planes+planes2",
 )
 # The oracle's frame axis cross(reference, u) / |...| becomes cross(...) / sqrt(|...|^2 + softening^2).
 FRAME_SOFTENING = 0.5
 BIN_CHANNELS = 8  # values per bin of a ``bins`` table (measured at 300k per category: 16 gave no more)
+# ``planes``: linear functions a . d + b of the second bone's local direction d, (a, b) read from the last
+# 4 * PLANES channels of the ``bins`` table (the oracle tests a conditioned bone by one plane and four box edges)
+PLANES = 6
+
+
+def oracle_fixed_vector(spec: LimbSpec, bin_frame: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(3,) the oracle's vector a that frames the third bone (planes2), from the bins' frame and the reference
+    (reference = torso frame times a); for a right limb its second component turned, as the mirror turns the
+    second bone's frame's second axis (features in canonical coordinates)."""
+    fixed = -np.asarray(bin_frame) @ np.asarray(reference)
+    return fixed * np.array([1.0, -1.0, 1.0]) if spec.side == "right" else fixed
+
+
+def uses_frame_reference(feature_set: str) -> bool:
+    """Whether a feature set frames the second bone by the oracle's reference vector (``PosePrior.frame_reference``)."""
+    return bool({"frames", "bins2", "planes"} & set(feature_set.split("+")))
 
 
 def empty_bin_table() -> np.ndarray:
@@ -130,6 +152,70 @@ def _second_bone(direction, direction_jac, reference, out, out_jac, pull):
 
 
 @njit(cache=True, nogil=True)
+def _third_bone(direction, direction_jac, reference, fixed, out, out_jac, pull):
+    """The third bone in the oracle's frame built from the second (u its vector, a = the second bone's frame
+    times ``fixed``, v = (a x u) / |a x u|, w = u x v) into ``out``, with d/dq into ``out_jac`` when ``pull``;
+    returns the weight s1^2 s^2 (s1^2 = |reference x first bone|^2, s^2 = |a x u|^2) and its d/dq, which
+    vanishes where either frame is undefined; there the vector and its derivative are left zero."""
+    n_dof = direction_jac.shape[1]
+    u1, u, b = -direction[0:3], -direction[3:6], -direction[6:9]
+    c1 = _cross(reference, u1)
+    s1 = _dot(c1, c1)
+    out[:] = 0.0
+    out_jac[:] = 0.0
+    weight_jac = np.zeros(n_dof)
+    if s1 < 1e-24:
+        return 0.0, weight_jac
+    scale1 = 1.0 / np.sqrt(s1)
+    v1 = c1 * scale1
+    w1 = _cross(u1, v1)
+    a = fixed[0] * u1 + fixed[1] * v1 + fixed[2] * w1
+    c = _cross(a, u)
+    s = _dot(c, c)
+    if s < 1e-24:
+        return 0.0, weight_jac
+    scale = 1.0 / np.sqrt(s)
+    v = c * scale
+    w = _cross(u, v)
+    out[0], out[1], out[2] = _dot(u, b), _dot(v, b), _dot(w, b)
+    if not pull:
+        return s1 * s, weight_jac
+    for dof in range(n_dof):
+        du1, du, db = -direction_jac[0:3, dof], -direction_jac[3:6, dof], -direction_jac[6:9, dof]
+        dc1 = _cross(reference, du1)
+        dv1 = dc1 * scale1 - c1 * (_dot(c1, dc1) * scale1**3)
+        dw1 = _cross(du1, v1) + _cross(u1, dv1)
+        da = fixed[0] * du1 + fixed[1] * dv1 + fixed[2] * dw1
+        dc = _cross(da, u) + _cross(a, du)
+        dv = dc * scale - c * (_dot(c, dc) * scale**3)
+        dw = _cross(du, v) + _cross(u, dv)
+        out_jac[0, dof] = _dot(b, du) + _dot(u, db)
+        out_jac[1, dof] = _dot(b, dv) + _dot(v, db)
+        out_jac[2, dof] = _dot(b, dw) + _dot(w, db)
+        weight_jac[dof] = 2.0 * _dot(c1, dc1) * s + s1 * 2.0 * _dot(c, dc)
+    return s1 * s, weight_jac
+
+
+@njit(cache=True, nogil=True)
+def _plane_features(coefficients, coefficient_jac, first, bone, bone_jac, weight, weight_jac, count, out, out_jac,
+                    pull):  # fmt: skip
+    """``planes`` features of one pose: weight (a . d + b) per plane, (a, b) the channels first + 4k, ... of a bin
+    lookup (``coefficients``, d/dq ``coefficient_jac``), d the bone's local direction; d/dq when ``pull``."""
+    for k in range(count):
+        at = first + 4 * k
+        linear = coefficients[at + 3]
+        for m in range(3):
+            linear += coefficients[at + m] * bone[m]
+        out[k] = weight * linear
+        if pull:
+            for dof in range(bone_jac.shape[1]):
+                slope = coefficient_jac[at + 3, dof]
+                for m in range(3):
+                    slope += coefficient_jac[at + m, dof] * bone[m] + coefficients[at + m] * bone_jac[m, dof]
+                out_jac[k, dof] = weight_jac[dof] * linear + weight * slope
+
+
+@njit(cache=True, nogil=True)
 def _spline_weights(position):
     """Quadratic B-spline weights of the three knots nearest ``position`` (knots at integers), their
     derivatives, and the middle knot."""
@@ -198,21 +284,27 @@ def feature_kernel(qc, layout, pull):
     n_dir, n_fourier = 3 * offsets.shape[0], projection.shape[1]
     n_angles = dofs.shape[0] if layout.use_angles else 0
     n_frames = 3 if layout.use_frames else 0
-    n_bins, n_bins2 = bin_table.shape[2], layout.bin_table2.shape[2]
-    size = n_angles + (n_dir if layout.use_directions else 0) + n_frames + 2 * n_fourier + n_bins + n_bins2
+    n_planes, n_planes2 = layout.plane_count, layout.plane_count2
+    n_table, n_table2 = bin_table.shape[2], layout.bin_table2.shape[2]
+    n_bins, n_bins2 = n_table - 4 * n_planes, n_table2 - 4 * n_planes2
+    n_fixed = n_angles + (n_dir if layout.use_directions else 0) + n_frames + 2 * n_fourier
+    size = n_fixed + n_bins + n_bins2 + n_planes + n_planes2
     values = np.empty((n, size))
     keep = n if pull else 0
     angle_sin, fourier_cos = np.empty((keep, n_angles)), np.empty((keep, n_fourier))
     fourier_sin, direction_jac = np.empty((keep, n_fourier)), np.empty((keep, n_dir, n_dof))
     frame_jac, bin_jac = np.empty((keep, n_frames, n_dof)), np.empty((keep, n_bins, n_dof))
-    bin2_jac = np.empty((keep, n_bins2, n_dof))
-    second, second_jac = np.empty(3), np.empty((3, n_dof))
-    bins2, one_bin2_jac = np.empty(n_bins2), np.empty((n_bins2, n_dof))
+    bin2_jac, plane_jac = np.empty((keep, n_bins2, n_dof)), np.empty((keep, n_planes + n_planes2, n_dof))
+    second, second_jac = np.zeros(3), np.zeros((3, n_dof))
+    third, third_jac = np.zeros(3), np.zeros((3, n_dof))
+    s2, s2_jac = 0.0, np.zeros(n_dof)
+    bins2, one_bin2_jac = np.empty(n_table2), np.empty((n_table2, n_dof))
+    planes, one_plane_jac = np.empty(n_planes + n_planes2), np.empty((n_planes + n_planes2, n_dof))
     identity = np.eye(3)
     direction = np.empty(n_dir)
     one_direction_jac = np.zeros((n_dir, n_dof))
     frames, one_frame_jac = np.empty(n_frames), np.empty((n_frames, n_dof))
-    bins, one_bin_jac = np.empty(n_bins), np.empty((n_bins, n_dof))
+    bins, one_bin_jac = np.empty(n_table), np.empty((n_table, n_dof))
     for i in range(n):
         column = 0
         for j in range(n_angles):
@@ -248,30 +340,44 @@ def feature_kernel(qc, layout, pull):
             if pull:
                 fourier_cos[i, f], fourier_sin[i, f] = c, s
         column += 2 * n_fourier
-        if n_bins:
+        if n_table:
             _bin_features(direction, one_direction_jac, layout.bin_frame, bin_table, bins, one_bin_jac, pull)
-            values[i, column : column + n_bins] = bins
+            values[i, column : column + n_bins] = bins[:n_bins]
             if pull:
-                bin_jac[i] = one_bin_jac
+                bin_jac[i] = one_bin_jac[:n_bins]
             column += n_bins
-        if n_bins2:
+        if n_table2 or n_planes:
             s2, s2_jac = _second_bone(direction, one_direction_jac, layout.reference, second, second_jac, pull)
+        if n_table2:
             _bin_features(second, second_jac, identity, layout.bin_table2, bins2, one_bin2_jac, pull)
             for k in range(n_bins2):
                 values[i, column + k] = s2 * bins2[k]
                 if pull:
                     for dof in range(n_dof):
                         bin2_jac[i, k, dof] = s2_jac[dof] * bins2[k] + s2 * one_bin2_jac[k, dof]
-    return values, (angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac, bin2_jac)
+            column += n_bins2
+        if n_planes:
+            _plane_features(bins, one_bin_jac, n_bins, second, second_jac, s2, s2_jac, n_planes, planes,
+                            one_plane_jac, pull)  # fmt: skip
+        if n_planes2:
+            weight, weight_jac = _third_bone(direction, one_direction_jac, layout.reference, layout.fixed, third,
+                                             third_jac, pull)  # fmt: skip
+            _plane_features(bins2, one_bin2_jac, n_bins2, third, third_jac, weight, weight_jac, n_planes2,
+                            planes[n_planes:], one_plane_jac[n_planes:], pull)  # fmt: skip
+        values[i, column : column + n_planes + n_planes2] = planes
+        if pull:
+            plane_jac[i] = one_plane_jac
+    return values, (angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac, bin2_jac, plane_jac)
 
 
 @njit(cache=True, nogil=True)
 def pullback_kernel(grad, layout, stored):
     """dC/dq_canonical from dC/dF (N, k), through the feature derivatives ``stored`` by feature_kernel."""
-    angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac, bin2_jac = stored
+    angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac, bin2_jac, plane_jac = stored
     dofs, use_directions, projection = layout.dofs, layout.use_directions, layout.projection
     n, n_dir, n_dof = direction_jac.shape
     n_frames, n_bins, n_bins2 = frame_jac.shape[1], bin_jac.shape[1], bin2_jac.shape[1]
+    n_planes = plane_jac.shape[1]
     n_angles, n_fourier = angle_sin.shape[1], projection.shape[1]
     grad_q = np.zeros((n, n_dof))
     grad_direction = np.empty(n_dir)
@@ -299,6 +405,10 @@ def pullback_kernel(grad, layout, stored):
         for k in range(n_bins2):
             for dof in range(n_dof):
                 grad_q[i, dof] += grad[i, column + k] * bin2_jac[i, k, dof]
+        column += n_bins2
+        for k in range(n_planes):
+            for dof in range(n_dof):
+                grad_q[i, dof] += grad[i, column + k] * plane_jac[i, k, dof]
         for k in range(n_dir):
             for dof in range(n_dof):
                 grad_q[i, dof] += grad_direction[k] * direction_jac[i, k, dof]
@@ -327,6 +437,9 @@ class FeatureLayout(NamedTuple):
     bin_frame: np.ndarray  # bins: the rotation into the oracle's torso frame
     bin_table: np.ndarray  # bins: (rows, 2 rows, channels), no channels without
     bin_table2: np.ndarray  # bins2: the second bone's table, in its oracle frame (reference above); likewise
+    plane_count: int  # planes: how many (PLANES, their coefficients the bin table's last channels), else 0
+    plane_count2: int  # planes2: likewise, from the second bin table
+    fixed: np.ndarray  # planes2: the oracle's vector a in canonical coordinates (oracle_fixed_vector)
 
 
 class FeatureMap:
@@ -353,7 +466,7 @@ class FeatureMap:
         parts = name.split("+")
         for needed, given, what in (
             ("fourier" in parts, projection, "a fourier projection"),
-            ("frames" in parts or "bins2" in parts, reference, "a frame reference"),
+            (uses_frame_reference(name), reference, "a frame reference"),
             ("bins" in parts, bin_frame, "a bin frame"),
             ("bins" in parts, bin_table, "a bin table"),
             ("bins2" in parts, bin_table2, "a second bin table"),
@@ -387,12 +500,19 @@ class FeatureMap:
             rows, columns = table.shape[:2] if table.ndim == 3 else (0, 0)
             if not (rows >= 1 and columns == 2 * rows):
                 raise ValueError(f"a bin table must have shape (rows, 2 * rows, channels), got {table.shape}")
+        plane_count, plane_count2 = (PLANES if part in parts else 0 for part in ("planes", "planes2"))
+        for table, count in ((self.bin_table, plane_count), (self.bin_table2, plane_count2)):
+            if table.shape[2] < 4 * count:
+                raise ValueError(f"planes need {4 * count} channels of their bin table, got {table.shape}")
+        if plane_count2 and len(spec.segment_directions) < 3:
+            raise ValueError(f"feature set {name!r} reads a third bone, which {spec.name} has not")
+        fixed = oracle_fixed_vector(spec, self.bin_frame, self.reference) if plane_count2 else np.zeros(3)
         n_frames = 3 * self.use_frames
         chain = self.chain
         self.layout = FeatureLayout(self.dofs, self.phases, self.use_angles, self.use_directions, self.use_frames,
                                     self.reference, self.softening, self.projection, chain.axes, chain.signs,
                                     chain.points, chain.directions, self.bin_frame, self.bin_table,
-                                    self.bin_table2)  # fmt: skip
+                                    self.bin_table2, plane_count, plane_count2, fixed)  # fmt: skip
         self.size = (
             len(self.dofs) * self.use_angles
             + n_directions * self.use_directions
@@ -400,6 +520,7 @@ class FeatureMap:
             + 2 * self.projection.shape[1]
             + self.bin_table.shape[2]
             + self.bin_table2.shape[2]
+            - 3 * (plane_count + plane_count2)
         )
 
     def __call__(self, q: np.ndarray, pullback: bool = False) -> tuple[np.ndarray, Pullback | None]:

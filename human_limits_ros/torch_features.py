@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .features import BIN_CHANNELS, _angle_layout, canonical_limb
+from .features import BIN_CHANNELS, PLANES, _angle_layout, canonical_limb, oracle_fixed_vector
 from .limbs import LimbSpec
 
 
@@ -61,6 +61,12 @@ def bin_lookup(table: torch.Tensor, bone: torch.Tensor) -> torch.Tensor:
     return out * r2[:, None]
 
 
+def _planes(coefficients: torch.Tensor, bone: torch.Tensor) -> torch.Tensor:
+    """(N, planes): a . d + b per plane, (a, b) the coefficients' consecutive fours, d the bone (N, 3)."""
+    coefficients = coefficients.reshape(len(bone), -1, 4)
+    return (coefficients[:, :, :3] * bone[:, None, :]).sum(2) + coefficients[:, :, 3]
+
+
 class TorchFeatures(torch.nn.Module):
     """The features of one limb and feature set from q; ``table``/``table2`` are the learned bin tables."""
 
@@ -80,12 +86,17 @@ class TorchFeatures(torch.nn.Module):
         self.softening = float(softening)
         generator = torch.Generator().manual_seed(seed)
 
-        def table(part: str) -> torch.nn.Parameter | None:
+        self.planes, self.planes2 = (PLANES if part in self.parts else 0 for part in ("planes", "planes2"))
+        fixed = oracle_fixed_vector(spec, self.bin_frame.numpy(), self.reference.numpy()) if self.planes2 else None
+        self.register_buffer("fixed", torch.tensor(np.zeros(3) if fixed is None else fixed, dtype=torch.float64))
+
+        def table(part: str, channels: int) -> torch.nn.Parameter | None:
             if part not in self.parts:
                 return None
             return torch.nn.Parameter(0.01 * torch.randn(bin_rows, 2 * bin_rows, channels, generator=generator))
 
-        self.table, self.table2 = table("bins"), table("bins2")  # fmt: skip
+        self.table = table("bins", channels + 4 * self.planes)
+        self.table2 = table("bins2", channels + 4 * self.planes2)
 
     def _second_bone(self, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The second bone in the oracle's exact frame (features._second_bone) and s^2 = |reference x u|^2."""
@@ -95,6 +106,19 @@ class TorchFeatures(torch.nn.Module):
         v = c / torch.sqrt(s2 + 1e-24)[:, None]
         w = torch.cross(u, v, dim=1)
         return torch.stack([(u * b).sum(1), (v * b).sum(1), (w * b).sum(1)], 1), s2
+
+    def _third_bone(self, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The third bone in the oracle's frame built from the second, and its weight (features._third_bone)."""
+        u1, u, b = -directions[:, 0:3], -directions[:, 3:6], -directions[:, 6:9]
+        c1 = torch.cross(self.reference.expand_as(u1), u1, dim=1)
+        s1 = (c1 * c1).sum(1)
+        v1 = c1 / torch.sqrt(s1 + 1e-24)[:, None]
+        a = self.fixed[0] * u1 + self.fixed[1] * v1 + self.fixed[2] * torch.cross(u1, v1, dim=1)
+        c = torch.cross(a, u, dim=1)
+        s = (c * c).sum(1)
+        v = c / torch.sqrt(s + 1e-24)[:, None]
+        w = torch.cross(u, v, dim=1)
+        return torch.stack([(u * b).sum(1), (v * b).sum(1), (w * b).sum(1)], 1), s1 * s
 
     def forward(self, q: torch.Tensor) -> torch.Tensor:
         qc = q * self.mirror
@@ -114,8 +138,16 @@ class TorchFeatures(torch.nn.Module):
             phase = directions @ self.projection
             parts += [torch.cos(phase), torch.sin(phase)]
         if self.table is not None:
-            parts.append(bin_lookup(self.table, directions[:, :3] @ self.bin_frame.T))
-        if self.table2 is not None:
+            bins = bin_lookup(self.table, directions[:, :3] @ self.bin_frame.T)
+            parts.append(bins[:, : bins.shape[1] - 4 * self.planes])
+        if self.table2 is not None or self.planes:
             local, s2 = self._second_bone(directions)
-            parts.append(bin_lookup(self.table2, local) * s2[:, None])
+        if self.table2 is not None:
+            bins2 = bin_lookup(self.table2, local)
+            parts.append(bins2[:, : bins2.shape[1] - 4 * self.planes2] * s2[:, None])
+        if self.planes:
+            parts.append(_planes(bins[:, bins.shape[1] - 4 * self.planes :], local) * s2[:, None])
+        if self.planes2:
+            third, weight = self._third_bone(directions)
+            parts.append(_planes(bins2[:, bins2.shape[1] - 4 * self.planes2 :], third) * weight[:, None])
         return torch.cat(parts, 1)

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .distance_labels import MAX_DISTANCE, RaySearch, signed_distance
-from .features import BIN_CHANNELS, FEATURE_SETS, FRAME_SOFTENING, fourier_projection
+from .features import BIN_CHANNELS, FEATURE_SETS, FRAME_SOFTENING, fourier_projection, uses_frame_reference
 from .limbs import LIMBS, LimbSpec, get_limb
 from .margins import gradient_measures, survey_margins
 from .model import (
@@ -187,7 +187,7 @@ def _fit(spec: LimbSpec, oracle: PosePrior, draws: _Draws, config: TrainConfig, 
 
     torch.manual_seed(config.seed)
     parts = config.features.split("+")
-    reference = oracle.frame_reference(spec) if ("frames" in parts or "bins2" in parts) else None
+    reference = oracle.frame_reference(spec) if uses_frame_reference(config.features) else None
     bin_frame = oracle.bin_frame(spec) if "bins" in parts else None
     features = TorchFeatures(spec, config.features, draws.projection, reference, config.frame_softening, bin_frame,
                              config.bin_subdivision * round(180.0 / oracle.bin_deg), config.bin_channels,
@@ -278,7 +278,7 @@ def _exported(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, features, 
     return LimbModel(
         spec, config.features, config.activation, tuple(m.weight.detach().double().numpy().T.copy() for m in linear),
         tuple(array(m.bias) for m in linear), {}, output=config.output, projection=projection,
-        reference=oracle.frame_reference(spec) if ("frames" in parts or "bins2" in parts) else None,
+        reference=oracle.frame_reference(spec) if uses_frame_reference(config.features) else None,
         frame_softening=config.frame_softening, bin_frame=oracle.bin_frame(spec) if "bins" in parts else None,
         bin_table=array(features.table), bin_table2=array(features.table2),
     )  # fmt: skip

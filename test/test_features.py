@@ -1,26 +1,38 @@
 import numpy as np
 import pytest
 
-from human_limits_ros.features import BIN_CHANNELS, FEATURE_SETS, FeatureMap, fourier_projection
+from human_limits_ros.features import (
+    BIN_CHANNELS,
+    FEATURE_SETS,
+    PLANES,
+    FeatureMap,
+    fourier_projection,
+    uses_frame_reference,
+)
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.oracle import _spherical_bins
+
+# Every limb with every feature set it has the bones for (planes2 reads a third bone: legs only).
+LIMB_FEATURE_SETS = [(name, feature_set) for name in LIMBS for feature_set in FEATURE_SETS
+                     if "planes2" not in feature_set or len(LIMBS[name].segment_directions) >= 3]  # fmt: skip
 
 
 def feature_map(name: str, feature_set: str, rng) -> FeatureMap:
     spec = LIMBS[name]
     projection = fourier_projection(spec, 16, 3.0, rng) if "fourier" in feature_set else None
     parts = feature_set.split("+")
-    reference = rng.normal(size=3) if ("frames" in parts or "bins2" in parts) else None
+    reference = rng.normal(size=3) if uses_frame_reference(feature_set) else None
     bins = "bins" in parts
     bin_frame = np.linalg.qr(rng.normal(size=(3, 3)))[0] if bins else None
-    bin_table = rng.normal(size=(60, 120, BIN_CHANNELS)) if bins else None
-    bin_table2 = rng.normal(size=(60, 120, BIN_CHANNELS)) if "bins2" in parts else None
+    channels = BIN_CHANNELS + 4 * PLANES * ("planes" in parts)
+    bin_table = rng.normal(size=(60, 120, channels)) if bins else None
+    channels2 = BIN_CHANNELS + 4 * PLANES * ("planes2" in parts)
+    bin_table2 = rng.normal(size=(60, 120, channels2)) if "bins2" in parts else None
     return FeatureMap(spec, feature_set, projection, reference, bin_frame=bin_frame, bin_table=bin_table,
                       bin_table2=bin_table2)
 
 
-@pytest.mark.parametrize("name", list(LIMBS))
-@pytest.mark.parametrize("feature_set", FEATURE_SETS)
+@pytest.mark.parametrize(("name", "feature_set"), LIMB_FEATURE_SETS)
 def test_pullback_matches_finite_differences(name, feature_set, rng):
     """The pullback of a random dC/dF equals the finite-difference gradient of dC/dF . F(q)."""
     features = feature_map(name, feature_set, rng)
@@ -146,8 +158,7 @@ def test_a_bin_table_of_a_wrong_shape_is_refused():
                    bin_table=np.zeros((60, 60, 8)))  # fmt: skip
 
 
-@pytest.mark.parametrize("name", list(LIMBS))
-@pytest.mark.parametrize("feature_set", FEATURE_SETS)
+@pytest.mark.parametrize(("name", "feature_set"), LIMB_FEATURE_SETS)
 def test_training_computes_the_features_the_model_ships(name, feature_set, rng):
     """Training fits through torch_features, the model evaluates features.py: the same values and pullbacks."""
     import torch
@@ -196,3 +207,33 @@ def test_bins2_read_the_oracles_bin_of_the_second_bone(name, oracle, rng):
     inner &= s2 > 0.01  # the frame defined, away from the first bone along the reference
     assert inner.mean() > 0.5
     np.testing.assert_array_equal(np.floor(position[inner] + 0.5), expected[inner])
+
+
+@pytest.mark.parametrize("name", list(LIMBS))
+def test_planes_read_the_oracles_local_bones(name, oracle, rng):
+    """planes (and a leg's planes2) are linear in the local direction of the bone the oracle tests by its
+    parent bin's plane and box: with a table holding the unit axes as planes, they point along the second
+    (third) bone's oracle-local vector, up to the weight; a right limb's frame is its mirror image's."""
+    spec = LIMBS[name]
+    leg = spec.kind == "leg"
+    feature_set = "angles+directions+frames+fourier+bins+bins2+planes+planes2" if leg else \
+        "angles+directions+fourier+bins+planes"  # fmt: skip
+    axes = np.zeros(4 * PLANES)
+    axes[[0, 5, 10]] = 1.0  # planes 0, 1, 2: d_x, d_y, d_z
+    table = np.broadcast_to(np.concatenate([np.zeros(BIN_CHANNELS), axes]), (60, 120, BIN_CHANNELS + 4 * PLANES))
+    q = spec.sample_box(2000, rng)
+    features = FeatureMap(spec, feature_set, np.zeros((3 * len(spec.segment_directions), 1)),
+                          oracle.frame_reference(spec), bin_frame=oracle.bin_frame(spec), bin_table=table,
+                          bin_table2=table if leg else None)  # fmt: skip
+    values = features(q)[0][:, -2 * PLANES :] if leg else features(q)[0][:, -PLANES:]
+    _, local = oracle.local_bones(oracle.place_limb(spec, q), spec.oracle_bones)
+    for index, bone in enumerate(spec.oracle_bones[1:]):
+        found = values[:, index * PLANES : index * PLANES + 3]
+        norm = np.linalg.norm(found, axis=1, keepdims=True)
+        defined = norm[:, 0] > 1e-6
+        assert defined.mean() > 0.9
+        expected = local[bone] / np.linalg.norm(local[bone], axis=1, keepdims=True)
+        if spec.side == "right":
+            expected[:, 1] = -expected[:, 1]
+        np.testing.assert_allclose(found[defined] / norm[defined], expected[defined], atol=1e-9)
+        np.testing.assert_array_equal(values[:, index * PLANES + 3 : (index + 1) * PLANES], 0.0)
