@@ -40,7 +40,8 @@ from .model import (
 from .oracle import PosePrior, PosePriorError, poseprior_hashes
 from .sampling import LabelledPoses, balanced_poses, uniform_labelled
 
-DEFAULT_FEATURES = {"arm": "angles+directions+fourier+bins", "leg": "angles+directions+frames+fourier+bins+bins2"}
+DEFAULT_FEATURES = {"arm": "angles+directions+fourier+bins+planes",
+                    "leg": "angles+directions+frames+fourier+bins+bins2+planes+planes2"}  # fmt: skip
 RATIONALE = "RATIONALE.md"  # why the networks are built so, beside the cards (copied beside trained ones)
 GRADIENT_BOUND_PERCENTILE = 99.99  # of |dC/dq| over box and test poses: the card's bound for the simulator
 PAPER_SAMPLES = 400_000  # the paper: "400,000 samples in total"
