@@ -4,8 +4,8 @@
 (uniform poses of the box, and oracle-valid poses perturbed by N(0, 10°) per DOF, as a limb moved around
 real poses), on the level set C = m itself (where projection, IK and the simulator hand poses back), and how
 much of the oracle's m-interior (valid poses whose m-ball is valid) has C >= m. ``MarginSurvey.safety_margin``
-is the smallest candidate meeting the three precisions, with the interior recall where one does; training
-writes it into the model card. Why and how: docs/distance.md.
+is the smallest candidate meeting the three precisions (each by its lower confidence bound), with the
+interior recall where one does; training writes it into the model card. Why and how: docs/distance.md.
 """
 
 from __future__ import annotations
@@ -22,6 +22,9 @@ from .sampling import oracle_valid
 CANDIDATES_DEG = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
 PERTURBATION_DEG = 10.0  # standard deviation per DOF of the perturbed-valid poses
 SAFE_PRECISION = 0.99  # poses with C >= m that the oracle calls valid, on both distributions, and at C = m
+# ... as the lower confidence bound of the sampled share (Wilson, this many standard errors): the share is
+# measured on a few thousand poses, and a margin that meets 99 % only on its sample misses it on fresh ones
+CONFIDENCE_Z = 2.0
 LEVEL_BAND = np.radians(0.5)  # "at C = m": the uniform and perturbed poses with m <= C < m + this
 INTERIOR_RECALL = 0.90  # share of the oracle's m-interior with C >= m
 BALL_DIRECTIONS = 16  # random directions probing an m-ball ...
@@ -75,13 +78,14 @@ class MarginSurvey:
     samples: dict  # sample sizes, for the card and the report
 
     def precise(self) -> np.ndarray:
-        """(margins,) whether each candidate meets the three precisions."""
+        """(margins,) whether each candidate meets the three precisions, each by its lower confidence bound."""
         with np.errstate(invalid="ignore"):
             return (
-                (self.uniform_precision >= SAFE_PRECISION)
-                & (self.perturbed_precision >= SAFE_PRECISION)
-                & (np.isnan(self.level_precision) | (self.level_precision >= SAFE_PRECISION))  # none there: vacuous
-            )
+                (precision_lower_bound(self.uniform_precision, self.uniform_selected) >= SAFE_PRECISION)
+                & (precision_lower_bound(self.perturbed_precision, self.perturbed_selected) >= SAFE_PRECISION)
+                & (np.isnan(self.level_precision)  # none there: vacuous
+                   | (precision_lower_bound(self.level_precision, self.level_selected) >= SAFE_PRECISION))
+            )  # fmt: skip
 
     def meets(self) -> np.ndarray:
         """(margins,) whether each candidate meets the precisions and the interior recall."""
@@ -118,11 +122,20 @@ class MarginSurvey:
             "safety_margin_rad": margin,
             "safety_margin_deg": None if margin is None else float(np.round(np.degrees(margin), 9)),
             "meets_interior_recall": bool(margin is not None and self.meets()[self.margins == margin].any()),
-            "targets": {"precision": SAFE_PRECISION, "interior_recall": INTERIOR_RECALL,
+            "targets": {"precision": SAFE_PRECISION, "precision_confidence_z": CONFIDENCE_Z,
+                        "interior_recall": INTERIOR_RECALL,
                         "level_band_deg": float(np.degrees(LEVEL_BAND))},
             "samples": self.samples,
             "candidates": rows,
         }
+
+
+def precision_lower_bound(share: np.ndarray, count: np.ndarray, z: float = CONFIDENCE_Z) -> np.ndarray:
+    """The Wilson lower confidence bound of shares measured on ``count`` poses each (NaN where none)."""
+    share, count = np.asarray(share, dtype=float), np.asarray(count, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        spread = z * np.sqrt(share * (1.0 - share) / count + z * z / (4.0 * count * count))
+        return (share + z * z / (2.0 * count) - spread) / (1.0 + z * z / count)
 
 
 def _number(value: float) -> float | None:

@@ -22,7 +22,13 @@ from human_limits_ros.evaluation.report import PAPER_NETWORKS, SECTIONS
 from human_limits_ros.evaluation.verdicts import oracle_invalid_poses
 from human_limits_ros.ik import solve_ik
 from human_limits_ros.limbs import LIMBS
-from human_limits_ros.margins import BAND, INTERIOR_RECALL, SAFE_PRECISION, perturbed_valid_poses
+from human_limits_ros.margins import (
+    BAND,
+    INTERIOR_RECALL,
+    SAFE_PRECISION,
+    perturbed_valid_poses,
+    precision_lower_bound,
+)
 from human_limits_ros.model import SHIPPED_NETWORKS, SIGMOID, load_limb_model
 from human_limits_ros.projection import project_to_valid
 from human_limits_ros.sampling import oracle_valid
@@ -154,8 +160,9 @@ def test_margin_survey_numbers_and_its_safety_margin(report):
                 row["margin_deg"]
                 for row in rows
                 if None not in (row["uniform_precision"], row["perturbed_precision"])
-                and min(row["uniform_precision"], row["perturbed_precision"], 1.0 if row["level_precision"] is None
-                        else row["level_precision"]) >= SAFE_PRECISION
+                and min(precision_lower_bound(row[f"{kind}_precision"], row[f"{kind}_selected"])
+                        for kind in ("uniform", "perturbed", "level")
+                        if row[f"{kind}_precision"] is not None) >= SAFE_PRECISION
             ]  # fmt: skip
             recall = {row["margin_deg"]: row["interior_recall"] for row in rows}
             meets = [m for m in precise if recall[m] is not None and recall[m] >= INTERIOR_RECALL]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from human_limits_ros.limbs import LIMBS
-from human_limits_ros.margins import MarginSurvey, gradient_measures, survey_margins
+from human_limits_ros.margins import MarginSurvey, gradient_measures, precision_lower_bound, survey_margins
 from human_limits_ros.sampling import oracle_valid
 
 ARM = LIMBS["left_arm"]
@@ -28,16 +28,17 @@ def test_calling_every_pose_far_inside_is_never_safe(oracle, rng):
     assert survey.as_dict()["safety_margin_deg"] is None
 
 
-def survey_of(level_precision: list[float], interior_recall: list[float]) -> MarginSurvey:
-    """A survey of four candidates, 1° to 4°, whose precisions on the two distributions rise with the margin."""
+def survey_of(level_precision: list[float], interior_recall: list[float], poses: int = 10**9) -> MarginSurvey:
+    """A survey of four candidates, 1° to 4°, whose precisions on the two distributions rise with the margin,
+    each measured on ``poses`` poses (by default so many that the confidence bounds are the shares)."""
     return MarginSurvey(
         margins=np.radians([1.0, 2.0, 3.0, 4.0]),
         uniform_precision=np.array([0.95, 0.991, 0.995, 0.999]),
-        uniform_selected=np.ones(4, dtype=int),
+        uniform_selected=np.full(4, poses),
         perturbed_precision=np.array([0.99, 0.985, 0.992, 0.999]),
-        perturbed_selected=np.ones(4, dtype=int),
+        perturbed_selected=np.full(4, poses),
         level_precision=np.array(level_precision),
-        level_selected=np.ones(4, dtype=int),
+        level_selected=np.full(4, poses),
         interior_share=np.array([0.9, 0.8, 0.7, 0.6]),
         interior_recall=np.array(interior_recall),
         samples={},
@@ -45,7 +46,7 @@ def survey_of(level_precision: list[float], interior_recall: list[float]) -> Mar
 
 
 def test_the_safety_margin_is_the_smallest_candidate_meeting_every_target():
-    survey = survey_of([0.9, 0.95, 0.99, 0.995], [0.99, 0.95, 0.93, 0.85])
+    survey = survey_of([0.9, 0.95, 0.991, 0.995], [0.99, 0.95, 0.93, 0.85])
     assert survey.meets().tolist() == [False, False, True, False]
     assert survey.safety_margin == np.radians(3.0)
     assert survey.as_dict()["meets_interior_recall"] is True
@@ -60,6 +61,15 @@ def test_precision_at_the_level_set_comes_before_the_range_left():
     none_at_the_level = survey_of([np.nan] * 4, [0.99, 0.95, 0.93, 0.85])  # no pose there: nothing handed back
     assert none_at_the_level.safety_margin == np.radians(3.0)
     assert survey_of([0.9] * 4, [0.99] * 4).safety_margin is None
+
+
+def test_a_precision_met_only_on_a_small_sample_is_not_trusted():
+    """99.2 % of 2,000 poses at C = 3° is, within two standard errors, as consistent with 98.7 %: the margin
+    waits for the candidate whose lower confidence bound reaches 99 %."""
+    level, recall = [0.9, 0.95, 0.992, 0.999], [0.99, 0.95, 0.93, 0.85]
+    assert survey_of(level, recall).safety_margin == np.radians(3.0)
+    assert survey_of(level, recall, poses=2_000).safety_margin == np.radians(4.0)
+    assert precision_lower_bound(np.array([0.992]), np.array([2_000]))[0] == pytest.approx(0.9869, abs=1e-4)
 
 
 def test_an_exact_distance_has_unit_gradient_and_is_consistent():

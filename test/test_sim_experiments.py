@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import SHIPPED_NETWORKS
 from human_limits_ros.sim_experiments import (
     FLEXION_DOF,
@@ -75,7 +76,9 @@ def test_shoulder_gives_way_under_the_learned_limit(models):
     low, high = result.start_elbow_interval
     assert low <= result.start[FLEXION_DOF] <= high
     assert result.learned.max_elbow > high + np.radians(10.0)
-    assert result.box_only.max_elbow > result.learned.max_elbow  # box only, nothing stops the elbow
+    # box only, nothing stops the elbow short of its box bound (the learned run may reach it too, the shoulder
+    # having given way to where the oracle lets the elbow flex fully)
+    assert result.box_only.max_elbow == pytest.approx(LIMBS["left_arm"].upper[FLEXION_DOF])
 
 
 @pytest.mark.slow

@@ -8,6 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
+from human_limits_ros.features import PLANES
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import DISTANCE, SHIPPED_NETWORKS, SIGMOID, load_limb_model, sha256_file
 from human_limits_ros.oracle import poseprior_hashes
@@ -57,7 +58,8 @@ def test_each_kind_gets_its_default_features(trained, oracle):
     np.testing.assert_array_equal(leg.reference, oracle.frame_reference(leg.spec))
     assert leg.frame_softening == TrainConfig().frame_softening
     assert leg.card["training"]["features"] == DEFAULT_FEATURES["leg"]
-    assert leg.bin_table.shape == leg.bin_table2.shape == (60, 120, TrainConfig().bin_channels)
+    # both tables carry the planes' coefficients after their own channels (planes, planes2)
+    assert leg.bin_table.shape == leg.bin_table2.shape == (60, 120, TrainConfig().bin_channels + 4 * PLANES)
 
 
 def test_learning_curve_is_saved_beside(trained):

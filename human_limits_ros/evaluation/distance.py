@@ -13,7 +13,15 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..margins import BALL_DIRECTIONS, BALL_FRACTIONS, INTERIOR_RECALL, PERTURBATION_DEG, SAFE_PRECISION, survey_margins
+from ..margins import (
+    BALL_DIRECTIONS,
+    BALL_FRACTIONS,
+    CONFIDENCE_Z,
+    INTERIOR_RECALL,
+    PERTURBATION_DEG,
+    SAFE_PRECISION,
+    survey_margins,
+)
 from ..model import SIGMOID, LimbModel
 from .context import EvalContext, Section, every_limb
 from .figures import LEARNED_COLOUR, ORACLE_COLOUR, PAPER_COLOUR, FigureWriter, limb_panels, percent, table
@@ -216,8 +224,10 @@ def render_margins(ctx: EvalContext, results: dict[str, dict], figures: FigureWr
         f"whose m-ball is oracle-valid ({BALL_DIRECTIONS} random directions at "
         f"{', '.join(f'{f:.2g}' for f in BALL_FRACTIONS)} of m); its share of valid poses is the oracle's own "
         "room, and the recall is the share of it with C ≥ m. The safety margin is the smallest m with both "
-        f"precisions at least {percent(SAFE_PRECISION, 0)} and the recall at least {percent(INTERIOR_RECALL, 0)} "
-        "(`margins.survey_margins`, the rule the model cards record). The paper's networks output "
+        f"precisions and that of the poses at C = m at least {percent(SAFE_PRECISION, 0)}, each by its lower "
+        f"confidence bound ({CONFIDENCE_Z:g} standard errors, Wilson), and the recall at least "
+        f"{percent(INTERIOR_RECALL, 0)} (`margins.survey_margins`, the rule the model cards record). "
+        "The paper's networks output "
         "C = sigmoid(z) − ½, no distance: here they are judged by their first-order distance z/|dz/dq| (z: the "
         "logit) in its place. Both networks are judged on the same poses; a cell reads shipped / paper.\n"
         + "".join(parts)
