@@ -91,8 +91,8 @@ def test_long_strong_random_torque_runs_stay_finite_and_bounded(models, limb):
     assert result.window_max_energy[half:].max() < 3.0 * result.window_max_energy[:half].max()  # no growth
     # twice the exploration torques: rare impacts (the light foot, the arm near its shoulder's Euler
     # singularity) may leak, but hardly ever. The planes right arm leaks 0.02-0.10 % of samples over seeds 0-3,
-    # and 0.13 % of this seed's on a fresh install (numba's code differs by rounding, the run is chaotic); the
-    # bound was 0.1 % before it (docs/simulator.md, "Strong pushes")
+    # and 0.13 % of this seed's in a fresh clone (the run is chaotic: a rounding difference anywhere changes the
+    # trajectory; which one, not found); the bound was 0.1 % before it (docs/simulator.md, "Strong pushes")
     assert np.mean(result.values < TOLERANCE) < 2e-3
 
 
