@@ -183,7 +183,10 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
                 assert list(projected.name) == list(message.name)
                 out = renamed.split(projected.name, projected.position)
                 for limb, projection in projections.items():
-                    np.testing.assert_allclose(out[limb], projection.values[0], atol=1e-6)  # float32 round-off
+                    # The node projects the messages that arrived together as one batch, and float32 gradients
+                    # differ by ~1e-6 between batch sizes; Newton steps of up to a radian carry that to the
+                    # answer: up to 1.3e-5 rad over 400 box poses per limb, batches of 1 against 3, 17 and 400.
+                    np.testing.assert_allclose(out[limb], projection.values[0], atol=1e-4)
                     judged = renamed.judge(models[limb], out[limb][None])
                     assert judged.in_box[0] and judged.value[0] >= models[limb].default_margin
                 others = [i for i, name in enumerate(message.name) if not any(name in renamed.names(limb)

@@ -187,6 +187,7 @@ def test_ik_parameters_take_effect_at_run_time(client, arm, rng):
     assert all(result.successful for result in set_parameters(client, changed))
     try:
         answer = client.call("solve_ik", request, timeout=30.0)
+        assert len(answer.positions) == ARM.n_dof, answer.message  # an error answer says why
         expected = solve_ik(arm, target[None], lengths=lengths, restarts=2)
         np.testing.assert_allclose(answer.positions, expected.positions[0], atol=1e-9)
         assert answer.reach_error == pytest.approx(expected.reach_error[0], abs=1e-9)
