@@ -54,6 +54,7 @@ SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabilit
 
 SPIN_PERIOD = 0.1  # s: the slices executors spin in (spin_until): a close or Ctrl-C acts between them
 FIRST_ANSWER_WAIT = 1.0  # s: a first request unanswered this long is sent again; also how often call checks
+BUSY = "node busy: "  # how the node's refusal of a heavy request without a turn begins
 
 
 def spin_until(executor: Executor, done: Callable[[], bool]) -> None:
@@ -62,6 +63,20 @@ def spin_until(executor: Executor, done: Callable[[], bool]) -> None:
     and rclpy's own signal thread does the same (docs/reliability.md, "Stopping")."""
     while not done():
         executor.spin_once(timeout_sec=SPIN_PERIOD)
+
+
+def refused_as_busy(response: Any) -> bool:
+    """The node's answer to a heavy request that found no turn (node.py, ``_heavy``)."""
+    return not response.success and response.message.startswith(BUSY)
+
+
+def settled(copies: Sequence[Any]) -> Any | None:
+    """The answer to a request sent as ``copies`` (futures): the first one that is not a busy refusal, else,
+    once every copy is answered, the last refusal; None while a copy may still bring a result. A repeat
+    is refused as busy while the first copy holds the node's turn: that refusal is not the answer."""
+    answers = [copy.result() for copy in copies if copy.done()]
+    result = next((answer for answer in answers if not refused_as_busy(answer)), None)
+    return result if result is not None or len(answers) < len(copies) else answers[-1]
 
 
 class NodeUnavailable(RuntimeError):
@@ -113,7 +128,8 @@ class LimitsClient:
         and whenever the number of the service's servers changes while we wait (the node died, or a new
         one came under its name: a request the dead one took is never answered). Checked every
         FIRST_ANSWER_WAIT s; docs/reliability.md. Every request of the node is a query, so a repeat changes
-        nothing but the load."""
+        nothing but the load; the copies still with a live server stay pending, and the first answer that
+        is not a busy refusal is the result (``settled``)."""
         client, name = self._clients[service], f"{self.target}/{service}"
         if not client.service_is_ready():
             self.wait(timeout, (service,))
@@ -124,19 +140,27 @@ class LimitsClient:
             sent.add_done_callback(lambda _: answered.set())
             return sent
 
-        future, servers = send(), self.node.count_services(name)
-        while not future.done() and (remaining := deadline - time.monotonic()) > 0:
-            if answered.wait(min(remaining, FIRST_ANSWER_WAIT)) and future.done():
+        copies, servers = [send()], self.node.count_services(name)
+        while True:
+            answered.clear()  # before looking, so that an answer arriving meanwhile ends the wait below
+            if (answer := settled(copies)) is not None or (remaining := deadline - time.monotonic()) <= 0:
                 break
+            if answered.wait(min(remaining, FIRST_ANSWER_WAIT)):
+                continue
             now_serving = self.node.count_services(name)
-            if service not in self._answered or now_serving != servers:
-                client.remove_pending_request(future)
-                future, servers = send(), now_serving
-        if not future.done():
-            client.remove_pending_request(future)
+            if now_serving != servers:  # the copies the old servers took are never answered
+                for copy in copies:
+                    client.remove_pending_request(copy)
+                copies, servers = [send()], now_serving
+            elif service not in self._answered:  # the first copy may be lost, or still running: wait for either
+                copies.append(send())
+        for copy in copies:
+            if not copy.done():
+                client.remove_pending_request(copy)
+        if answer is None:
             raise NodeUnavailable(self._unavailable(f"{name} did not answer", timeout))
         self._answered.add(service)
-        return future.result()
+        return answer
 
     def _unavailable(self, what: str, timeout: float) -> str:
         domain = os.environ.get("ROS_DOMAIN_ID", "0")

@@ -42,7 +42,7 @@ from human_limits_ros.msg import LimbCheck
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
 from .bodies import Bodies
-from .cli import SERVICE_QOS, spin_until
+from .cli import BUSY, SERVICE_QOS, spin_until
 from .joint_map import JointMap, project_joints, solve_joints_ik
 from .limbs import get_limb
 from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
@@ -175,7 +175,7 @@ class HumanLimitsNode(Node):
         """Heavy requests (solve_ik, check_batch of more than HEAVY_BATCH poses) one at a time, so that the
         simulator and the light requests keep a core; one that waits longer than HEAVY_WAIT is refused as busy."""
         if not self._heavy_turn.acquire(timeout=HEAVY_WAIT):
-            raise ValueError(f"node busy: {what} waited {HEAVY_WAIT:g} s for its turn (solve_ik and check_batch of "
+            raise ValueError(f"{BUSY}{what} waited {HEAVY_WAIT:g} s for its turn (solve_ik and check_batch of "
                              f"more than {HEAVY_BATCH} poses run one at a time); try again")  # fmt: skip
         try:
             yield

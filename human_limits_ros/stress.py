@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState
 
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 
-from .cli import LimitsClient, NodeUnavailable
+from .cli import LimitsClient, NodeUnavailable, refused_as_busy
 from .limbs import LIMBS
 from .messages import float_array
 from .testing import Recorder, copy_networks, private_domain_id, process_tree, running_node
@@ -134,7 +134,7 @@ def client_process(index: int, fuzz: bool, warmup: float, seconds: float, result
             try:
                 answer = client.call(service, request, TIMEOUT)
                 outcomes = ["answered"] if answer.success else ["refused"]
-                outcomes += ["busy"] if answer.message.startswith("node busy: ") else []
+                outcomes += ["busy"] if refused_as_busy(answer) else []
             except NodeUnavailable:
                 outcomes = ["lost"]
             if sent >= begin:

@@ -8,10 +8,13 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from rclpy.task import Future
 
+from human_limits_ros.cli import BUSY, settled
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.projection import project_to_valid
+from human_limits_ros.srv import SolveIK
 from human_limits_ros.testing import NodeProcess, child_environment, console_script, running_node
 
 pytestmark = pytest.mark.timeout(90)
@@ -152,3 +155,22 @@ def test_absent_node_times_out_with_a_clear_message(node):
     done = human_limits(node, "check", "--node", "/nobody/home", "--timeout", "1", "left_elbow=1")
     assert done.returncode == 3
     assert "/nobody/home/check_pose is not offered within 1 s: is human_limits_node running" in done.stderr
+
+
+def answered_with(response: SolveIK.Response | None) -> Future:
+    future = Future()
+    if response is not None:
+        future.set_result(response)
+    return future
+
+
+def test_a_repeats_busy_refusal_is_not_the_answer_while_the_first_copy_runs():
+    """A slow first solve_ik holds the node's heavy turn, so its repeat is refused as busy: the call waits for
+    the first copy's answer, and returns a refusal only once every copy is refused."""
+    busy = SolveIK.Response(success=False, message=f"{BUSY}solve_ik waited 0.25 s for its turn; try again")
+    solved = SolveIK.Response(success=False, message="target not reached", positions=[0.1, 0.2, 0.3, 0.4])
+    assert settled([answered_with(None), answered_with(busy)]) is None
+    assert settled([answered_with(solved), answered_with(busy)]) is solved
+    assert settled([answered_with(busy), answered_with(solved)]) is solved
+    assert settled([answered_with(busy), answered_with(busy)]).message.startswith(BUSY)
+    assert settled([answered_with(None)]) is None
