@@ -295,6 +295,23 @@ def test_heavy_requests_beyond_the_nodes_turns_are_refused_as_busy(client, rng):
     assert client.call("check_pose", neutral_request()).success
 
 
+def test_a_heavy_first_request_slower_than_the_first_answer_wait_is_answered_not_refused(client, rng):
+    """A new client's first check_batch is sent again after FIRST_ANSWER_WAIT (1 s); a batch of 1,000,000 poses
+    with gradients runs for several seconds (7-10 s here) and holds the heavy turn, so the repeat is
+    refused as busy: the call returns the first copy's answer (it returned the refusal before)."""
+    size = 1_000_000
+    request = CheckBatch.Request(limb="left_arm", positions=float_array(ARM.sample_box(size, rng)),
+                                 with_gradient=True)  # fmt: skip
+    assert set_parameters(client, {"max_batch_size": size})[0].successful
+    try:
+        with connected_client("test_reliability_first_heavy") as fresh:
+            answer = fresh.call("check_batch", request, 60.0)
+        assert answer.success, answer.message
+        assert len(answer.values) == size
+    finally:
+        assert set_parameters(client, {"max_batch_size": 100_000})[0].successful
+
+
 def test_a_batch_beyond_max_batch_size_is_refused_as_too_large(client):
     positions = float_array(np.tile(ARM.neutral, 100_001))  # max_batch_size is 100,000 by default
     answer = client.call("check_batch", CheckBatch.Request(limb="left_arm", positions=positions))
