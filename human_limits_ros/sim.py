@@ -35,9 +35,10 @@ MAX_ERROR_REDUCTION_VELOCITY = 1.0
 # learned limit: it runs with the box rows alone and evaluates no network (docs/simulator.md).
 SKIP_CLEARANCE = np.radians(0.5)
 # An impulse that moves the step's end this far from where the row was linearised (at tens of rad/s) is
-# linearised again halfway along its move and solved once more: C's curvature over the move would otherwise
-# leave up to a degree (measured at twice the exploration torques, 46 rad/s: -0.9 degrees; relinearised at the
-# impulse's end -1.5 on a leg at 80 rad/s, halfway -0.36; docs/simulator.md).
+# linearised again halfway along its move and solved once more, with both linearisations as rows: C's
+# curvature over the move would otherwise leave up to a degree (measured at twice the exploration torques,
+# 46 rad/s: -0.9 degrees; relinearised at the impulse's end -1.5 on a leg at 80 rad/s, halfway -0.36), and the
+# halfway row alone, past a ridge of C where its gradient turns, up to -1.05 (docs/simulator.md).
 RELINEARISATION_MOVE = np.radians(0.25)
 DIVERGED_SPEED = 1e3  # rad/s: beyond this the state is no longer physical
 
@@ -176,6 +177,10 @@ class LimbSimulator:
         for k, dof in enumerate(bounded_dofs):
             self._rows[1 + 2 * k, dof], self._rows[2 + 2 * k, dof] = 1.0, -1.0
         self._targets, self._impulses = np.zeros(len(self._rows)), np.zeros(len(self._rows))
+        # A relinearised step's rows: the learned row where the free motion ends, the same row halfway along
+        # the impulse's move, then the box rows.
+        self._both_rows = np.vstack([np.zeros((1, n)), self._rows])
+        self._both_targets, self._both_impulses = np.zeros(len(self._both_rows)), np.zeros(len(self._both_rows))
         self._box_rows = np.ascontiguousarray(self._rows[1:])  # the box rows alone, for the learned limit off
         self._box_targets, self._box_impulses = np.zeros(len(self._box_rows)), np.zeros(len(self._box_rows))
         self._v_free, self._v_plus, self._end_pose = np.zeros(n), np.zeros(n), np.zeros(n)
@@ -329,14 +334,18 @@ class LimbSimulator:
                        self._rows, self._targets):  # fmt: skip
             force, mass = np.empty(self.spec.n_dof), skeleton.getAugMassMatrix()
             solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force, self._v_plus)
+            learned_impulse = self._impulses[0]
             if dt * _largest_change(self._v_plus, self._v_free) > RELINEARISATION_MOVE:
                 v_at = 0.5 * (self._v_free + self._v_plus)
                 value_at = self._evaluate(self._positions + dt * self._signs * v_at)
                 self.evaluations += 1
-                build_rows(self._q, goal, value_at, self._gradient, v_at, self._v_free, dt, self._box, self._rows,
-                            self._targets)  # fmt: skip
-                solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force, self._v_plus)
-            self.activations += self._impulses[0] > 0.0
+                rows, targets = self._both_rows, self._both_targets
+                rows[0], targets[0] = self._rows[0], self._targets[0]  # the first linearisation stays a row
+                build_rows(self._q, goal, value_at, self._gradient, v_at, self._v_free, dt, self._box, rows[1:],
+                            targets[1:])  # fmt: skip
+                solve_rows(rows, targets, self._v_free, mass, dt, self._both_impulses, force, self._v_plus)
+                learned_impulse = self._both_impulses[0] + self._both_impulses[1]
+            self.activations += learned_impulse > 0.0
             skeleton.setForces(tau + force)
         self._advance()
         return force

@@ -89,11 +89,10 @@ def test_long_strong_random_torque_runs_stay_finite_and_bounded(models, limb):
     assert np.all(np.isfinite(result.window_max_energy))
     half = len(result.window_max_energy) // 2
     assert result.window_max_energy[half:].max() < 3.0 * result.window_max_energy[:half].max()  # no growth
-    # twice the exploration torques: rare impacts (the light foot, the arm near its shoulder's Euler
-    # singularity) may leak, but hardly ever. The planes right arm leaks 0.02-0.10 % of samples over seeds 0-3,
-    # and 0.13 % of this seed's in a fresh clone (the run is chaotic: a rounding difference anywhere changes the
-    # trajectory; which one, not found); the bound was 0.1 % before it (docs/simulator.md, "Strong pushes")
-    assert np.mean(result.values < TOLERANCE) < 2e-3
+    # Twice the exploration torques: impacts at tens of rad/s, the light foot, the arm near its shoulder's Euler
+    # singularity. With both linearisations as rows, seeds 0-3 of every limb kept every sample above -0.29
+    # degrees; with the halfway row alone the right arm left 0.02-0.10 % of them below -0.5 (docs/simulator.md).
+    assert result.values.min() >= TOLERANCE
 
 
 def test_benchmark_reports_speeds_and_the_network_share():
