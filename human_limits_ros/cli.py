@@ -145,6 +145,8 @@ class LimitsClient:
             answered.clear()  # before looking, so that an answer arriving meanwhile ends the wait below
             if (answer := settled(copies)) is not None or (remaining := deadline - time.monotonic()) <= 0:
                 break
+            if any(copy.done() for copy in copies):  # a busy refusal came back: the answers reach us, repeat no more
+                self._answered.add(service)
             if answered.wait(min(remaining, FIRST_ANSWER_WAIT)):
                 continue
             now_serving = self.node.count_services(name)
