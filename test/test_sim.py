@@ -174,8 +174,8 @@ def push_into_invalid(model: LimbModel, start: np.ndarray, magnitude: float) -> 
 @pytest.mark.parametrize("limb", [
     pytest.param("right_arm", marks=pytest.mark.xfail(strict=True, reason=(
         "known: a constant 100 N m push along -dC/dq drives an arm to 40-125 rad/s near the shoulder's Euler "
-        "singularity, and one linearisation a step then leaves 9-11 of 40 starts (6-7 before the planes networks) "
-        "more than 0.5 degrees below the limit (this start: -0.88 degrees); docs/simulator.md, 'Strong pushes'"))),
+        "singularity, and the step's two linearisations then leave 6-9 of 40 starts (9-11 with the halfway one "
+        "alone) more than 0.5 degrees below the limit; docs/simulator.md, 'Strong pushes'"))),
     "left_leg",
 ])  # fmt: skip
 def test_a_strong_constant_push_does_not_cross_the_learned_limit(models, limb):
