@@ -173,15 +173,15 @@ class LimbSimulator:
         bounded_dofs = np.flatnonzero(~self._periodic)
         lower, upper = np.sort([self._signs * spec.lower, self._signs * spec.upper], axis=0)
         self._box = Box(self._signs, bounded_dofs, lower, upper)
-        self._rows = np.zeros((1 + 2 * len(bounded_dofs), n))
+        # The LCP's rows in one array: a relinearised step's learned row where the free motion ends, the learned
+        # row (where the free motion ends, or halfway along the impulse's move), then the box rows.
+        self._both_rows = np.zeros((2 + 2 * len(bounded_dofs), n))
         for k, dof in enumerate(bounded_dofs):
-            self._rows[1 + 2 * k, dof], self._rows[2 + 2 * k, dof] = 1.0, -1.0
-        self._targets, self._impulses = np.zeros(len(self._rows)), np.zeros(len(self._rows))
-        # A relinearised step's rows: the learned row where the free motion ends, the same row halfway along
-        # the impulse's move, then the box rows.
-        self._both_rows = np.vstack([np.zeros((1, n)), self._rows])
+            self._both_rows[2 + 2 * k, dof], self._both_rows[3 + 2 * k, dof] = 1.0, -1.0
         self._both_targets, self._both_impulses = np.zeros(len(self._both_rows)), np.zeros(len(self._both_rows))
-        self._box_rows = np.ascontiguousarray(self._rows[1:])  # the box rows alone, for the learned limit off
+        self._rows, self._targets = self._both_rows[1:], self._both_targets[1:]  # one learned row, the box rows
+        self._impulses = np.zeros(len(self._rows))
+        self._box_rows = self._both_rows[2:]  # the box rows alone, for the learned limit off
         self._box_targets, self._box_impulses = np.zeros(len(self._box_rows)), np.zeros(len(self._box_rows))
         self._v_free, self._v_plus, self._end_pose = np.zeros(n), np.zeros(n), np.zeros(n)
         self._no_torque = np.zeros(n)
@@ -341,8 +341,8 @@ class LimbSimulator:
                 self.evaluations += 1
                 rows, targets = self._both_rows, self._both_targets
                 rows[0], targets[0] = self._rows[0], self._targets[0]  # the first linearisation stays a row
-                build_rows(self._q, goal, value_at, self._gradient, v_at, self._v_free, dt, self._box, rows[1:],
-                            targets[1:])  # fmt: skip
+                build_rows(self._q, goal, value_at, self._gradient, v_at, self._v_free, dt, self._box, self._rows,
+                            self._targets)  # fmt: skip
                 solve_rows(rows, targets, self._v_free, mass, dt, self._both_impulses, force, self._v_plus)
                 learned_impulse = self._both_impulses[0] + self._both_impulses[1]
             self.activations += learned_impulse > 0.0
