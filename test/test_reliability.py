@@ -325,13 +325,17 @@ def test_a_batch_beyond_max_batch_size_is_refused_as_too_large(client):
 
 def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
     """A subscriber whose executor is held for 2 s (its reliable queue full) beside one that takes: the taking
-    one sees every tick meanwhile."""
+    one sees every tick meanwhile, at least half as many as in the 2 s before. The count is compared with that
+    baseline, not with 100 Hz: on a loaded machine both fall short of 100 Hz alike (149 ticks in 2 s once in a
+    clean clone, none missed), while a publisher held up by the stalled reader would fall far behind."""
     stalled = LimitsClient(client_name="test_reliability_stalled_subscriber")
     release = threading.Event()
     try:
         Recorder(stalled.node, JointState, "/joint_states", depth=10).next()
         states = Recorder(client.node, JointState, "/joint_states", depth=1000)
         states.next()
+        before = len(states.messages)
+        time.sleep(2.0)
         release = hold_executor(stalled)
         seen = len(states.messages)
         time.sleep(2.0)
@@ -340,7 +344,9 @@ def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
     finally:
         release.set()
         stalled.close()
-    assert len(stamps) >= 150 and np.all(np.diff(stamps) == PERIOD_NS), np.unique(np.diff(stamps))
+    baseline = seen - before
+    assert len(stamps) >= 0.5 * baseline, (len(stamps), baseline)
+    assert np.all(np.diff(stamps) == PERIOD_NS), np.unique(np.diff(stamps))
 
 
 def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, networks):
