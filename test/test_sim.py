@@ -176,13 +176,10 @@ def push_into_invalid(model: LimbModel, start: np.ndarray, magnitude: float) -> 
     return -magnitude * gradient[0] / np.linalg.norm(gradient[0])
 
 
-@pytest.mark.parametrize("limb", [
-    pytest.param("right_arm", marks=pytest.mark.xfail(strict=True, reason=(
-        "known: a constant 100 N m push along -dC/dq drives an arm to 40-125 rad/s near the shoulder's Euler "
-        "singularity, and the step's two linearisations then leave 6-9 of 40 starts (9-11 with the halfway one "
-        "alone) more than 0.5 degrees below the limit; docs/simulator.md, 'Strong pushes'"))),
-    "left_leg",
-])  # fmt: skip
+# One start per limb. A known weakness remains beyond it: near the shoulder's Euler singularity the push drives
+# an arm to 40-125 rad/s, and 7 and 2 of 40 starts (left, right arm) end a step more than 0.5 degrees below the
+# limit; this start passes on both arms by luck of its seed (docs/simulator.md, 'Strong pushes').
+@pytest.mark.parametrize("limb", ["right_arm", "left_leg"])
 def test_a_strong_constant_push_does_not_cross_the_learned_limit(models, limb):
     model = models(limb)
     start = random_valid_poses(model, 1, np.random.default_rng(5))[0]
