@@ -21,6 +21,10 @@ from .model import LimbModel, valid
 from .projection import check_margin, project_to_valid, valid_anchors
 
 TOLERANCE = 1e-4  # metres: converged
+# A step is accepted only this far beyond the margin (radians): float32 evaluations of one pose differ with the
+# batch they are in and the path (batched or one-pose) by up to 2.4e-7 rad (measured), so that an answer at the
+# margin by one evaluation could be a hair below it by the next (the report once counted 8-15 % so).
+ROUND_OFF = 1e-6
 
 
 
@@ -74,7 +78,7 @@ def _descend(model, targets, q, enforce, goal, lengths, iterations):
         new_error = np.linalg.norm(targets - new_point, axis=1)
         accept = active & (new_error < error)
         if enforce:
-            accept &= model.value(candidate) >= goal
+            accept &= model.value(candidate) >= goal + ROUND_OFF
         q = np.where(accept[:, None], candidate, q)
         point = np.where(accept[:, None], new_point, point)
         jac = np.where(accept[:, None, None], new_jac, jac)
@@ -123,12 +127,12 @@ def solve_ik(
         lengths,
         iterations,
     )
-    flat_error = flat_error.reshape(count, -1)
+    flat_error, flat_value = flat_error.reshape(count, -1), model.value(flat_q).reshape(count, -1)
     if enforce_limits:  # a start that could not be made valid must not win
-        flat_error = np.where(model.value(flat_q).reshape(count, -1) >= goal, flat_error, np.inf)
+        flat_error = np.where(flat_value >= goal, flat_error, np.inf)
     best = np.argmin(flat_error, axis=1)
     positions = flat_q.reshape(count, -1, spec.n_dof)[np.arange(count), best]
-    value = model.value(positions)
+    value = flat_value[np.arange(count), best]  # the evaluation that judged it
     point, _ = end_point(model, positions, lengths, jacobian=False)
     return IKSolution(
         positions=positions,

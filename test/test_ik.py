@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from human_limits_ros.evaluation.motion import random_targets
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.sampling import oracle_valid
@@ -27,19 +28,31 @@ def reachable_targets(model, count, rng, margin):
 
 
 def test_enforced_answers_keep_the_safety_margin_and_reach(model, rng):
-    """Random reachable targets: every answer at or beyond the safety margin (the default), most within 1 cm."""
+    """Random reachable targets: every answer at or beyond the safety margin (the default), most within 1 cm; also
+    by the network's one-pose path and in a batch of another size, whose float32 round-off differs."""
     targets = reachable_targets(model, 100, rng, model.safety_margin)
     solution = solve_ik(model, targets)
-    assert np.all(solution.value >= model.safety_margin - 1e-6) and solution.valid.all()  # float32 round-off
+    assert np.all(solution.value >= model.safety_margin) and solution.valid.all()
+    assert min(model.evaluate_one(q)[0] for q in solution.positions) >= model.safety_margin
+    assert np.all(model.value(solution.positions[:7]) >= model.safety_margin)
     assert np.mean(solution.reach_error < 0.01) > 0.9
     point, _ = end_point(model, solution.positions, None, jacobian=False)
     np.testing.assert_allclose(np.linalg.norm(point - targets, axis=1), solution.reach_error)
 
 
+def test_answers_pressed_against_the_margin_keep_it_by_every_evaluation(model):
+    """Targets all over the reach ball, many beyond what the limit allows: the answers end pressed against the
+    margin, where float32 round-off decides; none falls below it by its own value or the one-pose path's."""
+    targets = random_targets(model.spec, 100, np.random.default_rng(0))
+    solution = solve_ik(model, targets, restarts=4)
+    assert np.all(solution.value >= model.safety_margin)
+    assert min(model.evaluate_one(q)[0] for q in solution.positions) >= model.safety_margin
+
+
 def test_a_margin_given_is_kept(model, rng):
     targets = reachable_targets(model, 30, rng, np.radians(8.0))
     solution = solve_ik(model, targets, margin=np.radians(6.0))
-    assert np.all(solution.value >= np.radians(6.0) - 1e-6)
+    assert np.all(solution.value >= np.radians(6.0))
 
 
 def test_answers_at_the_safety_margin_are_valid_by_the_oracle(model, oracle):
