@@ -14,6 +14,7 @@ import contextlib
 import multiprocessing
 import signal
 import threading
+import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
@@ -31,7 +32,7 @@ from .parameters import SimulationSettings
 from .simulation import SimulationLoop, SimulationNames
 
 START_TIMEOUT = 60.0  # s the node waits for the simulation process to be stepping (imports, DART, models)
-ANSWER_TIMEOUT = 5.0  # s the node waits for the process to answer a reset
+ANSWER_TIMEOUT = 5.0  # s the node waits for the process to answer a reset or a configure
 STOP_TIMEOUT = 2.0  # s the process gets to end by itself before it is terminated
 
 
@@ -69,7 +70,7 @@ class Simulation:
     def wait_until_stepping(self) -> None:
         """Wait until the process steps and publishes, then serve ``~/reset`` and ``~/set_enforcement``;
         RuntimeError (the process ended) if it cannot."""
-        kind, detail = self._answer(START_TIMEOUT)
+        kind, detail = self._answer("ready", START_TIMEOUT)
         if kind != "ready":
             self.stop()
             raise RuntimeError(detail)
@@ -80,9 +81,18 @@ class Simulation:
                             callback_group=control)  # fmt: skip
 
     def configure(self, settings: SimulationSettings) -> None:
-        """Apply runtime-changeable settings (enforcement, margin, exploration, rates) in the process."""
+        """Apply runtime-changeable settings (enforcement, margin, exploration, rates) in the process, and wait
+        until it has: a parameter is in effect when set_parameters answers (an effort_command sent right after a
+        new simulate.max_effort is judged by it)."""
         with self._lock:
-            self._connection.send(("configure", settings))
+            try:
+                self._connection.send(("configure", settings))
+            except OSError as error:
+                self._node.get_logger().error(f"simulate.* not applied, the simulation process is gone: {error}")
+                return
+            kind, detail = self._answer("configured", ANSWER_TIMEOUT)
+        if kind != "configured":
+            self._node.get_logger().error(f"simulate.* not confirmed by the simulation process: {detail}")
 
     def stop(self) -> None:
         with self._lock, contextlib.suppress(OSError):  # OSError: the process is already gone
@@ -93,10 +103,15 @@ class Simulation:
             self._process.join(STOP_TIMEOUT)
         self._connection.close()
 
-    def _answer(self, timeout: float) -> tuple[str, str]:
+    def _answer(self, expected: str, timeout: float) -> tuple[str, str]:
+        """The process's answer ``expected`` or "failed"; a late answer to an earlier command that timed out is
+        skipped."""
+        deadline = time.monotonic() + timeout
         try:
-            if self._connection.poll(timeout):
-                return self._connection.recv()
+            while self._connection.poll(max(0.0, deadline - time.monotonic())):
+                kind, detail = self._connection.recv()
+                if kind in (expected, "failed"):
+                    return kind, detail
         except (EOFError, OSError):
             return "failed", f"the simulation process ended (exit code {self._process.exitcode})"
         return "failed", f"the simulation process did not answer within {timeout:g} s"
@@ -108,7 +123,7 @@ class Simulation:
             except OSError as error:
                 response.success, response.message = False, f"the simulation process is gone: {error}"
                 return response
-            kind, detail = self._answer(ANSWER_TIMEOUT)
+            kind, detail = self._answer("reset", ANSWER_TIMEOUT)
         response.success, response.message = kind == "reset", detail
         return response
 
@@ -162,5 +177,6 @@ def _follow(connection: Connection, loop: SimulationLoop) -> None:
             return
         if command == "configure":
             loop.configure(argument)
+            connection.send(("configured", ""))
         elif command == "reset":
             connection.send(("reset", loop.reset()))

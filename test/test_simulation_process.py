@@ -151,6 +151,22 @@ def test_max_effort_and_frame_id_take_effect_at_run_time(client, node, joint_sta
         assert all(result.successful for result in set_parameters(client, defaults))
 
 
+def test_a_simulate_parameter_is_in_effect_when_set_parameters_answers(client, joint_states, effort):
+    """Each new simulate.max_effort judges the effort_command sent the moment set_parameters answers: the node
+    waits for the simulation process to confirm (a race once rejected the diverging test's 10^5 N m under load)."""
+    try:
+        for step in range(10):
+            limit = 1.0 + 0.1 * step
+            assert set_parameters(client, {"simulate.max_effort": limit})[0].successful
+            torque = limit - 0.05  # beyond the limit before: rejected if that one were still in force
+            effort([0.0, 0.0, 0.0, torque])
+            state = joint_states.wait_for(lambda message, torque=torque: message.effort[ARM.n_dof - 1] == torque,
+                                          timeout=5.0)  # fmt: skip
+            assert state is not None, f"{torque} N m under simulate.max_effort = {limit} never applied"
+    finally:
+        assert set_parameters(client, {"simulate.max_effort": PARAMETERS_BY_NAME["simulate.max_effort"].default})[0]
+
+
 def test_a_diverging_limb_is_reset_to_its_initial_pose_and_counted(client, node, joint_states, effort):
     """10^5 N m makes the arm diverge (|v| >= 1000 rad/s) within steps: the simulation resets it to its initial
     pose, counts and logs the divergence, joint_states stay finite, and ~/reset brings the arm back."""
