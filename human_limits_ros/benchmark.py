@@ -11,7 +11,9 @@ its target:
 - the simulator's figures (``sim_experiments.simulator_benchmark``: >= 20x real
   time, the enforced step <= 2x the box-only step of the same run) and the
   node's joint_states as a subscriber sees them (jitter, stamp to arrival);
-- projection of 10,000 invalid poses beside one batched evaluation of them (<= 10x).
+- projection of 10,000 invalid poses beside one batched evaluation of them (<= 10x);
+- the node's start, launch to its first CheckPose answer (<= 5 s), beside a bare rclpy node's launch to
+  the first answer of an empty service.
 Node and client share this machine's cores, so DDS figures include contention.
 ``--bodies`` runs the tracked bodies' benchmark instead (``bench_bodies``).
 """
@@ -20,6 +22,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -30,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 from human_limits_ros.srv import CheckBatch, CheckPose
 
@@ -41,13 +46,29 @@ from .oracle import PosePrior, default_poseprior_dir, poseprior_available
 from .parameters import PARAMETERS_BY_NAME
 from .projection import project_to_valid
 from .sim_experiments import simulator_benchmark
-from .testing import NodeProcess, private_domain_id
+from .testing import NodeProcess, call_service, child_environment, first_answer, private_domain_id
 from .timing import timings
 
 BENCH_LIMB = PARAMETERS_BY_NAME["simulate.limbs"].default[0]  # the limb the default configuration simulates
 ENFORCED_RATIO_TARGET = 2.0  # issue 11: the enforced step at most twice the box-only step of the same run
 PROJECTION_RATIO_TARGET = 10.0  # issue 11: projecting N poses costs at most 10 batched evaluations of them
 PUBLISH_RATE = PARAMETERS_BY_NAME["simulate.publish_rate"].default
+START_TARGET = 5.0  # s from launch to the first answer: numba's kernels are loaded from the install's cache
+EMPTY_NODE = "human_limits_bench_empty"
+EMPTY_SERVICE = f"""
+import rclpy
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+rclpy.init()
+node = Node("{EMPTY_NODE}")
+node.create_service(Trigger, "~/empty", lambda request, response: response)
+try:
+    rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+finally:
+    rclpy.try_shutdown()
+"""  # the start's baseline: a bare rclpy node answering an empty service
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -180,6 +201,30 @@ def bench_services(client: LimitsClient, quick: bool) -> dict[str, list[Figure]]
     }  # fmt: skip
 
 
+def bench_start(domain_id: int, parameters: dict[str, str]) -> tuple[list[Figure], NodeProcess, LimitsClient]:
+    """Launch to the first answer: a bare rclpy node's empty service, then the node (left running for the
+    DDS figures, with its client)."""
+    progress("the start: a bare rclpy node, then human_limits_node")
+    launched = time.monotonic()
+    empty = subprocess.Popen([sys.executable, "-c", EMPTY_SERVICE], env=child_environment(domain_id))
+    bare_client = LimitsClient(f"/{EMPTY_NODE}", client_name="human_limits_bench_empty_client")
+    try:
+        call_service(bare_client, Trigger, "empty", Trigger.Request(), timeout=60.0)
+        bare = time.monotonic() - launched
+    finally:
+        bare_client.close()
+        empty.send_signal(signal.SIGINT)
+        empty.wait(10.0)
+    process = NodeProcess(domain_id, parameters)
+    client = LimitsClient(client_name="human_limits_bench")
+    answer, seconds = first_answer(process, client)
+    if not answer.success:
+        raise RuntimeError(f"check_pose refused the benchmark's first request: {answer.message}")
+    return [Figure("bare rclpy node: launch to an empty service's answer", bare, "s"),
+            Figure("human_limits_node: launch to the first CheckPose answer", seconds, "s", START_TARGET),
+            Figure("  the node's start / the bare node's", seconds / bare, "x")], process, client  # fmt: skip
+
+
 def bench_joint_states(client: LimitsClient, seconds: float, publish_rate: float) -> list[Figure | str]:
     """Intervals of joint_states at the subscriber, and the time from each stamp (its tick's time on the
     simulator's grid) to the message's arrival: the loop's lateness and DDS together."""
@@ -235,18 +280,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     simulator = bench_simulator(args.network_directory or None, args.quick)
     projection = bench_projection(args.network_directory or None, args.quick)
     os.environ.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # before init
-    progress(f"starting human_limits_node on ROS_DOMAIN_ID={domain_id}")
     parameters = {"network_directory": args.network_directory} if args.network_directory else {}
-    with NodeProcess(domain_id, parameters):
-        rclpy.init(domain_id=domain_id)
-        client = LimitsClient(client_name="human_limits_bench")
+    rclpy.init(domain_id=domain_id)
+    try:
+        start, process, client = bench_start(domain_id, parameters)
         try:
             client.wait(30.0)
             services = bench_services(client, args.quick)
             joint_states = bench_joint_states(client, 3.0 if args.quick else 10.0, publish_rate=PUBLISH_RATE)
         finally:
             client.close()
-            rclpy.try_shutdown()
+            process.stop()
+    finally:
+        rclpy.try_shutdown()
     print(f"human_limits benchmark{' (--quick)' if args.quick else ''}: the node in its default configuration "
           f"(simulating at {PUBLISH_RATE:g} Hz); node and client share {os.cpu_count()} cores")  # fmt: skip
     missed = print_section(f"one {BENCH_LIMB} pose with gradient", services["one"] + in_process["one"])
@@ -256,6 +302,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     missed += print_section("simulator", simulator)
     missed += print_section("projection to the safety margin", projection)
     missed += print_section("joint_states published by the node's simulator", joint_states)
+    missed += print_section("the node's start", start)
     print("all targets met" if not missed else f"targets missed: {len(missed)}")
     return 0
 

@@ -38,7 +38,6 @@ from .model import SHIPPED_NETWORKS
 READY_LINE = re.compile(r"human_limits\]: serving ")  # the node's first log line once its services exist
 # With NUMBA_DEBUG_CACHE=1 numba prints this line for every kernel it compiles (and caches) instead of loading.
 KERNEL_COMPILED = re.compile(r"\[cache\] data saved to '([^']+)'")
-FIRST_ANSWER_WITHIN = 5.0  # s from launch to the first answer, on the first start after an install too
 
 
 def default_params_file() -> Path:

@@ -19,7 +19,8 @@ pytestmark = pytest.mark.timeout(300)
 
 SECTIONS = ("one left_arm pose with gradient", "10,000 left_arm poses with gradients",
             "100,000 left_arm poses with gradients", "the oracle's own labels", "simulator",
-            "projection to the safety margin", "joint_states published by the node's simulator")  # fmt: skip
+            "projection to the safety margin", "joint_states published by the node's simulator",
+            "the node's start")  # fmt: skip
 
 
 def figure_value(line: str) -> float:

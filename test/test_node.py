@@ -38,7 +38,6 @@ from human_limits_ros.parameters import PARAMETERS, PARAMETERS_BY_NAME
 from human_limits_ros.projection import project_to_valid
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.testing import (
-    FIRST_ANSWER_WITHIN,
     NodeProcess,
     Recorder,
     call_service,
@@ -126,17 +125,17 @@ def assert_still_answering(client: LimitsClient) -> None:
 # Start.
 
 
-def test_a_start_compiles_nothing_and_answers_within_five_seconds(ros, domain, networks):
+def test_a_start_compiles_nothing_and_answers(ros, domain, networks):
     """scripts/setup.sh compiled the numba kernels (human_limits_ros.precompile): a start loads them all from
-    numba's cache, so the node answers at once (test_colcon checks the same of a fresh colcon install)."""
+    numba's cache, so the node answers at once (test_colcon checks the same of a fresh colcon install). How long
+    the start takes, beside a bare rclpy node's, is measured by human-limits-bench (docs/packaging.md)."""
     client = LimitsClient("/first_start/human_limits", client_name="test_node_first_start_client")
     process = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/first_start",
                           environment=dict(os.environ, NUMBA_DEBUG_CACHE="1"))  # fmt: skip
     try:
-        answer, seconds = first_answer(process, client)
+        answer, _ = first_answer(process, client)
         assert answer.success, answer.message
         assert process.compiled_kernels() == [], "compiled at start; after editing the sources: make setup"
-        assert seconds < FIRST_ANSWER_WITHIN, seconds
     finally:
         client.close()
         assert process.stop() == 0, process.output()
