@@ -38,6 +38,7 @@ from .model import SHIPPED_NETWORKS
 READY_LINE = re.compile(r"human_limits\]: serving ")  # the node's first log line once its services exist
 # With NUMBA_DEBUG_CACHE=1 numba prints this line for every kernel it compiles (and caches) instead of loading.
 KERNEL_COMPILED = re.compile(r"\[cache\] data saved to '([^']+)'")
+STAMP_GUARD = 0.02  # s: the stamps are the system clock's at the loop's start plus monotonic time since
 
 
 def default_params_file() -> Path:
@@ -260,6 +261,15 @@ class Recorder:
         time.sleep(seconds)
         with self._arrived:
             return self.messages[seen:]
+
+    def stamped_after(self, wall_time: float, timeout: float = 10.0) -> Any:
+        """The first message (header.stamp on the system clock) stamped more than STAMP_GUARD s after ``wall_time``
+        (time.time()): one the publisher made after that moment, not one already in flight (AssertionError if
+        none comes in time)."""
+        after = round((wall_time + STAMP_GUARD) * 1e9)
+        message = self.wait_for(lambda message: stamp_ns(message.header.stamp) > after, timeout)
+        assert message is not None, f"no message stamped after {wall_time:.3f} in time"
+        return message
 
     def next(self, timeout: float = 10.0) -> Any:
         """The first message that arrives from now on (AssertionError if none does in time)."""

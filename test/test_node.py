@@ -666,8 +666,11 @@ def test_reset_returns_to_the_initial_pose(client, quiet_arm, effort_publisher):
     command(effort_publisher, ARM.dof_names, [0.0, 0.0, 0.0, 6.0])
     time.sleep(0.5)
     answer = call_service(client, Trigger, "reset", Trigger.Request())
+    answered = time.time()
     assert answer.success and "left_arm" in answer.message
-    moved = np.asarray(quiet_arm.next().position) - ARM.neutral
+    # The first state taken after the answer; one taken before the reset may still be in flight (it failed a
+    # clean clone once: the elbow 2.6 rad off). Gravity moves the elbow 0.04 rad in the 50 ms after a reset.
+    moved = np.asarray(quiet_arm.stamped_after(answered).position) - ARM.neutral
     np.testing.assert_allclose(np.angle(np.exp(1j * moved)), 0.0, atol=0.05)  # periodic DOFs wrap into [0, 2 pi)
 
 

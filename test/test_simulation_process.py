@@ -184,9 +184,7 @@ def test_a_diverging_limb_is_reset_to_its_initial_pose_and_counted(client, node,
         fields = {item.key: item.value for s in status.status if s.hardware_id == "left_arm" for item in s.values}
         assert int(fields["divergences"]) >= 1
         assert call_service(client, Trigger, "reset", Trigger.Request()).success
-        since = time.monotonic()
-        joint_states.next()
-        back = arm_poses(joint_states, since)[0]
+        back = np.asarray(joint_states.stamped_after(time.time()).position)[: ARM.n_dof]
         np.testing.assert_allclose(np.angle(np.exp(1j * (back - ARM.neutral))), 0.0, atol=0.05)
     finally:
         assert set_parameters(client, {"simulate.max_effort": PARAMETERS_BY_NAME["simulate.max_effort"].default})[0]
