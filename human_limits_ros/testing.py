@@ -38,7 +38,9 @@ from .model import SHIPPED_NETWORKS
 READY_LINE = re.compile(r"human_limits\]: serving ")  # the node's first log line once its services exist
 # With NUMBA_DEBUG_CACHE=1 numba prints this line for every kernel it compiles (and caches) instead of loading.
 KERNEL_COMPILED = re.compile(r"\[cache\] data saved to '([^']+)'")
-STAMP_GUARD = 0.02  # s: the stamps are the system clock's at the loop's start plus monotonic time since
+# s: a message counts as made after a moment when stamped this much later (the simulator's stamps are the system
+# clock's reading at its start plus monotonic time, from which the system clock may drift).
+STAMP_GUARD = 0.02
 
 
 def default_params_file() -> Path:
