@@ -43,6 +43,7 @@ SIMULATED_EXPLORATION = {"simulate.exploration.enabled": False}
 SIMULATED = {"simulate.limbs": ["left_arm", "left_leg"], **SIMULATED_EXPLORATION}
 PUSH = 1.5  # s a torque is applied for
 SHOULDER_TORQUE = [8.0, 0.0, 0.0, 0.0]  # N m: from neutral into poses the network calls deeply invalid (-61°)
+DEFAULT_MAX_EFFORT = PARAMETERS_BY_NAME["simulate.max_effort"].default
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +165,7 @@ def test_a_simulate_parameter_is_in_effect_when_set_parameters_answers(client, j
                                           timeout=5.0)  # fmt: skip
             assert state is not None, f"{torque} N m under simulate.max_effort = {limit} never applied"
     finally:
-        assert set_parameters(client, {"simulate.max_effort": PARAMETERS_BY_NAME["simulate.max_effort"].default})[0]
+        assert set_parameters(client, {"simulate.max_effort": DEFAULT_MAX_EFFORT})[0].successful
 
 
 def test_a_diverging_limb_is_reset_to_its_initial_pose_and_counted(client, node, joint_states, effort):
@@ -187,7 +188,7 @@ def test_a_diverging_limb_is_reset_to_its_initial_pose_and_counted(client, node,
         back = np.asarray(joint_states.stamped_after(time.time()).position)[: ARM.n_dof]
         np.testing.assert_allclose(np.angle(np.exp(1j * (back - ARM.neutral))), 0.0, atol=0.05)
     finally:
-        assert set_parameters(client, {"simulate.max_effort": PARAMETERS_BY_NAME["simulate.max_effort"].default})[0]
+        assert set_parameters(client, {"simulate.max_effort": DEFAULT_MAX_EFFORT})[0].successful
 
 
 def test_ik_parameters_take_effect_at_run_time(client, arm, rng):
