@@ -34,6 +34,7 @@ from typing import Any
 
 import rclpy
 from geometry_msgs.msg import Point
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -60,9 +61,14 @@ BUSY = "node busy: "  # how the node's refusal of a heavy request without a turn
 def spin_until(executor: Executor, done: Callable[[], bool]) -> None:
     """Spin ``executor`` in SPIN_PERIOD slices until ``done()``. A close or a signal then takes effect between
     slices: shutting an executor down under a running spin races rclpy's teardown of its guard conditions,
-    and rclpy's own signal thread does the same (docs/reliability.md, "Stopping")."""
+    and rclpy's own signal thread does the same (docs/reliability.md, "Stopping").
+
+    A slice that raises InvalidHandle is skipped: another thread destroyed an entity while the executor built
+    its wait set (rclpy 7.1 re-enters a QoS event handler it has taken in; rclpy#1206, #1284). The entity has
+    left its node by then, and the next slice builds its wait set without it (docs/reliability.md)."""
     while not done():
-        executor.spin_once(timeout_sec=SPIN_PERIOD)
+        with contextlib.suppress(InvalidHandle):
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
 
 
 def refused_as_busy(response: Any) -> bool:

@@ -337,6 +337,11 @@ def main(args: Sequence[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # Ctrl-C or SIGTERM again is ignored from here on, as ros2 launch ignores a second Ctrl-C: raised, it
+        # would cut the stop short (a traceback, exit status -2). SIG_IGN, not a handler of Python's: Python
+        # restores its handlers' signals to the default (death) as the interpreter ends.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         # A stop that outlasts STOP_DIAGNOSIS writes every thread's stack to stderr; a stop in time says nothing.
         faulthandler.dump_traceback_later(STOP_DIAGNOSIS)
         executor.shutdown()

@@ -4,13 +4,19 @@ from __future__ import annotations
 
 import json
 import subprocess
+import threading
+import time
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.task import Future
+from sensor_msgs.msg import JointState
 
-from human_limits_ros.cli import BUSY, settled
+from human_limits_ros.cli import BUSY, settled, spin_until
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.projection import project_to_valid
@@ -174,3 +180,48 @@ def test_a_repeats_busy_refusal_is_not_the_answer_while_the_first_copy_runs():
     assert settled([answered_with(busy), answered_with(solved)]) is solved
     assert settled([answered_with(busy), answered_with(busy)]).message.startswith(BUSY)
     assert settled([answered_with(None)]) is None
+
+
+CHURN_SECONDS = 8.0  # the unfixed spin_until died within it in every run here (after 0.5-14 s)
+
+
+def test_spin_until_outlives_entities_destroyed_by_another_thread(ros):
+    """The node's executor spins in one thread while another (a tracked body's drop, a client's close) destroys
+    publishers and subscriptions: rclpy can raise InvalidHandle from the wait set's construction, which ended
+    the node's spin in CI. Many live publishers make the construction long enough to hit it."""
+    node = rclpy.create_node("churn")
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    for i in range(60):
+        node.create_publisher(JointState, f"churn/kept_{i}", 10)
+    closing, failures = threading.Event(), []
+
+    def spin() -> None:
+        try:
+            spin_until(executor, closing.is_set)
+        except Exception as error:  # the failure this test is about, reported below
+            failures.append(error)
+
+    spinner = threading.Thread(target=spin)
+    spinner.start()
+    try:
+        deadline = time.monotonic() + CHURN_SECONDS
+        while time.monotonic() < deadline and spinner.is_alive():
+            topics = [f"churn/topic_{i}" for i in range(5)]
+            publishers = [node.create_publisher(JointState, topic, 10) for topic in topics]
+            subscriptions = [node.create_subscription(JointState, topic, lambda _: None, 10,
+                                                      callback_group=MutuallyExclusiveCallbackGroup())
+                             for topic in topics]  # fmt: skip
+            for entity in publishers:
+                node.destroy_publisher(entity)
+            for entity in subscriptions:
+                node.destroy_subscription(entity)
+        assert spinner.is_alive(), f"the spin ended: {failures!r}"
+        ticked = threading.Event()
+        node.create_timer(0.01, ticked.set)
+        assert ticked.wait(5.0), "the executor no longer runs callbacks"
+    finally:
+        closing.set()
+        spinner.join()
+        executor.shutdown()
+        node.destroy_node()

@@ -416,6 +416,20 @@ def test_sigterm_stops_the_node_and_its_simulation_process_cleanly(domain, netwo
     assert not Path(f"/proc/{simulation}").exists() or " Z " in Path(f"/proc/{simulation}/stat").read_text()
 
 
+def test_ctrl_c_pressed_again_during_the_stop_does_not_cut_it_short(domain, networks):
+    """Ctrl-C every 0.1 s until the node has stopped: each one after the first lands in some phase of the
+    stop, and none may break it (it did: a KeyboardInterrupt in the simulation process's join, exit -2)."""
+    process = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/impatient").start()
+    (simulation,) = simulation_processes(process.process.pid)
+    deadline = time.monotonic() + 10.0
+    while process.process.poll() is None and time.monotonic() < deadline:
+        process.process.send_signal(signal.SIGINT)
+        time.sleep(0.1)
+    assert process.process.wait(10.0) == 0, process.output()
+    assert "Traceback" not in process.output()
+    assert not Path(f"/proc/{simulation}").exists() or " Z " in Path(f"/proc/{simulation}/stat").read_text()
+
+
 def test_ctrl_c_stops_a_node_started_with_sigint_ignored(domain, networks):
     """A shell's background job (and nohup) starts its children with SIGINT ignored, which a Python program
     keeps: the node must take Ctrl-C all the same (seen: a node that ignored it, killed after 30 s)."""
