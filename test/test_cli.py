@@ -182,7 +182,7 @@ def test_a_repeats_busy_refusal_is_not_the_answer_while_the_first_copy_runs():
     assert settled([answered_with(None)]) is None
 
 
-CHURN_SECONDS = 8.0  # the unfixed spin_until died within it in every run here (after 0.5-14 s)
+CHURN_SECONDS = 8.0  # the unfixed spin_until died in 7 of 7 runs here, after 0.4-13 s of this churn
 
 
 def test_spin_until_outlives_entities_destroyed_by_another_thread(ros):
