@@ -54,6 +54,7 @@ SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabilit
 
 
 SPIN_PERIOD = 0.1  # s: the slices executors spin in (spin_until): a close or Ctrl-C acts between them
+RACED_SLICES = 10  # slices in a row that spin_until skips for an entity destroyed meanwhile
 FIRST_ANSWER_WAIT = 1.0  # s: a first request unanswered this long is sent again; also how often call checks
 BUSY = "node busy: "  # how the node's refusal of a heavy request without a turn begins
 
@@ -65,10 +66,17 @@ def spin_until(executor: Executor, done: Callable[[], bool]) -> None:
 
     A slice that raises InvalidHandle is skipped: another thread destroyed an entity while the executor built
     its wait set (rclpy 7.1 re-enters a QoS event handler it has taken in; rclpy#1206, #1284). The entity has
-    left its node by then, and the next slice builds its wait set without it (docs/reliability.md)."""
+    left its node by then, and the next slice builds its wait set without it (docs/reliability.md). More
+    than RACED_SLICES such slices in a row are no race but an entity left destroyed in its node: raised."""
+    raced = 0
     while not done():
-        with contextlib.suppress(InvalidHandle):
+        try:
             executor.spin_once(timeout_sec=SPIN_PERIOD)
+            raced = 0
+        except InvalidHandle:
+            raced += 1
+            if raced > RACED_SLICES:
+                raise
 
 
 def refused_as_busy(response: Any) -> bool:

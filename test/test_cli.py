@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
@@ -223,5 +224,20 @@ def test_spin_until_outlives_entities_destroyed_by_another_thread(ros):
     finally:
         closing.set()
         spinner.join()
+        executor.shutdown()
+        node.destroy_node()
+
+
+def test_spin_until_raises_for_an_entity_left_destroyed_in_its_node(ros):
+    """A publisher destroyed behind its node's back leaves its event handlers among the node's waitables: every
+    slice raises, which is a bug to report, not a race to skip."""
+    node = rclpy.create_node("left_destroyed")
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    node.create_publisher(JointState, "left_destroyed/topic", 10).destroy()
+    try:
+        with pytest.raises(InvalidHandle):
+            spin_until(executor, lambda: False)
+    finally:
         executor.shutdown()
         node.destroy_node()
