@@ -54,7 +54,9 @@ SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabilit
 
 
 SPIN_PERIOD = 0.1  # s: the slices executors spin in (spin_until): a close or Ctrl-C acts between them
-RACED_SLICES = 10  # slices in a row that spin_until skips for an entity destroyed meanwhile
+# s of slices that all raise InvalidHandle before spin_until raises it; the longest such run measured under the
+# test's churn lasted 0.37 s alone, 0.47 s with three churns side by side on two cores (docs/reliability.md)
+RACE_WINDOW = 5.0
 FIRST_ANSWER_WAIT = 1.0  # s: a first request unanswered this long is sent again; also how often call checks
 BUSY = "node busy: "  # how the node's refusal of a heavy request without a turn begins
 
@@ -66,16 +68,17 @@ def spin_until(executor: Executor, done: Callable[[], bool]) -> None:
 
     A slice that raises InvalidHandle is skipped: another thread destroyed an entity while the executor built
     its wait set (rclpy 7.1 re-enters a QoS event handler it has taken in; rclpy#1206, #1284). The entity has
-    left its node by then, and the next slice builds its wait set without it (docs/reliability.md). More
-    than RACED_SLICES such slices in a row are no race but an entity left destroyed in its node: raised."""
-    raced = 0
+    left its node by then, and the next slice builds its wait set without it (docs/reliability.md). Slices
+    that all raise for RACE_WINDOW are no race but an entity left destroyed in its node: raised."""
+    raising_since = None
     while not done():
         try:
             executor.spin_once(timeout_sec=SPIN_PERIOD)
-            raced = 0
+            raising_since = None
         except InvalidHandle:
-            raced += 1
-            if raced > RACED_SLICES:
+            now = time.monotonic()
+            raising_since = now if raising_since is None else raising_since
+            if now - raising_since > RACE_WINDOW:
                 raise
 
 

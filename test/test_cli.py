@@ -17,6 +17,7 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
+from human_limits_ros import cli
 from human_limits_ros.cli import BUSY, settled, spin_until
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.model import load_limb_model
@@ -228,9 +229,10 @@ def test_spin_until_outlives_entities_destroyed_by_another_thread(ros):
         node.destroy_node()
 
 
-def test_spin_until_raises_for_an_entity_left_destroyed_in_its_node(ros):
+def test_spin_until_raises_for_an_entity_left_destroyed_in_its_node(ros, monkeypatch):
     """A publisher destroyed behind its node's back leaves its event handlers among the node's waitables: every
-    slice raises, which is a bug to report, not a race to skip."""
+    slice raises, which is a bug to report, not a race to skip (within a shorter window, to spare the time)."""
+    monkeypatch.setattr(cli, "RACE_WINDOW", 0.5)
     node = rclpy.create_node("left_destroyed")
     executor = MultiThreadedExecutor(num_threads=2)
     executor.add_node(node)
