@@ -44,6 +44,7 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from .bodies import Bodies
 from .cli import BUSY, SERVICE_QOS, spin_until
 from .joint_map import JointMap, project_joints, solve_joints_ik
+from .launcher import SimulationChild
 from .limbs import get_limb
 from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
 from .model import LimbModel, ModelError, load_limb_model
@@ -91,7 +92,9 @@ class StartupError(RuntimeError):
 
 
 class HumanLimitsNode(Node):
-    def __init__(self, **node_options: Any) -> None:
+    def __init__(self, simulation_child: SimulationChild | None = None, **node_options: Any) -> None:
+        """``simulation_child``: the simulation process the launcher started (``launcher``), adopted if the node
+        simulates and ended if not; without it the node starts one if it simulates."""
         super().__init__(NODE_NAME, **node_options)
         try:
             values = {spec.name: self.declare_parameter(spec.name, spec.default, spec.declared()).value
@@ -100,7 +103,12 @@ class HumanLimitsNode(Node):
         except (ParameterException, ValueError) as error:
             raise StartupError(str(error)) from None
         simulation = self.settings.simulation  # its process loads while this one does (simulation_process)
-        self.simulation = Simulation(self, simulation, self.settings.network_directory) if simulation else None
+        if simulation:
+            self.simulation = Simulation(self, simulation, self.settings.network_directory, simulation_child)
+        else:
+            self.simulation = None
+            if simulation_child:
+                simulation_child.end(started=False)
         try:
             self.models = {limb: load_limb_model(limb, self.settings.network_directory)
                            for limb in self.settings.joint_map.limbs}  # fmt: skip
@@ -307,8 +315,9 @@ def interrupted(_signal: int, _frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def main(args: Sequence[str] | None = None) -> int:
-    """Console script ``human_limits_node``: spin until interrupted; exit 1 with one line if it cannot start.
+def main(args: Sequence[str] | None = None, simulation_child: SimulationChild | None = None) -> int:
+    """The node's process (the console script ``human_limits_node`` runs it from ``launcher``, with the
+    simulation process already started): spin until interrupted; exit 1 with one line if it cannot start.
 
     Ctrl-C and SIGTERM are Python's, not rclpy's: rclpy's signal thread triggers the executor's guard
     condition while the main thread, already interrupted, destroys it (a segmentation fault in 5 of
@@ -328,7 +337,7 @@ def main(args: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, interrupted)
     executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
     try:
-        node = HumanLimitsNode()
+        node = HumanLimitsNode(simulation_child)
         executor.add_node(node)
         spin_until(executor, lambda: not rclpy.ok())
     except StartupError as error:

@@ -11,8 +11,6 @@ measured: docs/reliability.md.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
-import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -27,13 +25,13 @@ from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import SetBool, Trigger
 
 from .cli import SERVICE_QOS, spin_until
+from .launcher import STOP_TIMEOUT, SimulationChild, start_simulation_process
 from .model import ModelError, load_limb_model
 from .parameters import SimulationSettings
 from .simulation import SimulationLoop, SimulationNames
 
 START_TIMEOUT = 60.0  # s the node waits for the simulation process to be stepping (imports, DART, models)
 ANSWER_TIMEOUT = 5.0  # s the node waits for the process to answer a reset or a configure
-STOP_TIMEOUT = 2.0  # s the process gets to end by itself before it is terminated
 
 
 @dataclass(frozen=True)
@@ -49,22 +47,22 @@ class Simulation:
     """The node's side: starts the simulation process, serves ``~/reset`` and ``~/set_enforcement``, passes
     settings on (``configure``) and ends the process (``stop``).
 
-    The process starts at once and loads while the node does; ``wait_until_stepping`` waits for it (a
-    RuntimeError with the reason if it could not start, for example the simulator refuses a network)."""
+    The process is ``child`` when the launcher started it before the node's imports (``launcher``), else it
+    starts here; either way it gets its start at once and loads while the node does. ``wait_until_stepping``
+    waits for it (a RuntimeError with the reason if it could not start, for example the simulator refuses a
+    network)."""
 
-    def __init__(self, node: Node, settings: SimulationSettings, network_directory: str | None) -> None:
+    def __init__(self, node: Node, settings: SimulationSettings, network_directory: str | None,
+                 child: SimulationChild | None = None) -> None:  # fmt: skip
         self._node = node
         names = SimulationNames(node=node.get_fully_qualified_name(),
                                 joint_states=node.resolve_topic_name("joint_states"),
                                 markers=node.resolve_topic_name("~/markers"),
                                 effort_command=node.resolve_topic_name("~/effort_command"))  # fmt: skip
-        start = SimulationStart(names, settings, network_directory)
-        context = multiprocessing.get_context("spawn")  # a fork would copy the node's DDS threads' state
-        self._connection, child = context.Pipe()
-        self._process = context.Process(target=serve, args=(child, start), name=f"{names.node}_simulation",
-                                        daemon=True)  # fmt: skip
-        self._process.start()
-        child.close()  # the child's end lives in the child alone: its EOF is the node's end
+        self._child = child or start_simulation_process()
+        self._process, self._connection = self._child
+        with contextlib.suppress(OSError):  # a process that died in its imports: wait_until_stepping says so
+            self._connection.send(("start", SimulationStart(names, settings, network_directory)))
         self._lock = threading.Lock()  # one exchange on the pipe at a time
 
     def wait_until_stepping(self) -> None:
@@ -95,13 +93,8 @@ class Simulation:
             self._node.get_logger().error(f"simulate.* not confirmed by the simulation process: {detail}")
 
     def stop(self) -> None:
-        with self._lock, contextlib.suppress(OSError):  # OSError: the process is already gone
-            self._connection.send(("stop", None))
-        self._process.join(STOP_TIMEOUT)
-        if self._process.is_alive():
-            self._process.terminate()
-            self._process.join(STOP_TIMEOUT)
-        self._connection.close()
+        with self._lock:
+            self._child.end()
 
     def _answer(self, expected: str, timeout: float) -> tuple[str, str]:
         """The process's answer ``expected`` or "failed"; a late answer to an earlier command that timed out is
@@ -138,8 +131,8 @@ class Simulation:
 
 
 def serve(connection: Connection, start: SimulationStart) -> None:
-    """The simulation process: a node of its own running the loop until told to stop or the pipe closes."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the node ends this process
+    """The simulation process (started by ``launcher``): a node of its own running the loop until told to stop
+    or the pipe closes. It ignores Ctrl-C: the node ends it."""
     rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     try:
         namespace, name = start.names.node.rsplit("/", 1)  # the served node's, from its fully qualified name
@@ -148,15 +141,15 @@ def serve(connection: Connection, start: SimulationStart) -> None:
             models = {limb: load_limb_model(limb, start.network_directory) for limb in start.settings.limbs}
             loop = SimulationLoop(node, start.settings, models, start.names)
         except (ModelError, ValueError, RuntimeError) as error:  # the simulator refuses a network (no valid pose)
-            connection.send(("failed", str(error)))
+            _tell(connection, ("failed", str(error)))
             return
         executor, stopped = SingleThreadedExecutor(), threading.Event()
         executor.add_node(node)
         spinner = threading.Thread(target=spin_until, args=(executor, stopped.is_set),
                                    name="human_limits_simulation_executor", daemon=True)  # fmt: skip
         spinner.start()
-        connection.send(("ready", ""))
-        _follow(connection, loop)
+        if _tell(connection, ("ready", "")):
+            _follow(connection, loop)
         loop.stop()
         stopped.set()
         spinner.join(STOP_TIMEOUT)
@@ -177,6 +170,19 @@ def _follow(connection: Connection, loop: SimulationLoop) -> None:
             return
         if command == "configure":
             loop.configure(argument)
-            connection.send(("configured", ""))
+            reply = ("configured", "")
         elif command == "reset":
-            connection.send(("reset", loop.reset()))
+            reply = ("reset", loop.reset())
+        else:
+            continue
+        if not _tell(connection, reply):
+            return
+
+
+def _tell(connection: Connection, message: tuple[str, str]) -> bool:
+    """Send ``message`` to the node; False if it has ended meanwhile (a start that failed in the node too)."""
+    try:
+        connection.send(message)
+    except OSError:  # BrokenPipeError: the node closed its end
+        return False
+    return True

@@ -205,6 +205,18 @@ def test_the_simulation_runs_in_a_process_of_its_own_and_its_thread_asks_to_run_
     assert (raised, refused) in {(1, False), (0, True)}, (nices, base)
 
 
+def test_a_node_that_does_not_simulate_ends_the_simulation_process_started_for_it(domain, networks):
+    """The console script starts the simulation process before the node has read its parameters (launcher):
+    with simulate.enabled false the node ends it as it starts, serves, and stops cleanly."""
+    process = NodeProcess(domain, {"network_directory": str(networks), "simulate.enabled": False},
+                          namespace="/unsimulated").start()  # fmt: skip
+    try:
+        assert simulation_processes(process.process.pid) == []
+        assert process.wait_for_line("simulating nothing", 0.0) is not None, process.output()
+    finally:
+        assert process.stop() == 0, process.output()
+
+
 def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
     """Three threads of another client keep the node busy with heavy requests for LOADED_SECONDS: joint_states stay
     on their grid (consecutive stamps a whole number of periods apart, at most 1 % of the ticks missing or
