@@ -68,11 +68,22 @@ def _serve_when_started(connection: Connection) -> None:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """Start the simulation process, then import and run the node (``node.main``), which adopts it."""
+    """Start the simulation process, then import and run the node (``node.main``), which adopts it.
+
+    Ctrl-C during the imports ends the start quietly once they are done (exit status 0): raised inside
+    them, it came out as a traceback, or as an ImportError of an extension module interrupted in its
+    initialisation (dartpy's)."""
+    # The process inherits the ignored Ctrl-C from its first instruction on (Python keeps an ignored SIGINT),
+    # so a Ctrl-C to the whole group cannot interrupt its bootstrap either.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     child = start_simulation_process()
+    interrupted: list[int] = []
+    signal.signal(signal.SIGINT, lambda number, _frame: interrupted.append(number))
     try:
         from .node import main as node_main  # imported while the simulation process imports
 
-        return node_main(args, simulation_child=child)
+        if interrupted:
+            return 0
+        return node_main(args, simulation_child=child)  # it sets its own handlers
     finally:
         child.end(started=False)  # a node that simulated has ended it already (its stop), gracefully

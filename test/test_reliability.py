@@ -393,10 +393,9 @@ def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, ne
         first.process.wait(10.0)
         killed_at, killed_ns = len(outcomes), time.time_ns()
         deadline = time.monotonic() + 5.0
-        while Path(f"/proc/{orphan}").exists() and time.monotonic() < deadline:
+        while running(orphan) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not Path(f"/proc/{orphan}").exists() or " Z " in Path(f"/proc/{orphan}/stat").read_text(), \
-            "the killed node's simulation process lives on"
+        assert not running(orphan), "the killed node's simulation process lives on"
         second.start()
         deadline = time.monotonic() + 20.0
         while time.monotonic() < deadline and outcomes[-3:] != ["answered"] * 3:
@@ -406,11 +405,14 @@ def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, ne
         assert outcomes[:killed_at].count("answered") > 10
         assert outcomes[-3:] == ["answered"] * 3, outcomes[killed_at:]
         assert "refused" not in outcomes
-        lines = [watch.stdout.readline() for _ in range(30)]  # 10 a second: the new node's by now
-        assert all(line.startswith("{") for line in lines), [line for line in lines if not line.startswith("{")]
-        watched = [json.loads(line) for line in lines]
-        after = [record for record in watched if record["stamp"] * 1e9 > killed_ns]
-        assert after and all(record["check"]["success"] for record in after), watched[-1]
+        # 10 lines a second, the killed node's first: as many as it printed before the kill, which grows with
+        # the time the client took to discover the node's services.
+        watched: list[dict] = []
+        while len(after := [record for record in watched if record["stamp"] * 1e9 > killed_ns]) < 10:
+            line = watch.stdout.readline()  # "" once watch has given up (its --timeout)
+            assert line.startswith("{"), (line, watched[-1:])
+            watched.append(json.loads(line))
+        assert all(record["check"]["success"] for record in after), after
     finally:
         stop.set()
         client.close()
@@ -425,7 +427,7 @@ def test_sigterm_stops_the_node_and_its_simulation_process_cleanly(domain, netwo
     (simulation,) = simulation_processes(process.process.pid)
     process.process.terminate()
     assert process.process.wait(10.0) == 0, process.output()
-    assert not Path(f"/proc/{simulation}").exists() or " Z " in Path(f"/proc/{simulation}/stat").read_text()
+    assert not running(simulation)
 
 
 def test_ctrl_c_pressed_again_during_the_stop_does_not_cut_it_short(domain, networks):
@@ -439,7 +441,35 @@ def test_ctrl_c_pressed_again_during_the_stop_does_not_cut_it_short(domain, netw
         time.sleep(0.1)
     assert process.process.wait(10.0) == 0, process.output()
     assert "Traceback" not in process.output()
-    assert not Path(f"/proc/{simulation}").exists() or " Z " in Path(f"/proc/{simulation}/stat").read_text()
+    assert not running(simulation)
+
+
+@pytest.mark.parametrize("delay", [0.3, 1.0, 2.0])
+def test_ctrl_c_during_the_start_ends_it_quietly(domain, networks, delay):
+    """Ctrl-C while the node imports or loads, its simulation process started beside it (launcher): exit
+    status 0, nothing but the node's log printed, no process left. Raised inside the imports it printed a
+    traceback (exit status -2), or an ImportError of dartpy interrupted in its initialisation."""
+    node = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/hasty")
+    process = subprocess.Popen(node.command, env=node.environment, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True)  # fmt: skip
+    time.sleep(delay)
+    started = process_tree(process.pid)[1:]
+    process.send_signal(signal.SIGINT)
+    output, _ = process.communicate(timeout=30.0)
+    assert process.returncode == 0, output
+    assert "Traceback" not in output and "Error" not in output, output
+    deadline = time.monotonic() + 5.0
+    while (left := [pid for pid in started if running(pid)]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not left, (started, output)
+
+
+def running(pid: int) -> bool:
+    """The process exists and is no zombie."""
+    try:
+        return " Z " not in Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
 
 
 def test_ctrl_c_stops_a_node_started_with_sigint_ignored(domain, networks):
