@@ -446,15 +446,16 @@ def test_ctrl_c_pressed_again_during_the_stop_does_not_cut_it_short(domain, netw
 
 @pytest.mark.parametrize("delay", [0.3, 1.0, 2.0])
 def test_ctrl_c_during_the_start_ends_it_quietly(domain, networks, delay):
-    """Ctrl-C while the node imports or loads, its simulation process started beside it (launcher): exit
-    status 0, nothing but the node's log printed, no process left. Raised inside the imports it printed a
-    traceback (exit status -2), or an ImportError of dartpy interrupted in its initialisation."""
+    """Ctrl-C (to the process group, as a terminal sends it) while the node imports or loads, its simulation
+    process started beside it (launcher): exit status 0, nothing but the node's log printed, no process left.
+    Raised inside the imports it printed a traceback (exit status -2), or an ImportError of dartpy
+    interrupted in its initialisation."""
     node = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/hasty")
     process = subprocess.Popen(node.command, env=node.environment, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               text=True)  # fmt: skip
+                               text=True, start_new_session=True)  # fmt: skip
     time.sleep(delay)
     started = process_tree(process.pid)[1:]
-    process.send_signal(signal.SIGINT)
+    os.killpg(process.pid, signal.SIGINT)
     output, _ = process.communicate(timeout=30.0)
     assert process.returncode == 0, output
     assert "Traceback" not in output and "Error" not in output, output
