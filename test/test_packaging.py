@@ -43,3 +43,13 @@ def test_each_layer_imports_without_the_layers_above(module):
     probe = f"import sys, {module}; print(' '.join(sorted(m for m in {LAYERS[module]!r} if m in sys.modules)))"
     loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert loaded.split() == [], f"{module} loads {loaded.strip()}"
+
+
+def test_the_console_scripts_module_loads_nothing_heavy():
+    """``launcher`` spawns the simulation process before the node's imports, so that the two import side by side
+    (docs/reliability.md, "The start"); the process's interpreter imports it too. Heavy imports there would
+    run one after the other again."""
+    heavy = ("numpy", "numba", "scipy", "rclpy", "dartpy", "torch", "pinocchio")
+    probe = f"import sys, human_limits_ros.launcher; print(' '.join(m for m in {heavy!r} if m in sys.modules))"
+    loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert loaded.split() == [], f"human_limits_ros.launcher loads {loaded.strip()}"
