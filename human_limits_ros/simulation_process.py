@@ -60,9 +60,8 @@ class Simulation:
                                 markers=node.resolve_topic_name("~/markers"),
                                 effort_command=node.resolve_topic_name("~/effort_command"))  # fmt: skip
         self._child = child or start_simulation_process()
-        self._process, self._connection = self._child
         with contextlib.suppress(OSError):  # a process that died in its imports: wait_until_stepping says so
-            self._connection.send(("start", SimulationStart(names, settings, network_directory)))
+            self._child.connection.send(("start", SimulationStart(names, settings, network_directory)))
         self._lock = threading.Lock()  # one exchange on the pipe at a time
 
     def wait_until_stepping(self) -> None:
@@ -84,7 +83,7 @@ class Simulation:
         new simulate.max_effort is judged by it)."""
         with self._lock:
             try:
-                self._connection.send(("configure", settings))
+                self._child.connection.send(("configure", settings))
             except OSError as error:
                 self._node.get_logger().error(f"simulate.* not applied, the simulation process is gone: {error}")
                 return
@@ -101,18 +100,18 @@ class Simulation:
         skipped."""
         deadline = time.monotonic() + timeout
         try:
-            while self._connection.poll(max(0.0, deadline - time.monotonic())):
-                kind, detail = self._connection.recv()
+            while self._child.connection.poll(max(0.0, deadline - time.monotonic())):
+                kind, detail = self._child.connection.recv()
                 if kind in (expected, "failed"):
                     return kind, detail
         except (EOFError, OSError):
-            return "failed", f"the simulation process ended (exit code {self._process.exitcode})"
+            return "failed", f"the simulation process ended (exit code {self._child.process.exitcode})"
         return "failed", f"the simulation process did not answer within {timeout:g} s"
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._lock:
             try:
-                self._connection.send(("reset", None))
+                self._child.connection.send(("reset", None))
             except OSError as error:
                 response.success, response.message = False, f"the simulation process is gone: {error}"
                 return response
