@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 from threadpoolctl import ThreadpoolController
 
-from .features import FEATURE_SETS, FRAME_SOFTENING, FeatureMap, feature_kernel, pullback_kernel
+from .features import FEATURE_SETS, FRAME_SOFTENING, FeatureLayout, FeatureMap, feature_kernel, pullback_kernel
 from .kinematics import check_poses
 from .limbs import LimbSpec, get_limb
 
@@ -95,6 +95,24 @@ def _one_pose_output(q, mirror, layout, weights, biases):  # pragma: no cover - 
     return float(z), grad
 
 
+@njit(cache=True, nogil=True)
+def _network_output(q, network):  # pragma: no cover - compiled
+    """z and dz/dq of one pose, from ``LimbModel.network``."""
+    mirror, layout, weights, biases, _ = network
+    return _one_pose_output(q, mirror, FeatureLayout(*layout), weights, biases)
+
+
+@njit(cache=True, nogil=True)
+def one_pose_value(q, network):  # pragma: no cover - compiled
+    """C and dC/dq (n_dof,) of one pose (n_dof,), unchecked, from ``LimbModel.network``: what
+    ``LimbModel.evaluate_one`` returns, callable from other compiled code (the simulator's step)."""
+    z, grad = _network_output(q, network)
+    if not network[4]:  # the output is C itself (DISTANCE)
+        return z, grad
+    sigmoid = 0.5 * (1.0 + np.tanh(0.5 * z))
+    return sigmoid - 0.5, sigmoid * (1.0 - sigmoid) * grad
+
+
 @dataclass(frozen=True, eq=False)  # compared and hashed by identity: caches key on a loaded network
 class LimbModel:
     """C(q) for one limb: a pose is valid when it lies inside the box and C > 0 (``valid``).
@@ -160,10 +178,11 @@ class LimbModel:
         # The network was trained in float32; evaluating it so halves the cost of its matrix products.
         layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in zip(self.weights, self.biases, strict=True)]
         object.__setattr__(self, "_layers", layers)
-        compiled_layers = (tuple(w for w, _ in layers), tuple(b for _, b in layers))
-        # Everything evaluate_one passes besides q, built once: it is the simulator's per-step call.
-        arguments = (self.spec.mirror_signs, self.features.layout, *compiled_layers)
-        object.__setattr__(self, "_one_pose_arguments", arguments)
+        # What the one-pose kernels read besides q, built once: the simulator's per-step call. A plain tuple:
+        # numba's dispatch reads it in 2 us, against 3.8 us with the layout as its NamedTuple.
+        network = (self.spec.mirror_signs, tuple(self.features.layout), tuple(w for w, _ in layers),
+                   tuple(b for _, b in layers), self.output == SIGMOID)  # fmt: skip
+        object.__setattr__(self, "network", network)
 
     def evaluate_one(self, q: np.ndarray) -> tuple[float, np.ndarray]:
         """C and dC/dq (n_dof,) of one pose (n_dof,), unchecked: the simulator's per-step call.
@@ -171,17 +190,13 @@ class LimbModel:
         Same arithmetic as ``evaluate`` (float32 layers), as compiled loops instead of matrix products,
         which for one pose are all call overhead.
         """
-        z, grad = _one_pose_output(q, *self._one_pose_arguments)
-        if self.output == DISTANCE:
-            return z, grad
-        sigmoid = 0.5 * (1.0 + np.tanh(0.5 * z))
-        return sigmoid - 0.5, sigmoid * (1.0 - sigmoid) * grad
+        return one_pose_value(q, self.network)
 
     def _output(self, q: np.ndarray, gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """The network's output z (N,) and dz/dq, before the output's transform (none for DISTANCE)."""
         q = check_poses(self.spec, q)
         if len(q) == 1 and gradient:
-            z, grad = _one_pose_output(q[0], *self._one_pose_arguments)
+            z, grad = _network_output(q[0], self.network)
             return np.array([z]), grad[None]
         if len(q) <= CHUNK:
             # Small products: BLAS threads only add start-up and spin-waits (measured 1.5-25x slower).

@@ -16,31 +16,25 @@ from typing import NamedTuple
 
 import dartpy as dart
 import numpy as np
-from numba import njit
 
-from .lcp import Box, box_violated, build_rows, solve_rows
+from .lcp import Box
 from .limbs import LimbSpec, get_limb
 from .model import LimbModel, load_limb_model
+from .sim_step import (
+    ACTIVATIONS,
+    DIVERGED_SPEED,
+    EVALUATIONS,
+    NO_ROWS,
+    VIOLATIONS,
+    all_finite,
+    evaluate_at,
+    plan_box_step,
+    plan_step,
+    relinearise_step,
+    solve_step,
+    to_project,
+)
 from .skeleton import BODY_MASS, build_skeleton
-
-# The learned row aims a hair beyond the margin: a limb pressed against the limit rests at C = margin + this
-# instead of straddling the margin by round-off.
-TARGET_CLEARANCE = np.radians(0.05)
-# Error reduction once the margin is violated: each step asks back ERROR_REDUCTION of the violation, at most
-# MAX_ERROR_REDUCTION_VELOCITY dt, so that a pose started deep in the invalid set is pushed back without a
-# kick (radians of C per second; from C = -30 degrees, at the margin again within half a second).
-ERROR_REDUCTION = 0.2
-MAX_ERROR_REDUCTION_VELOCITY = 1.0
-# A step whose free motion ends, by the gradient bound, at least this far beyond the margin cannot meet the
-# learned limit: it runs with the box rows alone and evaluates no network (docs/simulator.md).
-SKIP_CLEARANCE = np.radians(0.5)
-# An impulse that moves the step's end this far from where the row was linearised (at tens of rad/s) is
-# linearised again halfway along its move and solved once more, with both linearisations as rows: C's
-# curvature over the move would otherwise leave up to a degree (measured at twice the exploration torques,
-# 46 rad/s: -0.9 degrees; relinearised at the impulse's end -1.5 on a leg at 80 rad/s, halfway -0.36), and the
-# halfway row alone, past a ridge of C where its gradient turns, up to -1.05 (docs/simulator.md).
-RELINEARISATION_MOVE = np.radians(0.25)
-DIVERGED_SPEED = 1e3  # rad/s: beyond this the state is no longer physical
 
 # Viscous joint damping (N m s/rad) per DOF: a passive human joint is well damped; these keep random
 # torques from spinning the Euler coordinates into gimbal lock (docs/dartpy.md) without freezing motion.
@@ -52,67 +46,6 @@ NEUTRAL_MARGIN = 0.05  # C the default pose must clear
 
 class SimulationDiverged(RuntimeError):
     """The state became non-finite or unphysically fast; call reset()."""
-
-
-@njit(cache=True, nogil=True)
-def _free_motion(v, acceleration, positions, signs, dt, v_free, end_pose):  # pragma: no cover - compiled
-    """v_free = v + dt a (DART coordinates) and the pose it ends at, q_f = q + dt v_free (project's)."""
-    for j in range(v.shape[0]):
-        v_free[j] = v[j] + dt * acceleration[j]
-        end_pose[j] = positions[j] + dt * signs[j] * v_free[j]
-
-
-@njit(cache=True, nogil=True)
-def _distance_bound(value, anchor, pose, periodic, lipschitz):  # pragma: no cover - compiled
-    """The least C can be at ``pose`` given C = value at ``anchor`` and |dC/dq| <= lipschitz (full circles on
-    the circle)."""
-    total = 0.0
-    for j in range(pose.shape[0]):
-        difference = pose[j] - anchor[j]
-        if periodic[j]:
-            difference = (difference + np.pi) % (2.0 * np.pi) - np.pi
-        total += difference * difference
-    return value - lipschitz * np.sqrt(total)
-
-
-@njit(cache=True, nogil=True)
-def _row_goal(value_free, gradient, end_pose, positions, margin, dt):  # pragma: no cover - compiled
-    """The learned row's goal, and whether the step begins below the margin: C where it begins is C(q_f)
-    carried back along the free motion to first order; below the margin the goal is an error-reduction step."""
-    value_now = value_free
-    for j in range(end_pose.shape[0]):
-        value_now -= gradient[j] * (end_pose[j] - positions[j])
-    goal = margin + TARGET_CLEARANCE
-    if value_now >= margin:
-        return goal, False
-    return value_now + min(ERROR_REDUCTION * (goal - value_now), MAX_ERROR_REDUCTION_VELOCITY * dt), True
-
-
-@njit(cache=True, nogil=True)
-def _largest_change(after, before):  # pragma: no cover - compiled
-    """max |after - before| over the DOFs."""
-    change = 0.0
-    for j in range(after.shape[0]):
-        change = max(change, abs(after[j] - before[j]))
-    return change
-
-
-@njit(cache=True, nogil=True)
-def _to_project(q, v, signs, periodic, positions, velocities):  # pragma: no cover - compiled
-    """DART state to project coordinates (periodic DOFs wrapped into [0, 2 pi)); False if not sane."""
-    sane = True
-    for j in range(q.shape[0]):
-        sane &= np.isfinite(q[j]) and np.isfinite(v[j]) and abs(v[j]) < DIVERGED_SPEED
-        positions[j] = signs[j] * q[j]
-        if periodic[j]:
-            positions[j] %= 2.0 * np.pi
-        velocities[j] = signs[j] * v[j]
-    return sane
-
-
-@njit(cache=True, nogil=True)
-def _all_finite(values):  # pragma: no cover - compiled
-    return np.isfinite(values).all()
 
 
 class SimState(NamedTuple):
@@ -168,28 +101,27 @@ class LimbSimulator:
         self._world.setTimeStep(self.dt)
         self._world.setGravity(gravity)
         self._world.addSkeleton(self._skeleton)
-        self._gradient = np.zeros(n)  # dC/dq of the last evaluation, this limb's coordinates
         self._periodic = np.array(spec.periodic, dtype=bool)
         bounded_dofs = np.flatnonzero(~self._periodic)
         lower, upper = np.sort([self._signs * spec.lower, self._signs * spec.upper], axis=0)
-        self._box = Box(self._signs, bounded_dofs, lower, upper)
+        self._box = tuple(Box(self._signs, bounded_dofs, lower, upper))  # plain: numba reads it faster
         # The LCP's rows in one array: a relinearised step's learned row where the free motion ends, the learned
         # row (where the free motion ends, or halfway along the impulse's move), then the box rows.
-        self._both_rows = np.zeros((2 + 2 * len(bounded_dofs), n))
+        rows = np.zeros((2 + 2 * len(bounded_dofs), n))
         for k, dof in enumerate(bounded_dofs):
-            self._both_rows[2 + 2 * k, dof], self._both_rows[3 + 2 * k, dof] = 1.0, -1.0
-        self._both_targets, self._both_impulses = np.zeros(len(self._both_rows)), np.zeros(len(self._both_rows))
-        self._rows, self._targets = self._both_rows[1:], self._both_targets[1:]  # one learned row, the box rows
-        self._impulses = np.zeros(len(self._rows))
-        self._box_rows = self._both_rows[2:]  # the box rows alone, for the learned limit off
-        self._box_targets, self._box_impulses = np.zeros(len(self._box_rows)), np.zeros(len(self._box_rows))
-        self._v_free, self._v_plus, self._end_pose = np.zeros(n), np.zeros(n), np.zeros(n)
+            rows[2 + 2 * k, dof], rows[3 + 2 * k, dof] = 1.0, -1.0
+        self._gradient = np.zeros(n)  # dC/dq of the last evaluation, this limb's coordinates
+        self._anchor = np.zeros(n)  # where C was last evaluated (the gradient bound's base; its C in _scalars)
+        # What the step's kernels read and write (sim_step.py): free and constrained velocities, the free
+        # motion's end, the last evaluation, the LCP's rows, targets and impulses; their scalars and counters.
+        self._work = (np.zeros(n), np.zeros(n), np.zeros(n), self._gradient, self._anchor, rows,
+                      np.zeros(len(rows)), np.zeros(len(rows)))  # fmt: skip
+        self._scalars, self._counts = np.zeros(2), np.zeros(3, dtype=np.int64)
         self._no_torque = np.zeros(n)
         self._no_torque.setflags(write=False)
         self._lock = threading.RLock()
-        self._lipschitz = self.model.lipschitz  # None: evaluate every step
-        self._anchor = np.zeros(n)  # where C was last evaluated, and its value there (the gradient bound's base)
-        self._anchor_value = -np.inf
+        # The card's bound on |dC/dq|; without one (inf) every enforced step evaluates the network.
+        self._lipschitz = np.inf if self.model.lipschitz is None else self.model.lipschitz
         self.margin = margin
         self._enforce = bool(enforce_learned_limits)
         self.enforce_learned_limits = enforce_learned_limits
@@ -253,14 +185,28 @@ class LimbSimulator:
             self._skeleton.resetGeneralizedForces()
             self._q, self._v = self._skeleton.getPositions(), self._skeleton.getVelocities()
             self._positions, self._velocities = np.empty(spec.n_dof), np.empty(spec.n_dof)
-            _to_project(self._q, self._v, self._signs, self._periodic, self._positions, self._velocities)
+            to_project(self._q, self._v, self._signs, self._periodic, self._positions, self._velocities)
             self.steps = 0
-            self.activations = 0  # steps in which the learned row pushed (lam_0 > 0)
-            self.violations = 0  # enforced steps that began below the margin
-            self.evaluations = 0  # network evaluations by step(): at most one per step, none far from the limit
+            self._counts[:] = 0
             self._diverged = False
             self._state = SimState(0.0, self._positions, self._velocities, self._no_torque, self._no_torque)
-            self._value = self._evaluate(self._positions)
+            self._value = evaluate_at(self._positions, self.model.network, self._gradient, self._anchor,
+                                      self._scalars)  # fmt: skip
+
+    @property
+    def evaluations(self) -> int:
+        """Network evaluations by step() since the last reset: one or two a step near the limit, none far."""
+        return int(self._counts[EVALUATIONS])
+
+    @property
+    def violations(self) -> int:
+        """Enforced steps since the last reset that began below the margin."""
+        return int(self._counts[VIOLATIONS])
+
+    @property
+    def activations(self) -> int:
+        """Steps since the last reset in which the learned row pushed (its impulse > 0)."""
+        return int(self._counts[ACTIVATIONS])
 
     def _checked(self, values: Sequence[float], what: str) -> np.ndarray:
         values = np.array(values, dtype=float)
@@ -278,7 +224,7 @@ class LimbSimulator:
     def step(self, torque: Sequence[float]) -> None:
         """Advance one dt under generalised torques (N m) in the project's q order and sign."""
         torque = np.array(torque, dtype=float)  # a copy: the snapshot keeps it
-        if torque.shape != self._no_torque.shape or not _all_finite(torque):
+        if torque.shape != self._no_torque.shape or not all_finite(torque):
             self._checked(torque, "torque")
         with self._lock:
             if self._diverged:
@@ -293,7 +239,7 @@ class LimbSimulator:
         self._world.step()
         q, v = self._skeleton.getPositions(), self._skeleton.getVelocities()
         positions, velocities = np.empty(self.spec.n_dof), np.empty(self.spec.n_dof)
-        if not _to_project(q, v, self._signs, self._periodic, positions, velocities):
+        if not to_project(q, v, self._signs, self._periodic, positions, velocities):
             self._diverged = True
             raise SimulationDiverged(
                 f"{self.spec.name}: non-finite or runaway state (|v| >= {DIVERGED_SPEED:g} rad/s) after "
@@ -307,55 +253,26 @@ class LimbSimulator:
         The free motion's end q_f is where the learned row is linearised, with one network evaluation there;
         where the gradient bound from the last evaluation keeps C(q_f) clear of the margin, the step needs no
         evaluation and runs with the box rows alone, as does every step with the learned limit off."""
-        skeleton, dt = self._skeleton, self.dt
+        skeleton = self._skeleton
         skeleton.setForces(tau)
         skeleton.computeForwardDynamics()
-        _free_motion(self._v, skeleton.getAccelerations(), self._positions, self._signs, dt, self._v_free,
-                     self._end_pose)  # fmt: skip
         self._value = None
-        clear = self._lipschitz is not None and _distance_bound(
-            self._anchor_value, self._anchor, self._end_pose, self._periodic, self._lipschitz
-        ) >= self._margin + SKIP_CLEARANCE
-        if not self._enforce or clear:
-            force = None
-            if box_violated(self._q, self._box, self._v_free, dt, self._box_targets):
-                force = np.empty(self.spec.n_dof)
-                solve_rows(self._box_rows, self._box_targets, self._v_free, skeleton.getAugMassMatrix(), dt,
-                            self._box_impulses, force, self._v_plus)  # fmt: skip
-                skeleton.setForces(tau + force)
-            self._advance()
-            return force
-        value_free = self._evaluate(self._end_pose)
-        self.evaluations += 1
-        goal, below = _row_goal(value_free, self._gradient, self._end_pose, self._positions, self._margin, dt)
-        self.violations += below
+        acceleration, work = skeleton.getAccelerations(), self._work
+        if self._enforce:
+            left = plan_step(self._q, self._v, acceleration, self._positions, self.dt, self._margin,
+                             self._lipschitz, self._periodic, self.model.network, self._box, work, self._scalars,
+                             self._counts)  # fmt: skip
+        else:
+            left = plan_box_step(self._q, self._v, acceleration, self._positions, self.dt, self._box, work)
         force = None
-        if build_rows(self._q, goal, value_free, self._gradient, self._v_free, self._v_free, dt, self._box,
-                       self._rows, self._targets):  # fmt: skip
+        if left != NO_ROWS:
             force, mass = np.empty(self.spec.n_dof), skeleton.getAugMassMatrix()
-            solve_rows(self._rows, self._targets, self._v_free, mass, dt, self._impulses, force, self._v_plus)
-            learned_impulse = self._impulses[0]
-            if dt * _largest_change(self._v_plus, self._v_free) > RELINEARISATION_MOVE:
-                v_at = 0.5 * (self._v_free + self._v_plus)
-                value_at = self._evaluate(self._positions + dt * self._signs * v_at)
-                self.evaluations += 1
-                rows, targets = self._both_rows, self._both_targets
-                rows[0], targets[0] = self._rows[0], self._targets[0]  # the first linearisation stays a row
-                build_rows(self._q, goal, value_at, self._gradient, v_at, self._v_free, dt, self._box, self._rows,
-                            self._targets)  # fmt: skip
-                solve_rows(rows, targets, self._v_free, mass, dt, self._both_impulses, force, self._v_plus)
-                learned_impulse = self._both_impulses[0] + self._both_impulses[1]
-            self.activations += learned_impulse > 0.0
+            if solve_step(left, mass, self.dt, work, self._counts, force):
+                relinearise_step(self._q, self._positions, mass, self.dt, self.model.network, self._box, work,
+                                 self._scalars, self._counts, force)  # fmt: skip
             skeleton.setForces(tau + force)
         self._advance()
         return force
-
-    def _evaluate(self, q: np.ndarray) -> float:
-        """C at one pose (project coordinates), the network's one-pose path; dC/dq lands in self._gradient, and
-        the pose becomes the gradient bound's base."""
-        value, self._gradient = self.model.evaluate_one(q)
-        self._anchor[:], self._anchor_value = q, value
-        return value
 
     # -- reading --------------------------------------------------------------------------------------
     @property

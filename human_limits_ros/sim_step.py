@@ -1,0 +1,185 @@
+"""The simulator's step around DART's, compiled as two calls: a plan (the free motion, the gradient bound's
+skip, the network where the free motion ends, the LCP's rows) and ``solve_step`` (the LCP), with a third,
+``relinearise_step``, where the impulse moves the step's end far. Each numba call from Python costs
+1-4 us of dispatch, as much as the arithmetic of most of these kernels, so a step makes two where it
+made up to eight, and only the calls that evaluate the network are handed it (docs/simulator.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .lcp import Box, box_violated, build_rows, solve_rows
+from .model import one_pose_value
+
+# The learned row aims a hair beyond the margin: a limb pressed against the limit rests at C = margin + this
+# instead of straddling the margin by round-off.
+TARGET_CLEARANCE = np.radians(0.05)
+# Error reduction once the margin is violated: each step asks back ERROR_REDUCTION of the violation, at most
+# MAX_ERROR_REDUCTION_VELOCITY dt, so that a pose started deep in the invalid set is pushed back without a
+# kick (radians of C per second; from C = -30 degrees, at the margin again within half a second).
+ERROR_REDUCTION = 0.2
+MAX_ERROR_REDUCTION_VELOCITY = 1.0
+# A step whose free motion ends, by the gradient bound, at least this far beyond the margin cannot meet the
+# learned limit: it runs with the box rows alone and evaluates no network (docs/simulator.md).
+SKIP_CLEARANCE = np.radians(0.5)
+# An impulse that moves the step's end this far from where the row was linearised (at tens of rad/s) is
+# linearised again halfway along its move and solved once more, with both linearisations as rows: C's
+# curvature over the move would otherwise leave up to a degree (measured at twice the exploration torques,
+# 46 rad/s: -0.9 degrees; relinearised at the impulse's end -1.5 on a leg at 80 rad/s, halfway -0.36), and the
+# halfway row alone, past a ridge of C where its gradient turns, up to -1.05 (docs/simulator.md).
+RELINEARISATION_MOVE = np.radians(0.25)
+DIVERGED_SPEED = 1e3  # rad/s: beyond this the state is no longer physical
+
+# What plan_step leaves to solve.
+NO_ROWS = 0  # no row is violated: DART's step alone
+BOX_ROWS = 1  # the box rows alone (the learned limit off, or out of reach this step)
+LEARNED_ROWS = 2  # the learned row and the box rows
+# Slots of the step's scalars and counters (LimbSimulator's arrays, written by the kernels).
+ANCHOR_VALUE, GOAL = 0, 1  # C where the network was last evaluated; the learned row's goal this step
+EVALUATIONS, VIOLATIONS, ACTIVATIONS = 0, 1, 2
+
+
+@njit(cache=True, nogil=True)
+def _free_motion(v, acceleration, positions, signs, dt, v_free, end_pose):  # pragma: no cover - compiled
+    """v_free = v + dt a (DART coordinates) and the pose it ends at, q_f = q + dt v_free (project's)."""
+    for j in range(v.shape[0]):
+        v_free[j] = v[j] + dt * acceleration[j]
+        end_pose[j] = positions[j] + dt * signs[j] * v_free[j]
+
+
+@njit(cache=True, nogil=True)
+def _distance_bound(value, anchor, pose, periodic, lipschitz):  # pragma: no cover - compiled
+    """The least C can be at ``pose`` given C = value at ``anchor`` and |dC/dq| <= lipschitz (full circles on
+    the circle)."""
+    total = 0.0
+    for j in range(pose.shape[0]):
+        difference = pose[j] - anchor[j]
+        if periodic[j]:
+            difference = (difference + np.pi) % (2.0 * np.pi) - np.pi
+        total += difference * difference
+    return value - lipschitz * np.sqrt(total)
+
+
+@njit(cache=True, nogil=True)
+def _row_goal(value_free, gradient, end_pose, positions, margin, dt):  # pragma: no cover - compiled
+    """The learned row's goal, and whether the step begins below the margin: C where it begins is C(q_f)
+    carried back along the free motion to first order; below the margin the goal is an error-reduction step."""
+    value_now = value_free
+    for j in range(end_pose.shape[0]):
+        value_now -= gradient[j] * (end_pose[j] - positions[j])
+    goal = margin + TARGET_CLEARANCE
+    if value_now >= margin:
+        return goal, False
+    return value_now + min(ERROR_REDUCTION * (goal - value_now), MAX_ERROR_REDUCTION_VELOCITY * dt), True
+
+
+@njit(cache=True, nogil=True)
+def _largest_change(after, before):  # pragma: no cover - compiled
+    """max |after - before| over the DOFs."""
+    change = 0.0
+    for j in range(after.shape[0]):
+        change = max(change, abs(after[j] - before[j]))
+    return change
+
+
+@njit(cache=True, nogil=True)
+def evaluate_at(pose, network, gradient, anchor, scalars):  # pragma: no cover - compiled
+    """C at one pose (project coordinates); dC/dq lands in ``gradient``, and the pose becomes the gradient
+    bound's base (``anchor``, scalars[ANCHOR_VALUE])."""
+    value, pose_gradient = one_pose_value(pose, network)
+    gradient[:] = pose_gradient
+    anchor[:] = pose
+    scalars[ANCHOR_VALUE] = value
+    return value
+
+
+@njit(cache=True, nogil=True)
+def _box_rows_left(q, box, v_free, dt, targets):  # pragma: no cover - compiled
+    """The box rows' targets; BOX_ROWS if the free motion violates one, else NO_ROWS."""
+    return BOX_ROWS if box_violated(q, box, v_free, dt, targets[2:]) else NO_ROWS
+
+
+@njit(cache=True, nogil=True)
+def plan_box_step(q, v, acceleration, positions, dt, box, work):  # pragma: no cover - compiled
+    """The step up to its LCP with the learned limit off: the free motion and the box rows. Returns what is
+    left to solve, NO_ROWS or BOX_ROWS; ``work`` is LimbSimulator's."""
+    box = Box(*box)
+    v_free, _, end_pose, _, _, _, targets, _ = work
+    _free_motion(v, acceleration, positions, box.signs, dt, v_free, end_pose)
+    return _box_rows_left(q, box, v_free, dt, targets)
+
+
+@njit(cache=True, nogil=True)
+def plan_step(q, v, acceleration, positions, dt, margin, lipschitz, periodic, network, box, work, scalars,
+              counts):  # fmt: skip  # pragma: no cover - compiled
+    """The step up to its LCP with the learned limit on: the free motion, and unless the gradient bound
+    ``lipschitz`` (inf: none) from the last evaluation puts the limit out of reach, C and its row where the
+    free motion ends. Returns what is left to solve: NO_ROWS, BOX_ROWS or LEARNED_ROWS."""
+    box = Box(*box)
+    v_free, _, end_pose, gradient, anchor, rows, targets, _ = work
+    _free_motion(v, acceleration, positions, box.signs, dt, v_free, end_pose)
+    if lipschitz < np.inf:
+        bound = _distance_bound(scalars[ANCHOR_VALUE], anchor, end_pose, periodic, lipschitz)
+        if bound >= margin + SKIP_CLEARANCE:
+            return _box_rows_left(q, box, v_free, dt, targets)
+    value_free = evaluate_at(end_pose, network, gradient, anchor, scalars)
+    counts[EVALUATIONS] += 1
+    goal, below = _row_goal(value_free, gradient, end_pose, positions, margin, dt)
+    scalars[GOAL] = goal
+    counts[VIOLATIONS] += below
+    if build_rows(q, goal, value_free, gradient, v_free, v_free, dt, box, rows[1:], targets[1:]):
+        return LEARNED_ROWS
+    return NO_ROWS
+
+
+@njit(cache=True, nogil=True)
+def solve_step(left, aug_mass, dt, work, counts, force):  # pragma: no cover - compiled
+    """The LCP the plan left (BOX_ROWS or LEARNED_ROWS); writes the constraint force G^T lam / dt. Returns
+    whether the impulse moves the step's end by more than RELINEARISATION_MOVE: then ``relinearise_step``
+    solves it again (the rows' array holds room for a second linearisation, then the learned row, then the
+    box rows)."""
+    v_free, v_plus, _, _, _, rows, targets, impulses = work
+    if left == BOX_ROWS:
+        solve_rows(rows[2:], targets[2:], v_free, aug_mass, dt, impulses[2:], force, v_plus)
+        return False
+    solve_rows(rows[1:], targets[1:], v_free, aug_mass, dt, impulses[1:], force, v_plus)
+    if dt * _largest_change(v_plus, v_free) > RELINEARISATION_MOVE:
+        return True
+    counts[ACTIVATIONS] += impulses[1] > 0.0
+    return False
+
+
+@njit(cache=True, nogil=True)
+def relinearise_step(q, positions, aug_mass, dt, network, box, work, scalars, counts,
+                     force):  # fmt: skip  # pragma: no cover - compiled
+    """C evaluated halfway along the impulse's move, and the LCP solved again with both linearisations as
+    rows (docs/simulator.md); overwrites the constraint force."""
+    box = Box(*box)
+    v_free, v_plus, _, gradient, anchor, rows, targets, impulses = work
+    v_at = 0.5 * (v_free + v_plus)
+    value_at = evaluate_at(positions + dt * box.signs * v_at, network, gradient, anchor, scalars)
+    counts[EVALUATIONS] += 1
+    rows[0], targets[0] = rows[1], targets[1]  # the first linearisation stays a row
+    build_rows(q, scalars[GOAL], value_at, gradient, v_at, v_free, dt, box, rows[1:], targets[1:])
+    solve_rows(rows, targets, v_free, aug_mass, dt, impulses, force, v_plus)
+    counts[ACTIVATIONS] += impulses[0] + impulses[1] > 0.0
+
+
+@njit(cache=True, nogil=True)
+def to_project(q, v, signs, periodic, positions, velocities):  # pragma: no cover - compiled
+    """DART state to project coordinates (periodic DOFs wrapped into [0, 2 pi)); False if not sane."""
+    sane = True
+    for j in range(q.shape[0]):
+        sane &= np.isfinite(q[j]) and np.isfinite(v[j]) and abs(v[j]) < DIVERGED_SPEED
+        positions[j] = signs[j] * q[j]
+        if periodic[j]:
+            positions[j] %= 2.0 * np.pi
+        velocities[j] = signs[j] * v[j]
+    return sane
+
+
+@njit(cache=True, nogil=True)
+def all_finite(values):  # pragma: no cover - compiled
+    return np.isfinite(values).all()
