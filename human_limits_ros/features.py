@@ -84,14 +84,49 @@ def fourier_projection(spec: LimbSpec, count: int, scale: float, rng: np.random.
     return rng.normal(scale=scale, size=(3 * len(spec.segment_directions), count))
 
 
+# 3-vectors as tuples: they live in registers, where arrays would each be a heap allocation (about 200 a leg
+# pose, a third of its features' time). Each helper does numpy's elementwise arithmetic, in its order.
 @njit(cache=True, nogil=True)
 def _cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
 @njit(cache=True, nogil=True)
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True, nogil=True)
+def _scaled(a, factor):
+    return (a[0] * factor, a[1] * factor, a[2] * factor)
+
+
+@njit(cache=True, nogil=True)
+def _plus(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@njit(cache=True, nogil=True)
+def _minus(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@njit(cache=True, nogil=True)
+def _bone(direction, first):
+    """The oracle's bone vector (child to parent) of the segment direction at ``first``: -direction."""
+    return (-direction[first], -direction[first + 1], -direction[first + 2])
+
+
+@njit(cache=True, nogil=True)
+def _bone_derivative(direction_jac, first, dof):
+    """d/dq[dof] of ``_bone(direction, first)``."""
+    return (-direction_jac[first, dof], -direction_jac[first + 1, dof], -direction_jac[first + 2, dof])
+
+
+@njit(cache=True, nogil=True)
+def _normalised_derivative(c, dc, scale):
+    """d(c scale) with scale = 1 / |c| (or its softened form): dc scale - c (c . dc) scale^3."""
+    return _minus(_scaled(dc, scale), _scaled(c, _dot(c, dc) * scale**3))
 
 
 @njit(cache=True, nogil=True)
@@ -101,19 +136,19 @@ def _oracle_frame(direction, direction_jac, reference, softening, out, out_jac, 
     The oracle's bone vectors run child to parent: b = -direction. The frame is [u, v, u x v] with u
     the first bone's vector and v = soft-normalised (reference x u).
     """
-    u, b = -direction[0:3], -direction[3:6]
+    u, b = _bone(direction, 0), _bone(direction, 3)
     c = _cross(reference, u)
     scale = 1.0 / np.sqrt(_dot(c, c) + softening * softening)
-    v = c * scale
+    v = _scaled(c, scale)
     w = _cross(u, v)
     out[0], out[1], out[2] = _dot(u, b), _dot(v, b), _dot(w, b)
     if not pull:
         return
     for dof in range(direction_jac.shape[1]):
-        du, db = -direction_jac[0:3, dof], -direction_jac[3:6, dof]
+        du, db = _bone_derivative(direction_jac, 0, dof), _bone_derivative(direction_jac, 3, dof)
         dc = _cross(reference, du)
-        dv = dc * scale - c * (_dot(c, dc) * scale**3)
-        dw = _cross(du, v) + _cross(u, dv)
+        dv = _normalised_derivative(c, dc, scale)
+        dw = _plus(_cross(du, v), _cross(u, dv))
         out_jac[0, dof] = _dot(b, du) + _dot(u, db)
         out_jac[1, dof] = _dot(b, dv) + _dot(v, db)
         out_jac[2, dof] = _dot(b, dw) + _dot(w, db)
@@ -125,7 +160,7 @@ def _second_bone(direction, direction_jac, reference, out, out_jac, pull):
     vector, v = (reference x u) / |reference x u|) into ``out``, with d/dq into ``out_jac`` when ``pull``;
     returns s^2 = |reference x u|^2 and its d/dq. The caller weighs by s^2, which vanishes where the frame is
     undefined (u along the reference); there, exactly, the vector and its derivative are left zero."""
-    u, b = -direction[0:3], -direction[3:6]
+    u, b = _bone(direction, 0), _bone(direction, 3)
     c = _cross(reference, u)
     s2 = _dot(c, c)
     out[:] = 0.0
@@ -133,18 +168,18 @@ def _second_bone(direction, direction_jac, reference, out, out_jac, pull):
     if s2 < 1e-24:
         return s2, np.zeros(direction_jac.shape[1])
     scale = 1.0 / np.sqrt(s2)
-    v = c * scale
+    v = _scaled(c, scale)
     w = _cross(u, v)
     out[0], out[1], out[2] = _dot(u, b), _dot(v, b), _dot(w, b)
     s2_jac = np.zeros(direction_jac.shape[1])
     if not pull:
         return s2, s2_jac
     for dof in range(direction_jac.shape[1]):
-        du, db = -direction_jac[0:3, dof], -direction_jac[3:6, dof]
+        du, db = _bone_derivative(direction_jac, 0, dof), _bone_derivative(direction_jac, 3, dof)
         dc = _cross(reference, du)
         s2_jac[dof] = 2.0 * _dot(c, dc)
-        dv = dc * scale - c * (_dot(c, dc) * scale**3)
-        dw = _cross(du, v) + _cross(u, dv)
+        dv = _normalised_derivative(c, dc, scale)
+        dw = _plus(_cross(du, v), _cross(u, dv))
         out_jac[0, dof] = _dot(b, du) + _dot(u, db)
         out_jac[1, dof] = _dot(b, dv) + _dot(v, db)
         out_jac[2, dof] = _dot(b, dw) + _dot(w, db)
@@ -158,7 +193,7 @@ def _third_bone(direction, direction_jac, reference, fixed, out, out_jac, pull):
     returns the weight s1^2 s^2 (s1^2 = |reference x first bone|^2, s^2 = |a x u|^2) and its d/dq, which
     vanishes where either frame is undefined; there the vector and its derivative are left zero."""
     n_dof = direction_jac.shape[1]
-    u1, u, b = -direction[0:3], -direction[3:6], -direction[6:9]
+    u1, u, b = _bone(direction, 0), _bone(direction, 3), _bone(direction, 6)
     c1 = _cross(reference, u1)
     s1 = _dot(c1, c1)
     out[:] = 0.0
@@ -167,28 +202,29 @@ def _third_bone(direction, direction_jac, reference, fixed, out, out_jac, pull):
     if s1 < 1e-24:
         return 0.0, weight_jac
     scale1 = 1.0 / np.sqrt(s1)
-    v1 = c1 * scale1
+    v1 = _scaled(c1, scale1)
     w1 = _cross(u1, v1)
-    a = fixed[0] * u1 + fixed[1] * v1 + fixed[2] * w1
+    a = _plus(_plus(_scaled(u1, fixed[0]), _scaled(v1, fixed[1])), _scaled(w1, fixed[2]))
     c = _cross(a, u)
     s = _dot(c, c)
     if s < 1e-24:
         return 0.0, weight_jac
     scale = 1.0 / np.sqrt(s)
-    v = c * scale
+    v = _scaled(c, scale)
     w = _cross(u, v)
     out[0], out[1], out[2] = _dot(u, b), _dot(v, b), _dot(w, b)
     if not pull:
         return s1 * s, weight_jac
     for dof in range(n_dof):
-        du1, du, db = -direction_jac[0:3, dof], -direction_jac[3:6, dof], -direction_jac[6:9, dof]
+        du1, du = _bone_derivative(direction_jac, 0, dof), _bone_derivative(direction_jac, 3, dof)
+        db = _bone_derivative(direction_jac, 6, dof)
         dc1 = _cross(reference, du1)
-        dv1 = dc1 * scale1 - c1 * (_dot(c1, dc1) * scale1**3)
-        dw1 = _cross(du1, v1) + _cross(u1, dv1)
-        da = fixed[0] * du1 + fixed[1] * dv1 + fixed[2] * dw1
-        dc = _cross(da, u) + _cross(a, du)
-        dv = dc * scale - c * (_dot(c, dc) * scale**3)
-        dw = _cross(du, v) + _cross(u, dv)
+        dv1 = _normalised_derivative(c1, dc1, scale1)
+        dw1 = _plus(_cross(du1, v1), _cross(u1, dv1))
+        da = _plus(_plus(_scaled(du1, fixed[0]), _scaled(dv1, fixed[1])), _scaled(dw1, fixed[2]))
+        dc = _plus(_cross(da, u), _cross(a, du))
+        dv = _normalised_derivative(c, dc, scale)
+        dw = _plus(_cross(du, v), _cross(u, dv))
         out_jac[0, dof] = _dot(b, du) + _dot(u, db)
         out_jac[1, dof] = _dot(b, dv) + _dot(v, db)
         out_jac[2, dof] = _dot(b, dw) + _dot(w, db)
@@ -221,8 +257,8 @@ def _spline_weights(position):
     derivatives, and the middle knot."""
     middle = np.floor(position + 0.5)
     t = position - middle
-    weights = np.array([0.5 * (0.5 - t) ** 2, 0.75 - t * t, 0.5 * (0.5 + t) ** 2])
-    slopes = np.array([t - 0.5, -2.0 * t, t + 0.5])
+    weights = (0.5 * (0.5 - t) ** 2, 0.75 - t * t, 0.5 * (0.5 + t) ** 2)
+    slopes = (t - 0.5, -2.0 * t, t + 0.5)
     return weights, slopes, int(middle)
 
 
