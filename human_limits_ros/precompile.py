@@ -4,12 +4,15 @@ numba compiles a kernel on its first call (about 30 s for all of them) and cache
 kernel's source. Run after an install (CMakeLists.txt) and by scripts/setup.sh, this makes every call
 the node makes once: the shipped networks evaluated one pose and a batch at a time, with and without
 gradient, projection and IK, and the simulator stepped with and without the learned limit, pressed
-against it. Why and how the cache holds: docs/packaging.md.
+against it. First it removes the package's caches if any source is newer than one of them: numba keys a
+kernel's cache on its own file alone, so a kernel would keep the old code of a callee edited in another
+file. Why and how the cache holds: docs/packaging.md.
 """
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -19,6 +22,7 @@ from .model import load_limb_model
 from .projection import project_to_valid
 from .sim import LimbSimulator
 
+PACKAGE = Path(__file__).resolve().parent
 FLEXION_TORQUE = 30.0  # N m on the elbow/knee: drives the limb into its learned limit and its box within the run
 STEPS = 300
 
@@ -42,8 +46,27 @@ def exercise(limb: str) -> None:
         simulator.value  # noqa: B018  (evaluated on request)
 
 
+def remove_stale_caches(package: Path = PACKAGE) -> int:
+    """Remove every numba cache file (index .nbi, code .nbc) under ``package`` if a source file there is newer
+    than the oldest index: a kernel compiled before an edit of a kernel it calls, in another file, would load
+    the old code, which numba does not notice. Returns how many files were removed."""
+    indexes = list(package.rglob("__pycache__/*.nbi"))
+    if not indexes:
+        return 0
+    newest_source = max(path.stat().st_mtime for path in package.rglob("*.py"))
+    if newest_source <= min(path.stat().st_mtime for path in indexes):
+        return 0
+    stale = [path for pattern in ("*.nbi", "*.nbc") for path in package.rglob(f"__pycache__/{pattern}")]
+    for path in stale:
+        path.unlink()
+    return len(stale)
+
+
 def main() -> int:
     started = time.perf_counter()
+    removed = remove_stale_caches()
+    if removed:
+        print(f"human_limits_ros: removed {removed} numba cache files older than the sources")
     for limb in LIMBS:
         exercise(limb)
     print(f"human_limits_ros: numba kernels compiled and cached ({time.perf_counter() - started:.0f} s)")

@@ -1,0 +1,60 @@
+"""precompile's removal of stale numba caches, with real numba kernels in a package of their own."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from human_limits_ros.precompile import remove_stale_caches
+
+CALLEE = "from numba import njit\n\n\n@njit(cache=True)\ndef value():\n    return {}\n"
+CALLER = (
+    "from numba import njit\n\nfrom .callee import value\n\n\n@njit(cache=True)\ndef twice():\n    return 2 * value()\n"
+)
+
+
+def write_package(root: Path, callee_value: int) -> Path:
+    package = root / "kernels"
+    package.mkdir(exist_ok=True)
+    (package / "__init__.py").write_text("")
+    (package / "callee.py").write_text(CALLEE.format(callee_value))
+    (package / "caller.py").write_text(CALLER)
+    return package
+
+
+def caller_result(root: Path) -> int:
+    """twice() in a fresh interpreter, loading the caches as a later process would."""
+    code = "from kernels.caller import twice; print(twice())"
+    run = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True)
+    return int(run.stdout)
+
+
+def test_a_callee_edited_in_another_file_reaches_its_caller_once_the_stale_caches_are_removed(tmp_path):
+    package = write_package(tmp_path, 1)
+    assert caller_result(tmp_path) == 2
+    (package / "callee.py").write_text(CALLEE.format(5))
+    later = max(path.stat().st_mtime for path in package.rglob("__pycache__/*.nbi")) + 10
+    os.utime(package / "callee.py", (later, later))
+    # numba's own check: the caller's cache is keyed on caller.py alone, so it keeps the old callee.
+    assert caller_result(tmp_path) == 2
+    assert remove_stale_caches(package) > 0
+    assert caller_result(tmp_path) == 10
+
+
+def test_caches_newer_than_every_source_are_kept(tmp_path):
+    package = write_package(tmp_path, 3)
+    assert caller_result(tmp_path) == 6
+    caches = sorted(path.name for path in package.rglob("__pycache__/*.nb[ic]"))
+    assert caches  # both kernels cached
+    earlier = min(path.stat().st_mtime for path in package.rglob("__pycache__/*.nbi")) - 10
+    for source in package.glob("*.py"):
+        os.utime(source, (earlier, earlier))
+    assert remove_stale_caches(package) == 0
+    assert sorted(path.name for path in package.rglob("__pycache__/*.nb[ic]")) == caches
+
+
+def test_a_package_without_caches_has_nothing_to_remove(tmp_path):
+    package = write_package(tmp_path, 1)
+    assert remove_stale_caches(package) == 0
