@@ -58,3 +58,21 @@ def test_caches_newer_than_every_source_are_kept(tmp_path):
 def test_a_package_without_caches_has_nothing_to_remove(tmp_path):
     package = write_package(tmp_path, 1)
     assert remove_stale_caches(package) == 0
+
+
+def test_exercise_reaches_every_kernel_of_the_simulators_step():
+    """A kernel that precompile never calls compiles in the node, at its first use (a stall of seconds)."""
+    from numba.core.registry import CPUDispatcher
+
+    from human_limits_ros import sim_step
+    from human_limits_ros.precompile import exercise
+
+    exercise("left_leg")
+    kernels = {  # the module's public kernels, which the simulator calls from Python
+        name: kernel
+        for name, kernel in vars(sim_step).items()
+        if isinstance(kernel, CPUDispatcher) and kernel.py_func.__module__ == sim_step.__name__
+        and not name.startswith("_")
+    }  # fmt: skip
+    assert {"plan_step", "plan_box_step", "solve_step", "relinearise_step"} <= set(kernels)
+    assert [name for name, kernel in kernels.items() if not kernel.signatures] == []
