@@ -14,7 +14,16 @@ import xacro
 
 from human_limits_ros.model import LimbModel, load_limb_model
 from human_limits_ros.oracle import POSEPRIOR_ENV, PosePrior, default_poseprior_dir, poseprior_available
+from human_limits_ros.precompile import remove_stale_caches
 from human_limits_ros.testing import copy_networks, private_domain_id
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """No test runs stale kernels: a pytest run straight after an edit, without ``make setup``, first removes the
+    numba caches older than the sources, as precompile does (docs/packaging.md); they compile again on first use."""
+    removed = remove_stale_caches()
+    if removed:
+        print(f"\nremoved {removed} numba cache files older than the sources (precompile.remove_stale_caches)")
 
 
 @pytest.fixture(scope="session")
