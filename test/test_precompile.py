@@ -7,7 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from human_limits_ros.precompile import remove_stale_caches
+from numba.core.registry import CPUDispatcher
+
+from human_limits_ros import sim_step
+from human_limits_ros.precompile import exercise, remove_stale_caches
 
 CALLEE = "from numba import njit\n\n\n@njit(cache=True)\ndef value():\n    return {}\n"
 CALLER = (
@@ -27,7 +30,9 @@ def write_package(root: Path, callee_value: int) -> Path:
 def caller_result(root: Path) -> int:
     """twice() in a fresh interpreter, loading the caches as a later process would."""
     code = "from kernels.caller import twice; print(twice())"
-    run = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True)
+    environment = {name: value for name, value in os.environ.items() if name != "NUMBA_CACHE_DIR"}  # beside the source
+    run = subprocess.run([sys.executable, "-c", code], cwd=root, env=environment, capture_output=True, text=True,
+                         check=True)  # fmt: skip
     return int(run.stdout)
 
 
@@ -62,11 +67,6 @@ def test_a_package_without_caches_has_nothing_to_remove(tmp_path):
 
 def test_exercise_reaches_every_kernel_of_the_simulators_step():
     """A kernel that precompile never calls compiles in the node, at its first use (a stall of seconds)."""
-    from numba.core.registry import CPUDispatcher
-
-    from human_limits_ros import sim_step
-    from human_limits_ros.precompile import exercise
-
     exercise("left_leg")
     kernels = {  # the module's public kernels, which the simulator calls from Python
         name: kernel
