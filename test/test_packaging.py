@@ -36,6 +36,10 @@ LAYERS = {
     "human_limits_ros.training": ("dartpy", "rclpy"),
     "human_limits_ros.sim_step": ("torch", "dartpy", "rclpy"),  # the step's kernels need no DART
     "human_limits_ros.sim": ("torch", "rclpy"),
+    # The console scripts' module spawns the simulation process before the node's imports, so that the two
+    # import side by side (docs/reliability.md, "The start"); the process's interpreter imports it too. Heavy
+    # imports there would run one after the other again.
+    "human_limits_ros.launcher": ("numpy", "numba", "scipy", "rclpy", "dartpy", "torch", "pinocchio"),
 }
 
 
@@ -45,12 +49,3 @@ def test_each_layer_imports_without_the_layers_above(module):
     loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert loaded.split() == [], f"{module} loads {loaded.strip()}"
 
-
-def test_the_console_scripts_module_loads_nothing_heavy():
-    """``launcher`` spawns the simulation process before the node's imports, so that the two import side by side
-    (docs/reliability.md, "The start"); the process's interpreter imports it too. Heavy imports there would
-    run one after the other again."""
-    heavy = ("numpy", "numba", "scipy", "rclpy", "dartpy", "torch", "pinocchio")
-    probe = f"import sys, human_limits_ros.launcher; print(' '.join(m for m in {heavy!r} if m in sys.modules))"
-    loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
-    assert loaded.split() == [], f"human_limits_ros.launcher loads {loaded.strip()}"
