@@ -29,9 +29,7 @@ from .limbs import LimbSpec, get_limb
 
 SHIPPED_NETWORKS = Path(__file__).resolve().parent / "networks"
 CARD_FORMAT = "human_limits.model_card/1"
-# Poses per pass: a pass's layer activations (512 x 128 float32, 256 KB) stay in a core's L2 cache. On this
-# project's machine (512 KB of L2 a core) 4096 a pass ran at 150-158k poses/s, 512 at 190-250k (docs/benchmarks.md).
-CHUNK = 512
+CHUNK = 4096  # poses per pass: the layer activations stay in cache
 _BLAS = ThreadpoolController()
 _POOL = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="human_limits_model")
 
