@@ -3,7 +3,8 @@
 The limb hangs from a torso welded to the world, with joints that reproduce ``kinematics`` exactly and
 segment inertias after de Leva (1996). Each step solves one small LCP outside DART over the learned row
 (on C, the signed distance to the limit, linearised where the free motion ends, speculative) and the box
-rows, exactly by pivoting, and applies the impulse as a generalised force. Far from the limit, by the
+rows, exactly by pivoting, and ends the step as DART's World.step would under the impulse as a generalised
+force (q+ = q + dt v+, the forward dynamics run once). Far from the limit, by the
 card's bound on |dC/dq|, a step evaluates no network. The scheme and its measured reasons:
 docs/simulator.md; the dartpy facts it relies on: docs/dartpy.md.
 """
@@ -14,7 +15,6 @@ import threading
 from collections.abc import Sequence
 from typing import NamedTuple
 
-import dartpy as dart
 import numpy as np
 
 from .lcp import Box
@@ -27,6 +27,7 @@ from .sim_step import (
     NO_ROWS,
     VIOLATIONS,
     all_finite,
+    end_step,
     evaluate_at,
     plan_box_step,
     plan_step,
@@ -97,10 +98,9 @@ class LimbSimulator:
         self.dt, self.lengths, self.damping = float(dt), lengths, damping
         built = build_skeleton(spec, lengths, damping, body_mass)
         self._skeleton, self._bodies, self._limited_joints, self._tip, self._signs = built
-        self._world = dart.simulation.World()
-        self._world.setTimeStep(self.dt)
-        self._world.setGravity(gravity)
-        self._world.addSkeleton(self._skeleton)
+        # No dart World: its step would run the forward dynamics a second time and a collision pass for a
+        # skeleton that has no shapes; the step integrates as it does (end_step, docs/simulator.md).
+        self._skeleton.setGravity(gravity)
         self._periodic = np.array(spec.periodic, dtype=bool)
         bounded_dofs = np.flatnonzero(~self._periodic)
         lower, upper = np.sort([self._signs * spec.lower, self._signs * spec.upper], axis=0)
@@ -179,7 +179,7 @@ class LimbSimulator:
             raise ValueError(f"{spec.name}: pose outside the training box: {'; '.join(outside)}")
         v = np.zeros(spec.n_dof) if velocities is None else self._checked(velocities, "velocities")
         with self._lock:
-            self._world.reset()
+            self._time = 0.0
             self._skeleton.setPositions(self._signs * q)
             self._skeleton.setVelocities(self._signs * v)
             self._skeleton.resetGeneralizedForces()
@@ -232,20 +232,22 @@ class LimbSimulator:
             force = self._step(self._signs * torque)
             self.steps += 1
             constraint_torque = self._no_torque if force is None else self._signs * force
-            self._state = SimState(self._world.getTime(), self._positions, self._velocities, torque, constraint_torque)
+            self._state = SimState(self._time, self._positions, self._velocities, torque, constraint_torque)
 
-    def _advance(self) -> None:
-        """DART's step with the forces set; reads the new state, refusing a non-finite or runaway one."""
-        self._world.step()
-        q, v = self._skeleton.getPositions(), self._skeleton.getVelocities()
-        positions, velocities = np.empty(self.spec.n_dof), np.empty(self.spec.n_dof)
-        if not to_project(q, v, self._signs, self._periodic, positions, velocities):
+    def _advance(self, v_next: np.ndarray) -> None:
+        """Integrates the step's end velocities into DART's state, refusing a non-finite or runaway one."""
+        n = self.spec.n_dof
+        q, v, positions, velocities = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        if not end_step(self._q, v_next, self.dt, self._signs, self._periodic, q, v, positions, velocities):
             self._diverged = True
             raise SimulationDiverged(
                 f"{self.spec.name}: non-finite or runaway state (|v| >= {DIVERGED_SPEED:g} rad/s) after "
                 f"t = {self._state.time:.3f} s, q = {self._positions}; the last sane state is kept, call reset()"
             )
+        self._skeleton.setPositions(q)
+        self._skeleton.setVelocities(v)
         self._q, self._v, self._positions, self._velocities = q, v, positions, velocities
+        self._time += self.dt
 
     def _step(self, tau: np.ndarray) -> np.ndarray | None:
         """One step of dt (docs/simulator.md); returns the constraint force (DART coordinates) or None.
@@ -270,8 +272,7 @@ class LimbSimulator:
             if solve_step(left, mass, self.dt, work, self._counts, force):
                 relinearise_step(self._q, self._positions, mass, self.dt, self.model.network, self._box, work,
                                  self._scalars, self._counts, force)  # fmt: skip
-            skeleton.setForces(tau + force)
-        self._advance()
+        self._advance(work[0] if force is None else work[1])  # v_free, or v+ with the impulse
         return force
 
     # -- reading --------------------------------------------------------------------------------------

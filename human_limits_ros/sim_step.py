@@ -1,6 +1,7 @@
 """The simulator's step around DART's, compiled as two calls: a plan (the free motion, the gradient bound's
 skip, the network where the free motion ends, the LCP's rows) and ``solve_step`` (the LCP), with a third,
-``relinearise_step``, where the impulse moves the step's end far. Each numba call from Python costs
+``relinearise_step``, where the impulse moves the step's end far, then ``end_step``, the integration that
+ends it. Each numba call from Python costs
 1-4 us of dispatch, as much as the arithmetic of most of these kernels, so a step makes two where it
 made up to eight, and only the calls that evaluate the network are handed it (docs/simulator.md).
 """
@@ -178,6 +179,17 @@ def to_project(q, v, signs, periodic, positions, velocities):  # pragma: no cove
             positions[j] %= 2.0 * np.pi
         velocities[j] = signs[j] * v[j]
     return sane
+
+
+@njit(cache=True, nogil=True)
+def end_step(q, v_next, dt, signs, periodic, q_out, v_out, positions, velocities):  # pragma: no cover - compiled
+    """DART's semi-implicit integration from the step's end velocities v+ (v_free, or the LCP's): q+ = q + dt v+,
+    as ``World.step`` integrates these joints, whose positions are vectors; the new state also in project
+    coordinates. False if it is not sane."""
+    for j in range(q.shape[0]):
+        v_out[j] = v_next[j]
+        q_out[j] = q[j] + dt * v_next[j]
+    return to_project(q_out, v_out, signs, periodic, positions, velocities)
 
 
 @njit(cache=True, nogil=True)

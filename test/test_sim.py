@@ -5,6 +5,7 @@ Real DART and the shipped networks throughout.
 
 from __future__ import annotations
 
+import dartpy as dart
 import numpy as np
 import pytest
 
@@ -12,12 +13,14 @@ from human_limits_ros.kinematics import forward_kinematics
 from human_limits_ros.limbs import LIMBS, get_limb
 from human_limits_ros.model import LimbModel
 from human_limits_ros.sim import (
+    DEFAULT_DAMPING,
     EXPLORATION_TORQUE,
     LimbSimulator,
     RandomTorque,
     SimulationDiverged,
 )
 from human_limits_ros.sim_experiments import random_valid_poses
+from human_limits_ros.skeleton import BODY_MASS, build_skeleton
 
 TOLERANCE = -np.radians(0.5)  # issue 11: no step ends below the margin by more (C is radians)
 NO_GRAVITY = (0.0, 0.0, 0.0)
@@ -62,6 +65,37 @@ def test_periodic_dofs_are_reported_wrapped_into_the_full_circle(models):
     q = np.array([2.0 * np.pi + 0.4, -0.3, 0.0, 1.0])  # periodic DOFs take any angle
     sim.reset(q)
     np.testing.assert_allclose(sim.positions, [0.4, 2.0 * np.pi - 0.3, 0.0, 1.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("limb", ["right_arm", "left_leg"])
+def test_each_step_is_the_step_dart_s_world_takes_under_the_same_forces(models, limb):
+    """The simulator integrates the state itself (no World.step): from every step's start, a dart World with a
+    twin skeleton, given the commanded torque plus the constraint torque the step reports, ends where it does."""
+    sim = LimbSimulator(limb, model=models(limb))
+    spec = sim.spec
+    twin, _, _, _, signs = build_skeleton(spec, np.asarray(spec.segment_lengths, float),
+                                          np.array(DEFAULT_DAMPING[spec.kind], float), BODY_MASS)  # fmt: skip
+    world = dart.simulation.World()
+    world.setTimeStep(sim.dt)
+    world.setGravity((0.0, -9.81, 0.0))
+    world.addSkeleton(twin)
+    sim.reset(random_valid_poses(sim.model, 1, np.random.default_rng(5))[0])
+    source = RandomTorque(spec, 2.0 * np.asarray(EXPLORATION_TORQUE[spec.kind]), 0.2, 5)
+    pushed, largest = 0, 0.0
+    for _ in range(1500):
+        before = sim.state
+        twin.setPositions(signs * before.positions)
+        twin.setVelocities(signs * before.velocities)
+        torque = source.sample(sim.dt)
+        sim.step(torque)
+        twin.setForces(signs * (torque + sim.state.constraint_torque))
+        world.step()
+        velocities, positions = signs * twin.getVelocities(), signs * twin.getPositions()
+        largest = max(largest, np.abs(angle_difference(positions, sim.state.positions)).max() / sim.dt,
+                      np.abs(velocities - sim.state.velocities).max())  # fmt: skip
+        pushed += bool(np.any(sim.state.constraint_torque))
+    assert pushed > 100  # the learned row and the box pushed in many of these steps
+    assert largest < 1e-9  # rad/s: round-off of the impulse's two paths
 
 
 # -- torques in the project's order and sign -----------------------------------------------------------------
