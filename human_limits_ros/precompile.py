@@ -20,11 +20,9 @@ from .ik import solve_ik
 from .limbs import LIMBS
 from .model import load_limb_model
 from .projection import project_to_valid
-from .sim import LimbSimulator
+from .sim import press_into_limits
 
 PACKAGE = Path(__file__).resolve().parent
-FLEXION_TORQUE = 30.0  # N m on the elbow/knee: drives the limb into its learned limit and its box within the run
-STEPS = 300
 
 
 def exercise(limb: str) -> None:
@@ -37,13 +35,7 @@ def exercise(limb: str) -> None:
             model.evaluate(q, gradient=gradient)
     project_to_valid(model, poses[:2])
     solve_ik(model, np.array([[0.0, -0.3, -0.2]]), restarts=1, iterations=5)
-    torque = np.zeros(spec.n_dof)
-    torque[3] = FLEXION_TORQUE
-    for enforce in (True, False):
-        simulator = LimbSimulator(limb, model=model, enforce_learned_limits=enforce)
-        for _ in range(STEPS):
-            simulator.step(torque)
-        simulator.value  # noqa: B018  (evaluated on request)
+    press_into_limits(model)
 
 
 def remove_stale_caches(package: Path = PACKAGE) -> int:

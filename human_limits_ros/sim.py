@@ -43,6 +43,8 @@ from .skeleton import BODY_MASS, build_skeleton
 # under a few N m, far faster than a foot moves and beyond what one linearisation per step can follow.
 DEFAULT_DAMPING = {"arm": (0.5, 0.5, 0.5, 0.3), "leg": (1.0, 1.0, 1.0, 0.5, 1.0, 1.0)}
 NEUTRAL_MARGIN = 0.05  # C the default pose must clear
+PRESS_TORQUE = 30.0  # N m on the elbow/knee: drives a limb into its learned limit and its box within PRESS_STEPS
+PRESS_STEPS = 300
 
 
 class SimulationDiverged(RuntimeError):
@@ -337,6 +339,19 @@ class LimbSimulator:
 # of the box, yet a fraction of human peak torques, so that speeds stay human (tens of rad/s at most).
 EXPLORATION_TORQUE = {"arm": (8.0, 8.0, 3.0, 5.0), "leg": (25.0, 25.0, 8.0, 12.0, 3.0, 3.0)}
 CORRELATION_TIME = 0.2  # s: torques change on the time scale of a limb's swing
+
+
+def press_into_limits(model: LimbModel) -> None:
+    """Step throwaway simulators of the model's limb, the learned limit on and off, pressed against it and
+    its box: every compiled kernel of a step runs once. numba loads a kernel's machine code from its cache
+    on the first call (20-90 ms), a stall in a real-time loop's first ticks; precompile compiles by this run."""
+    torque = np.zeros(model.spec.n_dof)
+    torque[3] = PRESS_TORQUE
+    for enforce in (True, False):
+        simulator = LimbSimulator(model.spec.name, model=model, enforce_learned_limits=enforce)
+        for _ in range(PRESS_STEPS):
+            simulator.step(torque)
+        simulator.value  # noqa: B018  (evaluated on request)
 
 
 class RandomTorque:

@@ -32,7 +32,7 @@ from .limbs import get_limb
 from .messages import float_array, radians_and_degrees
 from .model import LimbModel
 from .parameters import MARKER_RATE, SimulationSettings
-from .sim import LimbSimulator, RandomTorque, SimulationDiverged
+from .sim import LimbSimulator, RandomTorque, SimulationDiverged, press_into_limits
 
 DIAGNOSTICS_PERIOD = 1.0  # s, the diagnostics convention
 PRIORITY = 5  # nice levels the simulation thread asks above the node's other threads (needs CAP_SYS_NICE)
@@ -72,6 +72,8 @@ class SimulationLoop:
                  names: SimulationNames) -> None:  # fmt: skip
         self._node, self._names = node, names
         self._lock = threading.Lock()  # one tick's steps against reset, commands and reconfiguration
+        for limb in settings.limbs:  # every kernel of a step loaded now, not in the first ticks (a 0.2 s stall)
+            press_into_limits(models[limb])
         self.settings = settings
         self.limbs = {
             limb: _SimulatedLimb(

@@ -125,17 +125,24 @@ def assert_still_answering(client: LimitsClient) -> None:
 # Start.
 
 
-def test_a_start_compiles_nothing_and_answers(ros, domain, networks):
+def test_a_start_compiles_nothing_answers_and_ticks_on_time(ros, domain, networks):
     """scripts/setup.sh compiled the numba kernels (human_limits_ros.precompile): a start loads them all from
-    numba's cache, so the node answers at once (test_colcon checks the same of a fresh colcon install). How long
-    the start takes, beside a bare rclpy node's, is measured by human-limits-bench (docs/packaging.md)."""
+    numba's cache, so the node answers at once (test_colcon checks the same of a fresh colcon install), and
+    the simulation loads every kernel of a step before its first tick, so that its first seconds skip none
+    (loaded in the first ticks, they stalled them 0.2 s). How long the start takes, beside a bare rclpy
+    node's, is measured by human-limits-bench (docs/packaging.md)."""
     client = LimitsClient("/first_start/human_limits", client_name="test_node_first_start_client")
+    diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
     process = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/first_start",
                           environment=dict(os.environ, NUMBA_DEBUG_CACHE="1"))  # fmt: skip
     try:
         answer, _ = first_answer(process, client)
         assert answer.success, answer.message
         assert process.compiled_kernels() == [], "compiled at start; after editing the sources: make setup"
+        time.sleep(2.0)  # the exploration presses the limbs against their limits within these seconds
+        _, status = arm_diagnostics(diagnostics, node="/first_start/human_limits")
+        values = {value.key: value.value for value in status.values}
+        assert values["skipped_ticks"] == "0", values
     finally:
         client.close()
         assert process.stop() == 0, process.output()
@@ -523,12 +530,13 @@ def pose_when_published(joint_states: Recorder, message) -> np.ndarray:
     return np.array(max(before, key=lambda state: stamp_ns(state.header.stamp)).position)
 
 
-def arm_diagnostics(diagnostics: Recorder, timeout: float = 3.0) -> tuple[DiagnosticArray, DiagnosticStatus]:
-    """The next /diagnostics message with this node's left arm, and its status (the remapped node's go there too)."""
+def arm_diagnostics(diagnostics: Recorder, timeout: float = 3.0,
+                    node: str = "/human_limits") -> tuple[DiagnosticArray, DiagnosticStatus]:  # fmt: skip
+    """The next /diagnostics message with ``node``'s left arm, and its status (the other nodes' go there too)."""
     deadline = time.monotonic() + timeout
     while True:
         message = diagnostics.next(timeout=max(0.0, deadline - time.monotonic()))
-        status = next((s for s in message.status if s.name == "/human_limits: left_arm"), None)
+        status = next((s for s in message.status if s.name == f"{node}: left_arm"), None)
         if status is not None:
             return message, status
 

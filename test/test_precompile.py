@@ -7,10 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from numba.core.registry import CPUDispatcher
-
-from human_limits_ros import sim_step
-from human_limits_ros.precompile import exercise, remove_stale_caches
+from human_limits_ros.precompile import remove_stale_caches
 
 CALLEE = "from numba import njit\n\n\n@njit(cache=True)\ndef value():\n    return {}\n"
 CALLER = (
@@ -65,14 +62,23 @@ def test_a_package_without_caches_has_nothing_to_remove(tmp_path):
     assert remove_stale_caches(package) == 0
 
 
-def test_exercise_reaches_every_kernel_of_the_simulators_step():
-    """A kernel that precompile never calls compiles in the node, at its first use (a stall of seconds)."""
-    exercise("left_leg")
-    kernels = {  # the module's public kernels, which the simulator calls from Python
-        name: kernel
-        for name, kernel in vars(sim_step).items()
-        if isinstance(kernel, CPUDispatcher) and kernel.py_func.__module__ == sim_step.__name__
-        and not name.startswith("_")
-    }  # fmt: skip
-    assert {"plan_step", "plan_box_step", "solve_step", "relinearise_step"} <= set(kernels)
-    assert [name for name, kernel in kernels.items() if not kernel.signatures] == []
+UNCALLED_KERNELS = """
+from numba.core.registry import CPUDispatcher
+from human_limits_ros import sim_step
+from human_limits_ros.model import load_limb_model
+from human_limits_ros.sim import press_into_limits
+press_into_limits(load_limb_model("left_leg"))
+kernels = {name: kernel for name, kernel in vars(sim_step).items() if isinstance(kernel, CPUDispatcher)
+           and kernel.py_func.__module__ == sim_step.__name__ and not name.startswith("_")}
+assert {"plan_step", "plan_box_step", "solve_step", "relinearise_step", "end_step"} <= set(kernels), kernels
+print(sorted(name for name, kernel in kernels.items() if not kernel.signatures))
+"""
+
+
+def test_pressing_a_limb_into_its_limits_calls_every_kernel_of_the_simulators_step():
+    """What precompile and the simulation loop's start run (``sim.press_into_limits``): a kernel it never calls
+    compiles or loads at its first use in the node, a stall of its real-time ticks. In a fresh interpreter, so
+    that no earlier test has called the kernels."""
+    result = subprocess.run([sys.executable, "-c", UNCALLED_KERNELS], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
