@@ -29,7 +29,10 @@ from .limbs import LimbSpec, get_limb
 
 SHIPPED_NETWORKS = Path(__file__).resolve().parent / "networks"
 CARD_FORMAT = "human_limits.model_card/1"
-CHUNK = 4096  # poses per pass: the layer activations stay in cache
+# Poses per pass: a pass's layer activations (512 x 128 float32, 256 KB) stay in a core's L2 cache (512 KB on
+# this project's machines). 100,000 poses, 4096 a pass against 512: 150-158k against 190-250k poses/s on one
+# host, 76-106k against 87-118k on another (docs/benchmarks.md).
+CHUNK = 512
 _BLAS = ThreadpoolController()
 _POOL = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="human_limits_model")
 
