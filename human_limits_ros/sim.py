@@ -103,6 +103,7 @@ class LimbSimulator:
         # No dart World: its step would run the forward dynamics a second time and a collision pass for a
         # skeleton that has no shapes; the step integrates as it does (end_step, docs/simulator.md).
         self._skeleton.setGravity(gravity)
+        self._skeleton.setTimeStep(self.dt)  # the implicit damping's and springs' dt (a World would set it)
         self._periodic = np.array(spec.periodic, dtype=bool)
         bounded_dofs = np.flatnonzero(~self._periodic)
         lower, upper = np.sort([self._signs * spec.lower, self._signs * spec.upper], axis=0)

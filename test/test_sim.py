@@ -67,11 +67,12 @@ def test_periodic_dofs_are_reported_wrapped_into_the_full_circle(models):
     np.testing.assert_allclose(sim.positions, [0.4, 2.0 * np.pi - 0.3, 0.0, 1.0], atol=1e-12)
 
 
-@pytest.mark.parametrize("limb", ["right_arm", "left_leg"])
-def test_each_step_is_the_step_dart_s_world_takes_under_the_same_forces(models, limb):
+@pytest.mark.parametrize(("limb", "dt"), [("right_arm", 0.001), ("left_leg", 0.004)])
+def test_each_step_is_the_step_dart_s_world_takes_under_the_same_forces(models, limb, dt):
     """The simulator integrates the state itself (no World.step): from every step's start, a dart World with a
-    twin skeleton, given the commanded torque plus the constraint torque the step reports, ends where it does."""
-    sim = LimbSimulator(limb, model=models(limb))
+    twin skeleton, given the commanded torque plus the constraint torque the step reports, ends where it does
+    (the implicit damping at the simulator's dt, not DART's default)."""
+    sim = LimbSimulator(limb, dt=dt, model=models(limb))
     spec = sim.spec
     twin, _, _, _, signs = build_skeleton(spec, np.asarray(spec.segment_lengths, float),
                                           np.array(DEFAULT_DAMPING[spec.kind], float), BODY_MASS)  # fmt: skip
