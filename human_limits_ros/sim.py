@@ -11,6 +11,7 @@ docs/simulator.md; the dartpy facts it relies on: docs/dartpy.md.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -24,7 +25,9 @@ from .sim_step import (
     ACTIVATIONS,
     DIVERGED_SPEED,
     EVALUATIONS,
+    MAX_SPLIT,
     NO_ROWS,
+    RELINEARISATION_MOVE,
     VIOLATIONS,
     all_finite,
     end_step,
@@ -189,7 +192,7 @@ class LimbSimulator:
             self._q, self._v = self._skeleton.getPositions(), self._skeleton.getVelocities()
             self._positions, self._velocities = np.empty(spec.n_dof), np.empty(spec.n_dof)
             to_project(self._q, self._v, self._signs, self._periodic, self._positions, self._velocities)
-            self.steps = 0
+            self.steps = self.splits = 0  # steps taken, and of them split (sim_step.MAX_SPLIT)
             self._counts[:] = 0
             self._diverged = False
             self._state = SimState(0.0, self._positions, self._velocities, self._no_torque, self._no_torque)
@@ -232,16 +235,16 @@ class LimbSimulator:
         with self._lock:
             if self._diverged:
                 raise SimulationDiverged(f"{self.spec.name}: the simulation diverged; call reset()")
-            force = self._step(self._signs * torque)
+            force = self._step(self._signs * torque, self.dt)
             self.steps += 1
             constraint_torque = self._no_torque if force is None else self._signs * force
             self._state = SimState(self._time, self._positions, self._velocities, torque, constraint_torque)
 
-    def _advance(self, v_next: np.ndarray) -> None:
+    def _advance(self, v_next: np.ndarray, dt: float) -> None:
         """Integrates the step's end velocities into DART's state, refusing a non-finite or runaway one."""
         n = self.spec.n_dof
         q, v, positions, velocities = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-        if not end_step(self._q, v_next, self.dt, self._signs, self._periodic, q, v, positions, velocities):
+        if not end_step(self._q, v_next, dt, self._signs, self._periodic, q, v, positions, velocities):
             self._diverged = True
             raise SimulationDiverged(
                 f"{self.spec.name}: non-finite or runaway state (|v| >= {DIVERGED_SPEED:g} rad/s) after "
@@ -250,33 +253,53 @@ class LimbSimulator:
         self._skeleton.setPositions(q)
         self._skeleton.setVelocities(v)
         self._q, self._v, self._positions, self._velocities = q, v, positions, velocities
-        self._time += self.dt
+        self._time += dt
 
-    def _step(self, tau: np.ndarray) -> np.ndarray | None:
+    def _step(self, tau: np.ndarray, dt: float, may_split: bool = True) -> np.ndarray | None:
         """One step of dt (docs/simulator.md); returns the constraint force (DART coordinates) or None.
 
         The free motion's end q_f is where the learned row is linearised, with one network evaluation there;
         where the gradient bound from the last evaluation keeps C(q_f) clear of the margin, the step needs no
-        evaluation and runs with the box rows alone, as does every step with the learned limit off."""
+        evaluation and runs with the box rows alone, as does every step with the learned limit off. A step
+        whose impulse moves its end far is split; within a split, such a piece is solved again with a second
+        linearisation."""
         skeleton = self._skeleton
         skeleton.setForces(tau)
         skeleton.computeForwardDynamics()
         self._value = None
         acceleration, work = skeleton.getAccelerations(), self._work
         if self._enforce:
-            left = plan_step(self._q, self._v, acceleration, self._positions, self.dt, self._margin,
-                             self._lipschitz, self._periodic, self.model.network, self._box, work, self._scalars,
+            left = plan_step(self._q, self._v, acceleration, self._positions, dt, self._margin, self._lipschitz,
+                             self._periodic, self.model.network, self._box, work, self._scalars,
                              self._counts)  # fmt: skip
         else:
-            left = plan_box_step(self._q, self._v, acceleration, self._positions, self.dt, self._box, work)
+            left = plan_box_step(self._q, self._v, acceleration, self._positions, dt, self._box, work)
         force = None
         if left != NO_ROWS:
             force, mass = np.empty(self.spec.n_dof), skeleton.getAugMassMatrix()
-            if solve_step(left, mass, self.dt, work, self._counts, force):
-                relinearise_step(self._q, self._positions, mass, self.dt, self.model.network, self._box, work,
+            move = solve_step(left, mass, dt, work, self._counts, force)
+            if move and may_split:
+                return self._split(tau, min(math.ceil(move / RELINEARISATION_MOVE), MAX_SPLIT))
+            if move:
+                relinearise_step(self._q, self._positions, mass, dt, self.model.network, self._box, work,
                                  self._scalars, self._counts, force)  # fmt: skip
-        self._advance(work[0] if force is None else work[1])  # v_free, or v+ with the impulse
+        self._advance(work[0] if force is None else work[1], dt)  # v_free, or v+ with the impulse
         return force
+
+    def _split(self, tau: np.ndarray, pieces: int) -> np.ndarray:
+        """The step as ``pieces`` steps of dt / pieces under the same torque; their mean constraint force."""
+        piece = self.dt / pieces
+        total = np.zeros(self.spec.n_dof)
+        self.splits += 1
+        self._skeleton.setTimeStep(piece)
+        try:
+            for _ in range(pieces):
+                force = self._step(tau, piece, may_split=False)
+                if force is not None:
+                    total += force
+        finally:
+            self._skeleton.setTimeStep(self.dt)
+        return total / pieces
 
     # -- reading --------------------------------------------------------------------------------------
     @property

@@ -25,12 +25,17 @@ MAX_ERROR_REDUCTION_VELOCITY = 1.0
 # A step whose free motion ends, by the gradient bound, at least this far beyond the margin cannot meet the
 # learned limit: it runs with the box rows alone and evaluates no network (docs/simulator.md).
 SKIP_CLEARANCE = np.radians(0.5)
-# An impulse that moves the step's end this far from where the row was linearised (at tens of rad/s) is
-# linearised again halfway along its move and solved once more, with both linearisations as rows: C's
-# curvature over the move would otherwise leave up to a degree (measured at twice the exploration torques,
-# 46 rad/s: -0.9 degrees; relinearised at the impulse's end -1.5 on a leg at 80 rad/s, halfway -0.36), and the
-# halfway row alone, past a ridge of C where its gradient turns, up to -1.05 (docs/simulator.md).
+# An impulse that moves the step's end this far from where the row was linearised (at tens of rad/s) leaves
+# C's curvature over the move unresolved. The step is then split into ceil(move / RELINEARISATION_MOVE)
+# steps of a fraction of its dt, at most MAX_SPLIT, each with its own free motion, evaluation and LCP; a
+# piece that still moves this far is linearised again halfway along its move and solved once more, with
+# both linearisations as rows. One linearisation left up to a degree (at twice the exploration torques, 46
+# rad/s: -0.9 degrees; relinearised at the impulse's end -1.5 on a leg at 80 rad/s, halfway -0.36), and the
+# halfway row alone, past a ridge of C where its gradient turns, up to -1.05; both rows without the split,
+# near the shoulder's Euler singularity where a push drives the arm to 40-125 rad/s and the impulse moves
+# the end by degrees, left steps 1-2 degrees below the margin (docs/simulator.md).
 RELINEARISATION_MOVE = np.radians(0.25)
+MAX_SPLIT = 32
 DIVERGED_SPEED = 1e3  # rad/s: beyond this the state is no longer physical
 
 # What plan_step leaves to solve.
@@ -137,19 +142,20 @@ def plan_step(q, v, acceleration, positions, dt, margin, lipschitz, periodic, ne
 
 @njit(cache=True, nogil=True)
 def solve_step(left, aug_mass, dt, work, counts, force):  # pragma: no cover - compiled
-    """The LCP the plan left (BOX_ROWS or LEARNED_ROWS); writes the constraint force G^T lam / dt. Returns
-    whether the impulse moves the step's end by more than RELINEARISATION_MOVE: then ``relinearise_step``
-    solves it again (the rows' array holds room for a second linearisation, then the learned row, then the
-    box rows)."""
+    """The LCP the plan left (BOX_ROWS or LEARNED_ROWS); writes the constraint force G^T lam / dt. Returns how
+    far (radians, largest DOF) the impulse moves the step's end if that is more than RELINEARISATION_MOVE,
+    else 0: then the step is split (sim.py), or within a split ``relinearise_step`` solves it again (the
+    rows' array holds room for a second linearisation, then the learned row, then the box rows)."""
     v_free, v_plus, _, _, _, rows, targets, impulses = work
     if left == BOX_ROWS:
         solve_rows(rows[2:], targets[2:], v_free, aug_mass, dt, impulses[2:], force, v_plus)
-        return False
+        return 0.0
     solve_rows(rows[1:], targets[1:], v_free, aug_mass, dt, impulses[1:], force, v_plus)
-    if dt * _largest_change(v_plus, v_free) > RELINEARISATION_MOVE:
-        return True
+    move = dt * _largest_change(v_plus, v_free)
+    if move > RELINEARISATION_MOVE:
+        return move
     counts[ACTIVATIONS] += impulses[1] > 0.0
-    return False
+    return 0.0
 
 
 @njit(cache=True, nogil=True)

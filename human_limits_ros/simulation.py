@@ -263,6 +263,7 @@ class SimulationLoop:
                     "violations": str(simulator.violations),
                     "activations": str(simulator.activations),
                     "steps": str(simulator.steps),
+                    "split_steps": str(simulator.splits),
                     "sim_time": f"{simulator.time:.3f}",
                     "enforce_learned_limits": str(simulator.enforce_learned_limits),
                     "divergences": str(simulated.divergences),

@@ -71,7 +71,7 @@ def test_periodic_dofs_are_reported_wrapped_into_the_full_circle(models):
 def test_each_step_is_the_step_dart_s_world_takes_under_the_same_forces(models, limb, dt):
     """The simulator integrates the state itself (no World.step): from every step's start, a dart World with a
     twin skeleton, given the commanded torque plus the constraint torque the step reports, ends where it does
-    (the implicit damping at the simulator's dt, not DART's default)."""
+    (the implicit damping at the simulator's dt, not DART's default). Split steps are skipped."""
     sim = LimbSimulator(limb, dt=dt, model=models(limb))
     spec = sim.spec
     twin, _, _, _, signs = build_skeleton(spec, np.asarray(spec.segment_lengths, float),
@@ -84,11 +84,13 @@ def test_each_step_is_the_step_dart_s_world_takes_under_the_same_forces(models, 
     source = RandomTorque(spec, 2.0 * np.asarray(EXPLORATION_TORQUE[spec.kind]), 0.2, 5)
     pushed, largest = 0, 0.0
     for _ in range(1500):
-        before = sim.state
+        before, splits = sim.state, sim.splits
         twin.setPositions(signs * before.positions)
         twin.setVelocities(signs * before.velocities)
         torque = source.sample(sim.dt)
         sim.step(torque)
+        if sim.splits > splits:  # taken as several shorter steps: no one World step is it
+            continue
         twin.setForces(signs * (torque + sim.state.constraint_torque))
         world.step()
         velocities, positions = signs * twin.getVelocities(), signs * twin.getPositions()
@@ -211,13 +213,14 @@ def push_into_invalid(model: LimbModel, start: np.ndarray, magnitude: float) -> 
     return -magnitude * gradient[0] / np.linalg.norm(gradient[0])
 
 
-# One start per limb. A known weakness remains beyond it: near the shoulder's Euler singularity the push drives
-# an arm to 40-125 rad/s, and 7 and 2 of 40 starts (left, right arm) end a step more than 0.5 degrees below the
-# limit; this start passes on both arms by luck of its seed (docs/simulator.md, 'Strong pushes').
-@pytest.mark.parametrize("limb", ["right_arm", "left_leg"])
-def test_a_strong_constant_push_does_not_cross_the_learned_limit(models, limb):
+# The arms' starts are those of seeds 0-39 at which, before steps were split (sim_step.MAX_SPLIT), a step ended
+# more than 0.5 degrees below the limit: near the shoulder's Euler singularity the push drives the arm to
+# 40-125 rad/s (docs/simulator.md, "Strong pushes").
+@pytest.mark.parametrize(("limb", "seed"), [("left_arm", 0), ("left_arm", 11), ("left_arm", 39), ("right_arm", 7),
+                                            ("right_arm", 38), ("left_leg", 5)])  # fmt: skip
+def test_a_strong_constant_push_does_not_cross_the_learned_limit(models, limb, seed):
     model = models(limb)
-    start = random_valid_poses(model, 1, np.random.default_rng(5))[0]
+    start = random_valid_poses(model, 1, np.random.default_rng(seed))[0]
     torque = push_into_invalid(model, start, 100.0)
     lowest = {}
     for enforce in (True, False):
