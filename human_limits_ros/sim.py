@@ -4,9 +4,9 @@ The limb hangs from a torso welded to the world, with joints that reproduce ``ki
 segment inertias after de Leva (1996). Each step solves one small LCP outside DART over the learned row
 (on C, the signed distance to the limit, linearised where the free motion ends, speculative) and the box
 rows, exactly by pivoting, and ends the step as DART's World.step would under the impulse as a generalised
-force (q+ = q + dt v+, the forward dynamics run once). Far from the limit, by the
-card's bound on |dC/dq|, a step evaluates no network. The scheme and its measured reasons:
-docs/simulator.md; the dartpy facts it relies on: docs/dartpy.md.
+force (q+ = q + dt v+, the forward dynamics run once); a step whose impulse moves it far is split into
+shorter ones. Far from the limit, by the card's bound on |dC/dq|, a step evaluates no network. The
+scheme and its measured reasons: docs/simulator.md; the dartpy facts it relies on: docs/dartpy.md.
 """
 
 from __future__ import annotations
