@@ -206,12 +206,12 @@ class LimbSimulator:
 
     @property
     def violations(self) -> int:
-        """Enforced steps since the last reset that began below the margin."""
+        """Enforced steps since the last reset that began below the margin (a split step's pieces each count)."""
         return int(self._counts[VIOLATIONS])
 
     @property
     def activations(self) -> int:
-        """Steps since the last reset in which the learned row pushed (its impulse > 0)."""
+        """Steps since the last reset in which the learned row pushed (its impulse > 0; pieces each count)."""
         return int(self._counts[ACTIVATIONS])
 
     def _checked(self, values: Sequence[float], what: str) -> np.ndarray:
