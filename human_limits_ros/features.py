@@ -86,50 +86,50 @@ def fourier_projection(spec: LimbSpec, count: int, scale: float, rng: np.random.
 
 # 3-vectors as tuples: they live in registers, where arrays would each be a heap allocation (about 200 a leg
 # pose, a third of its features' time). Each helper does numpy's elementwise arithmetic, in its order.
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _scaled(a, factor):
     return (a[0] * factor, a[1] * factor, a[2] * factor)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _plus(a, b):
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _minus(a, b):
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _bone(direction, first):
     """The oracle's bone vector (child to parent) of the segment direction at ``first``: -direction."""
     return (-direction[first], -direction[first + 1], -direction[first + 2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _bone_derivative(direction_jac, first, dof):
     """d/dq[dof] of ``_bone(direction, first)``."""
     return (-direction_jac[first, dof], -direction_jac[first + 1, dof], -direction_jac[first + 2, dof])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _normalised_derivative(c, dc, scale):
     """d(c scale) with scale = 1 / |c| (or its softened form): dc scale - c (c . dc) scale^3."""
     return _minus(_scaled(dc, scale), _scaled(c, _dot(c, dc) * scale**3))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _oracle_frame(direction, direction_jac, reference, softening, out, out_jac, pull):
     """The ``frames`` features of one pose: the second bone in the oracle's frame, with d/dq when ``pull``.
 
@@ -154,7 +154,7 @@ def _oracle_frame(direction, direction_jac, reference, softening, out, out_jac, 
         out_jac[2, dof] = _dot(b, dw) + _dot(w, db)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _second_bone(direction, direction_jac, reference, out, out_jac, pull):
     """The second bone in the oracle's exact frame built from the first (b = -direction, u the first bone's
     vector, v = (reference x u) / |reference x u|) into ``out``, with d/dq into ``out_jac`` when ``pull``;
@@ -186,7 +186,7 @@ def _second_bone(direction, direction_jac, reference, out, out_jac, pull):
     return s2, s2_jac
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _third_bone(direction, direction_jac, reference, fixed, out, out_jac, pull):
     """The third bone in the oracle's frame built from the second (u its vector, a = the second bone's frame
     times ``fixed``, v = (a x u) / |a x u|, w = u x v) into ``out``, with d/dq into ``out_jac`` when ``pull``;
@@ -232,7 +232,7 @@ def _third_bone(direction, direction_jac, reference, fixed, out, out_jac, pull):
     return s1 * s, weight_jac
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _plane_features(coefficients, coefficient_jac, first, bone, bone_jac, weight, weight_jac, count, out, out_jac,
                     pull):  # fmt: skip
     """``planes`` features of one pose: weight (a . d + b) per plane, (a, b) the channels first + 4k, ... of a bin
@@ -251,7 +251,7 @@ def _plane_features(coefficients, coefficient_jac, first, bone, bone_jac, weight
                 out_jac[k, dof] = weight_jac[dof] * linear + weight * slope
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _spline_weights(position):
     """Quadratic B-spline weights of the three knots nearest ``position`` (knots at integers), their
     derivatives, and the middle knot."""
@@ -262,7 +262,7 @@ def _spline_weights(position):
     return weights, slopes, int(middle)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _bin_features(direction, direction_jac, bin_frame, table, out, out_jac, pull):
     """The ``bins`` features of one pose: cos^2(elevation) times the table's B-spline at the first bone's
     (azimuth, elevation) in the oracle's torso frame, with d/dq when ``pull``.
@@ -309,7 +309,7 @@ def _bin_features(direction, direction_jac, bin_frame, table, out, out_jac, pull
             out_jac[c, dof] = dr2 * spline[c] + d_azimuth[c] * r2_azimuth + d_elevation[c] * r2_elevation
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def feature_kernel(qc, layout, pull):
     """Compiled features of canonical poses (N, n_dof) and, as a tuple, what their pullback needs (empty when
     not asked)."""
@@ -406,7 +406,7 @@ def feature_kernel(qc, layout, pull):
     return values, (angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac, bin2_jac, plane_jac)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def pullback_kernel(grad, layout, stored):
     """dC/dq_canonical from dC/dF (N, k), through the feature derivatives ``stored`` by feature_kernel."""
     angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac, bin2_jac, plane_jac = stored

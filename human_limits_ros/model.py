@@ -52,7 +52,40 @@ def valid(in_box: np.ndarray | bool, value: np.ndarray | float, margin: float = 
     return np.logical_and(in_box, np.asarray(value) > margin)
 
 
-@njit(cache=True, fastmath=True, nogil=True)
+# The hidden layers' tanh in float32, as x P(u) / Q(u) with u = (x / TANH_CLAMP)^2 on |x| <= TANH_CLAMP (beyond,
+# tanh is 1 in float32): a rational least-squares fit within 3e-7 of tanh (libm's float32 tanh: 6e-8). Numpy's
+# float32 tanh runs one element at a time on this project's machines, and libm's inside compiled loops too; this
+# is multiplications, additions and one division, which the compiler runs 8 elements an instruction: 5x faster
+# over a layer (docs/benchmarks.md). test_model checks the error bound.
+TANH_CLAMP = 9.0
+TANH_NUMERATOR = (1.0, 11.0778952, 25.3518124, 14.8405151, 1.30883217, -0.0421412252)  # P's coefficients of u^0..
+TANH_DENOMINATOR = (1.0, 38.0778923, 178.655136, 208.919739, 55.1794662)
+
+
+@njit(inline="always", fastmath=True, error_model="numpy")
+def tanh32(x):  # pragma: no cover - compiled
+    """tanh of a float32, vectorisable in the loops that call it (which need ``error_model="numpy"``)."""
+    x = min(max(x, np.float32(-TANH_CLAMP)), np.float32(TANH_CLAMP))
+    u = x * x * np.float32(1.0 / TANH_CLAMP**2)
+    numerator, denominator = np.float32(TANH_NUMERATOR[-1]), np.float32(TANH_DENOMINATOR[-1])
+    for k in range(len(TANH_NUMERATOR) - 2, -1, -1):
+        numerator = numerator * u + np.float32(TANH_NUMERATOR[k])
+    for k in range(len(TANH_DENOMINATOR) - 2, -1, -1):
+        denominator = denominator * u + np.float32(TANH_DENOMINATOR[k])
+    return min(max(x * numerator / denominator, np.float32(-1.0)), np.float32(1.0))
+
+
+@njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
+def tanh_layer(pre, bias, slope):  # pragma: no cover - compiled
+    """A batch's hidden layer in place: pre (N, width) becomes tanh(pre + bias), slope its derivative 1 - tanh^2."""
+    for i in range(pre.shape[0]):
+        for j in range(pre.shape[1]):
+            y = tanh32(pre[i, j] + bias[j])
+            pre[i, j] = y
+            slope[i, j] = np.float32(1.0) - y * y
+
+
+@njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
 def _one_pose_output(q, mirror, layout, weights, biases):  # pragma: no cover - compiled
     """The network's output z and dz/dq of one pose, the layers as compiled loops: no per-layer call overhead."""
     features, stored = feature_kernel((q * mirror).reshape(1, -1), layout, True)
@@ -61,7 +94,7 @@ def _one_pose_output(q, mirror, layout, weights, biases):  # pragma: no cover - 
     for layer in range(n_hidden):
         width = max(width, weights[layer].shape[1])
     slopes = np.empty((n_hidden, width), dtype=np.float32)
-    one, two = np.float32(1.0), np.float32(2.0)
+    one = np.float32(1.0)
     hidden = features[0].astype(np.float32)
     for layer in range(n_hidden):
         weight = weights[layer]
@@ -71,7 +104,7 @@ def _one_pose_output(q, mirror, layout, weights, biases):  # pragma: no cover - 
             for j in range(weight.shape[1]):
                 out[j] += weight[i, j] * x
         for j in range(out.shape[0]):
-            y = one - two / (np.exp(two * out[j]) + one)  # tanh in float32, faster than libm's here
+            y = tanh32(out[j])
             out[j] = y
             slopes[layer, j] = one - y * y
         hidden = out
@@ -216,8 +249,9 @@ class LimbModel:
         features, pullback = self.features(q, pullback=gradient)
         hidden, slopes = features.astype(np.float32), []
         for weight, bias in self._layers[:-1]:
-            hidden = np.tanh(hidden @ weight + bias)
-            slopes.append(1.0 - hidden * hidden)
+            hidden = hidden @ weight
+            slopes.append(np.empty_like(hidden))
+            tanh_layer(hidden, bias, slopes[-1])
         out_weight, out_bias = self._layers[-1]
         output = (hidden @ out_weight + out_bias)[:, 0].astype(np.float64)
         if not gradient:
