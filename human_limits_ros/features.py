@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from .compiled_math import sincos
 from .kinematics import chain_arrays, chain_kinematics
 from .limbs import LIMBS, LimbSpec
 
@@ -344,10 +345,10 @@ def feature_kernel(qc, layout, pull):
     for i in range(n):
         column = 0
         for j in range(n_angles):
-            shifted = qc[i, dofs[j]] - phases[j]
-            values[i, j] = np.cos(shifted)
+            sin, cos = sincos(qc[i, dofs[j]] - phases[j])
+            values[i, j] = cos
             if pull:
-                angle_sin[i, j] = np.sin(shifted)
+                angle_sin[i, j] = sin
         column = n_angles
         for k in range(n_dir):
             segment, axis = k // 3, k % 3
@@ -371,7 +372,7 @@ def feature_kernel(qc, layout, pull):
             phase = 0.0
             for k in range(n_dir):
                 phase += direction[k] * projection[k, f]
-            c, s = np.cos(phase), np.sin(phase)
+            s, c = sincos(phase)
             values[i, column + f], values[i, column + n_fourier + f] = c, s
             if pull:
                 fourier_cos[i, f], fourier_sin[i, f] = c, s

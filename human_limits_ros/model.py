@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 from threadpoolctl import ThreadpoolController
 
+from .compiled_math import tanh32
 from .features import FEATURE_SETS, FRAME_SOFTENING, FeatureLayout, FeatureMap, feature_kernel, pullback_kernel
 from .kinematics import check_poses
 from .limbs import LimbSpec, get_limb
@@ -52,32 +53,11 @@ def valid(in_box: np.ndarray | bool, value: np.ndarray | float, margin: float = 
     return np.logical_and(in_box, np.asarray(value) > margin)
 
 
-# The hidden layers' tanh in float32, as x P(u) / Q(u) with u = (x / TANH_CLAMP)^2 on |x| <= TANH_CLAMP (beyond,
-# tanh is 1 in float32): a rational least-squares fit within 3e-7 of tanh (libm's float32 tanh: 6e-8). Numpy's
-# float32 tanh runs one element at a time on this project's machines, and libm's inside compiled loops too; this
-# is multiplications, additions and one division, which the compiler runs 8 elements an instruction: 5x faster
-# over a layer (docs/benchmarks.md). test_model checks the error bound.
-TANH_CLAMP = 9.0
-TANH_NUMERATOR = (1.0, 11.0778952, 25.3518124, 14.8405151, 1.30883217, -0.0421412252)  # P's coefficients of u^0..
-TANH_DENOMINATOR = (1.0, 38.0778923, 178.655136, 208.919739, 55.1794662)
-
-
-@njit(inline="always", fastmath=True, error_model="numpy")
-def tanh32(x):  # pragma: no cover - compiled
-    """tanh of a float32, vectorisable in the loops that call it (which need ``error_model="numpy"``)."""
-    x = min(max(x, np.float32(-TANH_CLAMP)), np.float32(TANH_CLAMP))
-    u = x * x * np.float32(1.0 / TANH_CLAMP**2)
-    numerator, denominator = np.float32(TANH_NUMERATOR[-1]), np.float32(TANH_DENOMINATOR[-1])
-    for k in range(len(TANH_NUMERATOR) - 2, -1, -1):
-        numerator = numerator * u + np.float32(TANH_NUMERATOR[k])
-    for k in range(len(TANH_DENOMINATOR) - 2, -1, -1):
-        denominator = denominator * u + np.float32(TANH_DENOMINATOR[k])
-    return min(max(x * numerator / denominator, np.float32(-1.0)), np.float32(1.0))
-
-
 @njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
 def tanh_layer(pre, bias, slope):  # pragma: no cover - compiled
-    """A batch's hidden layer in place: pre (N, width) becomes tanh(pre + bias), slope its derivative 1 - tanh^2."""
+    """A batch's hidden layer in place: pre (N, width) becomes tanh(pre + bias), slope its derivative 1 - tanh^2.
+
+    The compiled tanh runs 5x faster over a layer than numpy's float32 tanh, here one element at a time."""
     for i in range(pre.shape[0]):
         for j in range(pre.shape[1]):
             y = tanh32(pre[i, j] + bias[j])

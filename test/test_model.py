@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from human_limits_ros.limbs import LIMBS
-from human_limits_ros.model import DISTANCE, SHIPPED_NETWORKS, SIGMOID, ModelError, load_limb_model, tanh_layer
+from human_limits_ros.model import DISTANCE, SHIPPED_NETWORKS, SIGMOID, ModelError, load_limb_model
 
 
 def float64_value(model, q: np.ndarray) -> np.ndarray:
@@ -54,18 +54,6 @@ def test_values_are_radians_and_the_gradient_is_exact(model, rng):
         delta[dof] = step
         numeric = (float64_value(model, q + delta) - float64_value(model, q - delta)) / (2 * step)
         np.testing.assert_allclose(grad[:, dof], numeric, rtol=1e-3, atol=1e-4)
-
-
-def test_the_layers_tanh_is_within_3e_7_of_tanh_and_its_slope_is_one_minus_its_square():
-    """The hidden layers' rational tanh (model.tanh32), through the batch kernel, on a dense float32 grid."""
-    x = np.concatenate([np.linspace(-12.0, 12.0, 2_000_001), [0.0, 1e-30, -1e-30, 9.0, -9.0, 1e30, -1e30]])
-    layer, slope = x.astype(np.float32).reshape(1, -1), np.empty((1, len(x)), dtype=np.float32)
-    tanh_layer(layer, np.zeros(len(x), dtype=np.float32), slope)
-    exact = np.tanh(x.astype(np.float32).astype(np.float64))
-    assert np.abs(layer[0] - exact).max() < 3e-7
-    assert np.abs(layer[0]).max() <= 1.0 and layer[0][len(x) - 7] == 0.0
-    np.testing.assert_array_equal(layer[0][::-1][7:], -layer[0][: len(x) - 7])  # odd
-    np.testing.assert_allclose(slope[0], 1.0 - layer[0].astype(np.float64) ** 2, atol=1e-7)
 
 
 def test_is_valid_needs_the_box_and_c_beyond_the_margin(model, rng):
