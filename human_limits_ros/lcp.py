@@ -52,20 +52,23 @@ def box_violated(q, box, v_free, dt, targets):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def solve_rows(rows, targets, v_free, aug_mass, dt, impulses, force, v_plus):  # pragma: no cover - compiled
+def solve_rows(rows, targets, v_free, mass, implicit, dt, impulses, force, v_plus):  # pragma: no cover - compiled
     """The step's LCP: lam >= 0, G v+ - b >= 0, complementary, v+ = v_free + W G^T lam; force = G^T lam / dt.
 
+    W is the inverse of DART's augmented mass matrix M + dt D + dt^2 K, from the mass matrix M and the joints'
+    damping D and spring stiffness K (``implicit``, 2 x n), which DART integrates implicitly: exactly what
+    ``getAugMassMatrix`` returns, at less cost (docs/dartpy.md).
     Writes force and v+; returns the first row's slack G_0 v+ - b_0 (>= 0, 0 where it pushes)."""
     m, n = rows.shape
     # W G^T by Cholesky of the (symmetric positive definite) augmented mass matrix: n <= 6, by hand.
     factor = np.zeros((n, n))
     for j in range(n):
-        total = aug_mass[j, j]
+        total = mass[j, j] + dt * implicit[0, j] + dt * dt * implicit[1, j]
         for k in range(j):
             total -= factor[j, k] * factor[j, k]
         factor[j, j] = np.sqrt(total)
         for i in range(j + 1, n):
-            total = aug_mass[i, j]
+            total = mass[i, j]
             for k in range(j):
                 total -= factor[i, k] * factor[j, k]
             factor[i, j] = total / factor[j, j]
@@ -81,10 +84,19 @@ def solve_rows(rows, targets, v_free, aug_mass, dt, impulses, force, v_plus):  #
             for k in range(i + 1, n):
                 total -= factor[k, i] * w_rows[k, r]
             w_rows[i, r] = total / factor[i, i]
-    delassus = rows @ w_rows
+    # Products as loops: numba's ``@`` calls BLAS, whose call costs more than these few multiplications.
+    delassus, residual = np.empty((m, m)), np.empty(m)
     for i in range(m):
+        for r in range(m):
+            total = 0.0
+            for j in range(n):
+                total += rows[i, j] * w_rows[j, r]
+            delassus[i, r] = total
         delassus[i, i] *= 1.0 + CONSTRAINT_FORCE_MIXING
-    residual = rows @ v_free - targets
+        total = -targets[i]
+        for j in range(n):
+            total += rows[i, j] * v_free[j]
+        residual[i] = total
     if not pivot(delassus, residual, impulses):
         gauss_seidel(delassus, residual, impulses)
     slack = -targets[0]
@@ -140,11 +152,15 @@ def pivot(delassus, residual, impulses):  # pragma: no cover - compiled
             if impulses[worst] < 0.0:
                 active[worst] = False
                 continue
-        slack = delassus @ impulses + residual
         worst, lowest = -1, -slack_tolerance
         for i in range(m):
-            if not active[i] and slack[i] < lowest:
-                worst, lowest = i, slack[i]
+            if active[i]:
+                continue
+            slack = residual[i]
+            for b in range(m):
+                slack += delassus[i, b] * impulses[b]
+            if slack < lowest:
+                worst, lowest = i, slack
         if worst < 0:
             return True
         active[worst] = True

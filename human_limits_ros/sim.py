@@ -105,6 +105,9 @@ class LimbSimulator:
         self._skeleton, self._bodies, self._limited_joints, self._tip, self._signs = built
         # No dart World: its step would run the forward dynamics a second time and a collision pass for a
         # skeleton that has no shapes; the step integrates as it does (end_step, docs/simulator.md).
+        # The joints' damping and spring stiffness (``hold``), which DART integrates implicitly: the LCP adds them
+        # to the mass matrix as getAugMassMatrix would (lcp.solve_rows).
+        self._implicit = np.stack([damping, np.zeros(n)])
         self._skeleton.setGravity(gravity)
         self._skeleton.setTimeStep(self.dt)  # the implicit damping's and springs' dt (a World would set it)
         self._periodic = np.array(spec.periodic, dtype=bool)
@@ -276,13 +279,13 @@ class LimbSimulator:
             left = plan_box_step(self._q, self._v, acceleration, self._positions, dt, self._box, work)
         force = None
         if left != NO_ROWS:
-            force, mass = np.empty(self.spec.n_dof), skeleton.getAugMassMatrix()
-            move = solve_step(left, mass, dt, work, self._counts, force)
+            force, mass = np.empty(self.spec.n_dof), skeleton.getMassMatrix()  # the LCP adds the implicit joint terms
+            move = solve_step(left, mass, self._implicit, dt, work, self._counts, force)
             if move and may_split:
                 return self._split(tau, min(math.ceil(move / RELINEARISATION_MOVE), MAX_SPLIT))
             if move:
-                relinearise_step(self._q, self._positions, mass, dt, self.model.network, self._box, work,
-                                 self._scalars, self._counts, force)  # fmt: skip
+                relinearise_step(self._q, self._positions, mass, self._implicit, dt, self.model.network, self._box,
+                                 work, self._scalars, self._counts, force)  # fmt: skip
         self._advance(work[0] if force is None else work[1], dt)  # v_free, or v+ with the impulse
         return force
 
@@ -356,6 +359,7 @@ class LimbSimulator:
                 handle = self._skeleton.getDof(int(dof))
                 handle.setSpringStiffness(float(stiffness))
                 handle.setRestPosition(float(rest[dof]))
+                self._implicit[1, dof] = handle.getSpringStiffness()
 
 
 # Exploration torques, standard deviation per DOF (N m): strong against gravity on the limb (about 9 N m

@@ -141,16 +141,16 @@ def plan_step(q, v, acceleration, positions, dt, margin, lipschitz, periodic, ne
 
 
 @njit(cache=True, nogil=True)
-def solve_step(left, aug_mass, dt, work, counts, force):  # pragma: no cover - compiled
+def solve_step(left, mass, implicit, dt, work, counts, force):  # pragma: no cover - compiled
     """The LCP the plan left (BOX_ROWS or LEARNED_ROWS); writes the constraint force G^T lam / dt. Returns how
     far (radians, largest DOF) the impulse moves the step's end if that is more than RELINEARISATION_MOVE,
     else 0: then the step is split (sim.py), or within a split ``relinearise_step`` solves it again (the
     rows' array holds room for a second linearisation, then the learned row, then the box rows)."""
     v_free, v_plus, _, _, _, rows, targets, impulses = work
     if left == BOX_ROWS:
-        solve_rows(rows[2:], targets[2:], v_free, aug_mass, dt, impulses[2:], force, v_plus)
+        solve_rows(rows[2:], targets[2:], v_free, mass, implicit, dt, impulses[2:], force, v_plus)
         return 0.0
-    solve_rows(rows[1:], targets[1:], v_free, aug_mass, dt, impulses[1:], force, v_plus)
+    solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
     move = dt * _largest_change(v_plus, v_free)
     if move > RELINEARISATION_MOVE:
         return move
@@ -159,7 +159,7 @@ def solve_step(left, aug_mass, dt, work, counts, force):  # pragma: no cover - c
 
 
 @njit(cache=True, nogil=True)
-def relinearise_step(q, positions, aug_mass, dt, network, box, work, scalars, counts,
+def relinearise_step(q, positions, mass, implicit, dt, network, box, work, scalars, counts,
                      force):  # fmt: skip  # pragma: no cover - compiled
     """C evaluated halfway along the impulse's move, and the LCP solved again with both linearisations as
     rows (docs/simulator.md); overwrites the constraint force."""
@@ -170,7 +170,7 @@ def relinearise_step(q, positions, aug_mass, dt, network, box, work, scalars, co
     counts[EVALUATIONS] += 1
     rows[0], targets[0] = rows[1], targets[1]  # the first linearisation stays a row
     build_rows(q, scalars[GOAL], value_at, gradient, v_at, v_free, dt, box, rows[1:], targets[1:])
-    solve_rows(rows, targets, v_free, aug_mass, dt, impulses, force, v_plus)
+    solve_rows(rows, targets, v_free, mass, implicit, dt, impulses, force, v_plus)
     counts[ACTIVATIONS] += impulses[0] + impulses[1] > 0.0
 
 

@@ -67,11 +67,13 @@ def test_periodic_dofs_are_reported_wrapped_into_the_full_circle(models):
     np.testing.assert_allclose(sim.positions, [0.4, 2.0 * np.pi - 0.3, 0.0, 1.0], atol=1e-12)
 
 
-@pytest.mark.parametrize(("limb", "dt"), [("right_arm", 0.001), ("left_leg", 0.004)])
-def test_each_step_is_the_step_dart_s_world_takes_under_the_same_forces(models, limb, dt):
+@pytest.mark.parametrize(("limb", "dt", "held"), [("right_arm", 0.001, None), ("left_leg", 0.004, None),
+                                                   ("left_arm", 0.001, 3)])  # fmt: skip
+def test_each_step_is_the_step_dart_s_world_takes_under_the_same_forces(models, limb, dt, held):
     """The simulator integrates the state itself (no World.step): from every step's start, a dart World with a
     twin skeleton, given the commanded torque plus the constraint torque the step reports, ends where it does
-    (the implicit damping at the simulator's dt, not DART's default). Split steps are skipped."""
+    (the implicit damping, and a held DOF's spring, at the simulator's dt, not DART's default). Split steps
+    are skipped."""
     sim = LimbSimulator(limb, dt=dt, model=models(limb))
     spec = sim.spec
     twin, _, _, _, signs = build_skeleton(spec, np.asarray(spec.segment_lengths, float),
@@ -81,6 +83,10 @@ def test_each_step_is_the_step_dart_s_world_takes_under_the_same_forces(models, 
     world.setGravity((0.0, -9.81, 0.0))
     world.addSkeleton(twin)
     sim.reset(random_valid_poses(sim.model, 1, np.random.default_rng(5))[0])
+    if held is not None:  # a bounded DOF (DART does not wrap it): the twin's spring rests where the simulator's does
+        sim.hold([held], 300.0)
+        twin.getDof(held).setSpringStiffness(300.0)
+        twin.getDof(held).setRestPosition(signs[held] * sim.positions[held])
     source = RandomTorque(spec, 2.0 * np.asarray(EXPLORATION_TORQUE[spec.kind]), 0.2, 5)
     pushed, largest = 0, 0.0
     for _ in range(1500):
@@ -99,6 +105,25 @@ def test_each_step_is_the_step_dart_s_world_takes_under_the_same_forces(models, 
         pushed += bool(np.any(sim.state.constraint_torque))
     assert pushed > 100  # the learned row and the box pushed in many of these steps
     assert largest < 1e-9  # rad/s: round-off of the impulse's two paths
+
+
+@pytest.mark.parametrize("limb", list(LIMBS))
+def test_the_mass_matrix_plus_the_implicit_joint_terms_is_dart_s_augmented_mass_matrix(limb, rng):
+    """The LCP's W inverts M + dt D + dt^2 K from getMassMatrix and the joints' damping and springs
+    (lcp.solve_rows), which costs less than getAugMassMatrix: the same matrix at the simulator's dt and at a
+    split step's shorter one, with springs (``hold``) and without."""
+    spec = get_limb(limb)
+    damping = np.array(DEFAULT_DAMPING[spec.kind], float)
+    skeleton, _, _, _, signs = build_skeleton(spec, np.asarray(spec.segment_lengths, float), damping, BODY_MASS)
+    for trial, (q, dt) in enumerate(zip(spec.sample_box(20, rng), np.geomspace(1e-3 / 32, 1e-2, 20), strict=True)):
+        stiffness = np.where(rng.random(spec.n_dof) < 0.5, 0.0, 10.0 ** rng.uniform(0, 5, spec.n_dof)) * (trial % 2)
+        for dof in range(spec.n_dof):
+            skeleton.getDof(dof).setSpringStiffness(stiffness[dof])
+        skeleton.setTimeStep(dt)
+        skeleton.setPositions(signs * q)
+        skeleton.computeForwardDynamics()
+        augmented = skeleton.getMassMatrix() + np.diag(dt * damping + dt * dt * stiffness)
+        np.testing.assert_allclose(augmented, skeleton.getAugMassMatrix(), rtol=1e-14, atol=1e-15)
 
 
 # -- torques in the project's order and sign -----------------------------------------------------------------
