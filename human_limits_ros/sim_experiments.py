@@ -24,6 +24,8 @@ from .model import LimbModel, load_limb_model
 from .sim import CORRELATION_TIME, EXPLORATION_TORQUE, LimbSimulator, RandomTorque, SimulationDiverged
 
 START_MARGIN = 0.05  # C that random start poses must clear
+BENCHMARK_EPISODES = 8  # exploration runs, from their own starts, that simulator_benchmark spreads its steps over
+MODES = ("on", "off")  # simulator_benchmark: the learned limit enforced, and the box limits alone
 
 FLEXION_DOF = 3  # the elbow or the knee
 # Parent poses held fixed for the pose-dependent range (project coordinates, left limb; the flexion entry is
@@ -331,37 +333,50 @@ def stability(model: LimbModel, seed: int = 0, steps: int = 100_000, windows: in
 # ---------------------------------------------------------------------------------------------------------
 def simulator_benchmark(
     limbs: Sequence[str] = tuple(LIMBS), steps: int = 20_000, dt: float = 0.001, network_dir: str | None = None,
-    seed: int = 0, quick: bool = False,
+    seed: int = 0, quick: bool = False, episodes: int = BENCHMARK_EPISODES,
 ) -> dict[str, dict[str, float]]:  # fmt: skip
     """Per limb: steps/s and real-time factor with the learned limit on and off, and the network's share.
 
-    Exploration torques, drawn beforehand so that only ``step`` is timed; ``quick`` runs a tenth of the
-    steps. Wall time is what a real-time loop sees; CPU time (process_time) is less disturbed by other
-    processes on a shared machine. The network's share is its evaluations per step (one, more at impacts)
-    times the cost of LimbModel.evaluate_one timed alone, over the time of a step."""
+    The steps are ``episodes`` exploration runs from their own starts and torque seeds (seed, seed + 1, ...),
+    the same for both modes, which take turns run by run: one run's evaluations a step depend on where its
+    chaotic path dwells (0.56-0.99 on the left arm over eight seeds), and so does the enforced step's cost.
+    Torques are drawn beforehand so that only ``step`` is timed; ``quick`` runs a tenth of the steps. Wall
+    time is what a real-time loop sees; CPU time (process_time) is less disturbed by other processes on a
+    shared machine. The network's share is its evaluations per step times the cost of
+    LimbModel.evaluate_one timed alone, over the time of a step."""
     steps = max(steps // 10, 1000) if quick else steps
+    episode_steps = max(steps // episodes, 1)
+    steps = episode_steps * episodes
     results = {}
     for limb in limbs:
         model = load_limb_model(limb, network_dir)
         spec = model.spec
-        source = RandomTorque(spec, EXPLORATION_TORQUE[spec.kind], CORRELATION_TIME, seed)
-        torques = [source.sample(dt) for _ in range(steps)]
+        runs = []
+        for episode in range(episodes):
+            source = RandomTorque(spec, EXPLORATION_TORQUE[spec.kind], CORRELATION_TIME, seed + episode)
+            start = random_valid_poses(model, 1, np.random.default_rng(seed + episode))[0]
+            runs.append((start, [source.sample(dt) for _ in range(episode_steps)]))
+        # The two modes take turns, episode by episode, so that a slow phase of the machine meets both.
+        sims = {mode: LimbSimulator(limb, dt=dt, model=model, enforce_learned_limits=mode == "on") for mode in MODES}
+        wall, cpu, evaluations = dict.fromkeys(MODES, 0.0), dict.fromkeys(MODES, 0.0), 0
+        for sim in sims.values():
+            sim.step(runs[0][1][0])  # first call outside the clock
+        for start, torques in runs:
+            for mode, sim in sims.items():
+                sim.reset(start)
+                wall_start, cpu_start = time.perf_counter(), time.process_time()
+                for torque in torques:
+                    sim.step(torque)
+                wall[mode] += time.perf_counter() - wall_start
+                cpu[mode] += time.process_time() - cpu_start
+            evaluations += sims["on"].evaluations
         row: dict[str, float] = {}
-        for enforce in (True, False):
-            sim = LimbSimulator(limb, dt=dt, model=model, enforce_learned_limits=enforce)
-            sim.step(torques[0])  # first call outside the clock
-            sim.reset(random_valid_poses(model, 1, np.random.default_rng(seed))[0])
-            wall, cpu = time.perf_counter(), time.process_time()
-            for torque in torques:
-                sim.step(torque)
-            wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-            mode = "on" if enforce else "off"
-            row[f"steps_per_s_{mode}"] = steps / wall
-            row[f"real_time_factor_{mode}"] = steps * dt / wall
-            row[f"cpu_steps_per_s_{mode}"] = steps / cpu
-            row[f"us_per_step_{mode}"] = 1e6 * wall / steps
-            if enforce:
-                row["evaluations_per_step_on"] = sim.evaluations / steps
+        for mode in MODES:
+            row[f"steps_per_s_{mode}"] = steps / wall[mode]
+            row[f"real_time_factor_{mode}"] = steps * dt / wall[mode]
+            row[f"cpu_steps_per_s_{mode}"] = steps / cpu[mode]
+            row[f"us_per_step_{mode}"] = 1e6 * wall[mode] / steps
+        row["evaluations_per_step_on"] = evaluations / steps
         poses = spec.sample_box(min(steps, 5000), np.random.default_rng(seed))
         wall = time.perf_counter()
         for q in poses:
