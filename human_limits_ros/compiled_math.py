@@ -21,7 +21,8 @@ TANH_DENOMINATOR = (1.0, 38.0778923, 178.655136, 208.919739, 55.1794662)
 # sin and cos in float64: x = k pi/2 + r with |r| <= pi/4, then Taylor polynomials of r to r^15 and r^16
 # (their truncation < 5e-17 there), and the quadrant k mod 4 picks and signs them. pi/2 is split into three
 # parts (Cody and Waite), the first two of 30 significant bits, so that k times each is exact for |k| < 2^23:
-# within 3e-16 of libm's for |x| <= 1e4 (the Fourier features' phases stay within 35 rad).
+# within 3e-16 of libm's for |x| <= 1e4, and meaningless far beyond 2^23 pi/2: for the Fourier features' phases,
+# within 35 rad whatever the pose, not for a pose's own angles (a fuzzed 1.7e19 rad gave NaN through these).
 TWO_OVER_PI = 2.0 / np.pi
 HALF_PI_PARTS = (1.570796325802803, 9.920935791635221e-10, 5.170182981794105e-19)
 SIN_TAYLOR = (-1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800, 1 / 6227020800, -1 / 1307674368000)

@@ -345,10 +345,10 @@ def feature_kernel(qc, layout, pull):
     for i in range(n):
         column = 0
         for j in range(n_angles):
-            sin, cos = sincos(qc[i, dofs[j]] - phases[j])
-            values[i, j] = cos
+            shifted = qc[i, dofs[j]] - phases[j]  # any finite angle, a pose outside the box too: libm's reduction
+            values[i, j] = np.cos(shifted)
             if pull:
-                angle_sin[i, j] = sin
+                angle_sin[i, j] = np.sin(shifted)
         column = n_angles
         for k in range(n_dir):
             segment, axis = k // 3, k % 3
@@ -372,7 +372,7 @@ def feature_kernel(qc, layout, pull):
             phase = 0.0
             for k in range(n_dir):
                 phase += direction[k] * projection[k, f]
-            s, c = sincos(phase)
+            s, c = sincos(phase)  # |phase| <= 35 rad: the directions are unit vectors
             values[i, column + f], values[i, column + n_fourier + f] = c, s
             if pull:
                 fourier_cos[i, f], fourier_sin[i, f] = c, s

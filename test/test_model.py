@@ -56,6 +56,19 @@ def test_values_are_radians_and_the_gradient_is_exact(model, rng):
         np.testing.assert_allclose(grad[:, dof], numeric, rtol=1e-3, atol=1e-4)
 
 
+def test_c_and_its_gradient_are_finite_at_any_finite_angle(model):
+    """Far outside the box too (the fuzzer's 1.7e19 rad once gave NaN through a reduction meant for small phases)."""
+    spec = model.spec
+    poses = np.zeros((4 * spec.n_dof, spec.n_dof))
+    for row, (dof, angle) in enumerate((d, a) for d in range(spec.n_dof) for a in (1.7e19, -3e10, 1e7, 1e300)):
+        poses[row, dof] = angle
+    for gradient in (False, True):
+        value, grad = model.evaluate(poses, gradient=gradient)
+        assert np.all(np.isfinite(value)) and (grad is None or np.all(np.isfinite(grad)))
+    one_value, one_grad = model.evaluate_one(poses[0])
+    assert np.isfinite(one_value) and np.all(np.isfinite(one_grad))
+
+
 def test_is_valid_needs_the_box_and_c_beyond_the_margin(model, rng):
     spec = model.spec
     q = spec.sample_box(2000, rng)
