@@ -24,6 +24,7 @@ import signal
 import sys
 import tempfile
 import threading
+import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
@@ -74,7 +75,8 @@ def answers_bad_input(handler: Callable) -> Callable:
         except ValueError as error:
             response.success, response.message = False, str(error)
         except Exception as error:  # see the docstring
-            self.get_logger().error(f"{handler.__name__} failed on a request", exc_info=True)
+            # rclpy's logger takes no exc_info (a TypeError that took the node down): the traceback as text
+            self.get_logger().error(f"{handler.__name__} failed on a request:\n{traceback.format_exc()}")
             response.success, response.message = False, f"internal error: {type(error).__name__}: {error}"
         return response
 

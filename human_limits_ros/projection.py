@@ -63,9 +63,17 @@ def _anchor_draws(model: LimbModel) -> tuple[np.ndarray, np.ndarray]:
 
 
 def valid_anchors(model: LimbModel, margin: float) -> np.ndarray:
-    """Poses (<= ANCHOR_COUNT, n_dof) beyond the margin by ANCHOR_CLEARANCE, spread over the box."""
+    """Poses (<= ANCHOR_COUNT, n_dof) beyond the margin by ANCHOR_CLEARANCE, spread over the box; ValueError if
+    none is, the margin being beyond what the network reaches (a leg's C reaches about 0.49 rad)."""
     q, value = _anchor_draws(model)
-    return q[value >= margin + ANCHOR_CLEARANCE][:ANCHOR_COUNT]
+    anchors = q[value >= margin + ANCHOR_CLEARANCE][:ANCHOR_COUNT]
+    if not len(anchors):
+        raise ValueError(
+            f"{model.name}: margin {margin:.4f} rad ({np.degrees(margin):.1f}°) is beyond what the network "
+            f"reaches: of {len(q):,} poses across the box none has C >= {margin + ANCHOR_CLEARANCE:.4f} rad "
+            f"(the margin plus {np.degrees(ANCHOR_CLEARANCE):g}°); the most is {value.max():.4f} rad"
+        )
+    return anchors
 
 
 def joint_difference(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -149,11 +157,12 @@ def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float = 0.0) -> P
     spec = model.spec
     q0 = check_poses(spec, q0)
     margin = check_margin(margin)
+    anchors = valid_anchors(model, margin)  # first: a margin the network cannot reach is refused, not tried
     q = spec.clip_to_box(q0)
     value = np.empty(len(q))
     evaluated, stuck = _newton(model, q, value, np.arange(len(q)), margin)
     if stuck.size:
-        nearest = nearest_anchors(model, spec.clip_to_box(q0[stuck]), valid_anchors(model, margin))
+        nearest = nearest_anchors(model, spec.clip_to_box(q0[stuck]), anchors)
         q[stuck], spent = _first_at_margin(model, q[stuck], nearest, margin)
         evaluated += spent + _newton(model, q, value, stuck, margin)[0]  # evaluates them there first
     return Projection(

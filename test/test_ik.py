@@ -101,3 +101,9 @@ def test_bad_targets_are_refused(model, targets):
 def test_bad_margins_are_refused(model, margin):
     with pytest.raises(ValueError, match="margin"):
         solve_ik(model, np.zeros((1, 3)), margin=margin)
+
+
+def test_a_margin_beyond_what_the_network_reaches_is_refused():
+    model = load_limb_model("left_leg")
+    with pytest.raises(ValueError, match=r"left_leg: margin 0\.5000 rad .* is beyond what the network reaches"):
+        solve_ik(model, np.array([[0.0, -0.5, 0.1]]), margin=0.5)

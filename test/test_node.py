@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 import pytest
+import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point
@@ -34,6 +35,7 @@ from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
 from human_limits_ros.model import load_limb_model
+from human_limits_ros.node import answers_bad_input
 from human_limits_ros.parameters import PARAMETERS, PARAMETERS_BY_NAME
 from human_limits_ros.projection import project_to_valid
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
@@ -60,6 +62,7 @@ pytestmark = pytest.mark.timeout(90)
 
 
 ARM = LIMBS["left_arm"]
+LEG = LIMBS["left_leg"]
 REMAPPED_ARM = ["l_shoulder_yaw", "l_shoulder_pitch", "l_shoulder_roll", "l_elbow"]
 REMAPPED = {
     "limbs": ["left_arm", "right_leg"],
@@ -428,6 +431,11 @@ BAD_REQUESTS = {
                    "margin must be a finite number of radians in [-0.0873, 0.5236] ([-5°, 30°]), got nan"),
     "margin negative": ("solve_ik", SolveIK.Request(limb="left_arm", enforce_limits=True, margin=[-1.0]),
                         "margin must be a finite number of radians"),
+    "margin beyond reach": ("project_pose", ProjectPose.Request(state=pose_state({"left_leg": LEG.neutral}),
+                                                                margin=[0.5]),
+                            "left_leg: margin 0.5000 rad (28.6°) is beyond what the network reaches"),
+    "ik margin beyond reach": ("solve_ik", SolveIK.Request(limb="left_leg", enforce_limits=True, margin=[0.5]),
+                               "left_leg: margin 0.5000 rad (28.6°) is beyond what the network reaches"),
     "project partial": ("project_pose", ProjectPose.Request(state=JointState(name=["left_elbow"], position=[0.1])),
                         "left_arm: joints only partly present"),
     "ik limb": ("solve_ik", SolveIK.Request(limb=""), "unknown limb ''"),
@@ -437,6 +445,28 @@ BAD_REQUESTS = {
     "ik initial nan": ("solve_ik", SolveIK.Request(limb="left_arm", initial_positions=[0.1, 0.1, NAN, 0.1]),
                        "hold NaN or inf"),
 }  # fmt: skip
+
+
+def test_an_unexpected_error_in_a_service_is_answered_as_an_internal_error_and_logged(capfd):
+    """The wrapper every service callback runs in, around a handler that fails as no input should make it: the
+    answer says so and the traceback goes to rclpy's logger (which takes no ``exc_info``: a TypeError once took
+    the node down instead)."""
+
+    class Caller:  # what the wrapper reads of the node: its settings and its logger
+        settings = None
+
+        def get_logger(self):
+            return rclpy.logging.get_logger("human_limits_test")
+
+    @answers_bad_input
+    def broken(node, settings, request, response):
+        raise IndexError("index 0 is out of bounds for axis 0 with size 0")
+
+    answer = broken(Caller(), Trigger.Request(), Trigger.Response())
+    assert not answer.success
+    assert answer.message == "internal error: IndexError: index 0 is out of bounds for axis 0 with size 0"
+    logged = capfd.readouterr().err
+    assert "broken failed on a request" in logged and 'raise IndexError("index 0' in logged
 
 
 @pytest.mark.parametrize("case", list(BAD_REQUESTS))

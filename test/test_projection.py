@@ -85,6 +85,15 @@ def test_margins_that_mean_nothing_are_refused(model, margin):
         project_to_valid(model, model.spec.neutral[None], margin=margin)
 
 
+def test_a_margin_beyond_what_the_network_reaches_is_refused():
+    """A leg's C reaches about 0.49 rad over its box, below the largest margin that means something (30°):
+    such a margin is refused whether or not a pose would need an anchor (the fuzzer found an IndexError)."""
+    model = load_limb_model("right_leg")
+    for poses in (model.spec.neutral[None], model.spec.sample_box(50, np.random.default_rng(3))):
+        with pytest.raises(ValueError, match=r"right_leg: margin 0\.5236 rad \(30\.0°\) is beyond what the network"):
+            project_to_valid(model, poses, margin=np.radians(30.0))
+
+
 def test_nearest_anchors_are_the_nearest_by_joint_distance(model, rng):
     """The k-d tree on the torus finds what a search of every anchor by joint_distance finds."""
     anchors = model.spec.sample_box(500, rng)
