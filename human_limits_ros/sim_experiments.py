@@ -378,10 +378,10 @@ def simulator_benchmark(
             row[f"us_per_step_{mode}"] = 1e6 * wall[mode] / steps
         row["evaluations_per_step_on"] = evaluations / steps
         poses = spec.sample_box(min(steps, 5000), np.random.default_rng(seed))
-        wall = time.perf_counter()
+        started = time.perf_counter()
         for q in poses:
             model.evaluate_one(q)
-        row["evaluation_us"] = 1e6 * (time.perf_counter() - wall) / len(poses)
+        row["evaluation_us"] = 1e6 * (time.perf_counter() - started) / len(poses)
         row["evaluation_share_on"] = row["evaluations_per_step_on"] * row["evaluation_us"] / row["us_per_step_on"]
         results[limb] = row
     return results
