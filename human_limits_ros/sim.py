@@ -100,14 +100,16 @@ class LimbSimulator:
             raise ValueError(f"gravity must be 3 finite numbers, got {gravity}")
         if not (np.isfinite(body_mass) and body_mass > 0):
             raise ValueError(f"body_mass must be positive, got {body_mass}")
-        self.dt, self.lengths, self.damping = float(dt), lengths, damping
+        self.dt, self.lengths = float(dt), lengths
         built = build_skeleton(spec, lengths, damping, body_mass)
         self._skeleton, self._bodies, self._limited_joints, self._tip, self._signs = built
         # No dart World: its step would run the forward dynamics a second time and a collision pass for a
         # skeleton that has no shapes; the step integrates as it does (end_step, docs/simulator.md).
         # The joints' damping and spring stiffness (``hold``), which DART integrates implicitly: the LCP adds them
-        # to the mass matrix as getAugMassMatrix would (lcp.solve_rows).
+        # to the mass matrix as getAugMassMatrix would (lcp.solve_rows). ``damping`` reads the first row.
         self._implicit = np.stack([damping, np.zeros(n)])
+        self.damping = self._implicit[0]
+        self.damping.setflags(write=False)  # DART's damping is set once, here
         self._skeleton.setGravity(gravity)
         self._skeleton.setTimeStep(self.dt)  # the implicit damping's and springs' dt (a World would set it)
         self._periodic = np.array(spec.periodic, dtype=bool)
