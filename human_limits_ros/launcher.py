@@ -84,6 +84,8 @@ def main(args: Sequence[str] | None = None) -> int:
 
         if interrupted:
             return 0
-        return node_main(args, simulation_child=child)  # it sets its own handlers
+        # A Ctrl-C from here on still lands in ``interrupted``, until the node's own handlers take over; the node
+        # reads it there (a Ctrl-C in this window was once held and never acted on).
+        return node_main(args, simulation_child=child, held_signals=interrupted)
     finally:
         child.end(started=False)  # a node that simulated has ended it already (its stop), gracefully

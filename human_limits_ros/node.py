@@ -317,13 +317,22 @@ def interrupted(_signal: int, _frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def main(args: Sequence[str] | None = None, simulation_child: SimulationChild | None = None) -> int:
+def main(
+    args: Sequence[str] | None = None,
+    simulation_child: SimulationChild | None = None,
+    held_signals: list[int] | None = None,
+) -> int:
     """The node's process (the console script ``human_limits_node`` runs it from ``launcher``, with the
     simulation process already started): spin until interrupted; exit 1 with one line if it cannot start.
 
     Ctrl-C and SIGTERM are Python's, not rclpy's: rclpy's signal thread triggers the executor's guard
     condition while the main thread, already interrupted, destroys it (a segmentation fault in 5 of
-    about 80 stops here); spinning in slices (spin_until) lets the interrupt reach the main thread."""
+    about 80 stops here); spinning in slices (spin_until) lets the interrupt reach the main thread.
+    During ``rclpy.init`` they are held in ``held_signals`` (the launcher's, which holds them during the
+    imports) and acted on once the node's handlers are in place: the node then stops at once (exit 0)."""
+    pending = [] if held_signals is None else held_signals
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, lambda caught, _frame: pending.append(caught))
     try:
         with rcl_complaints_held() as held:
             rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -339,6 +348,8 @@ def main(args: Sequence[str] | None = None, simulation_child: SimulationChild | 
     signal.signal(signal.SIGTERM, interrupted)
     executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
     try:
+        if pending:  # Ctrl-C or SIGTERM before the handlers: stop as they would have
+            raise KeyboardInterrupt
         node = HumanLimitsNode(simulation_child)
         executor.add_node(node)
         spin_until(executor, lambda: not rclpy.ok())

@@ -12,6 +12,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -463,6 +464,20 @@ def test_ctrl_c_during_the_start_ends_it_quietly(domain, networks, delay):
     while (left := [pid for pid in started if running(pid)]) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not left, (started, output)
+
+
+def test_a_ctrl_c_held_by_the_launcher_stops_the_node_as_it_starts(domain, networks):
+    """A Ctrl-C after the launcher's imports and before node.main's own handlers (during rclpy.init, tens of
+    milliseconds) lands in the launcher's list of held signals, which it hands to node.main. Here the list
+    holds one already: the node must stop by itself, quietly; before, it was held, never acted on, and the
+    node served on until a second Ctrl-C (here: until the timeout)."""
+    node = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/held")
+    run = ("import signal, sys; from human_limits_ros.node import main; "
+           "sys.exit(main(sys.argv[1:], held_signals=[signal.SIGINT]))")  # fmt: skip
+    finished = subprocess.run([sys.executable, "-c", run, *node.command[1:]], env=node.environment, timeout=60.0,
+                              capture_output=True, text=True)  # fmt: skip
+    assert finished.returncode == 0, finished.stderr
+    assert "Traceback" not in finished.stderr and "Error" not in finished.stderr, finished.stderr
 
 
 def running(pid: int) -> bool:
