@@ -24,9 +24,10 @@ from numba import njit
 from threadpoolctl import ThreadpoolController
 
 from .compiled_math import tanh32
-from .features import FEATURE_SETS, FRAME_SOFTENING, FeatureLayout, FeatureMap, feature_kernel, pullback_kernel
+from .features import FEATURE_SETS, FRAME_SOFTENING, FeatureMap
 from .kinematics import check_poses
 from .limbs import LimbSpec, get_limb
+from .one_pose import network_output, one_pose_value, pack_network
 
 SHIPPED_NETWORKS = Path(__file__).resolve().parent / "networks"
 CARD_FORMAT = "human_limits.model_card/1"
@@ -63,70 +64,6 @@ def tanh_layer(pre, bias, slope):  # pragma: no cover - compiled
             y = tanh32(pre[i, j] + bias[j])
             pre[i, j] = y
             slope[i, j] = np.float32(1.0) - y * y
-
-
-@njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
-def _one_pose_output(q, mirror, layout, weights, biases):  # pragma: no cover - compiled
-    """The network's output z and dz/dq of one pose, the layers as compiled loops: no per-layer call overhead."""
-    features, stored = feature_kernel((q * mirror).reshape(1, -1), layout, True)
-    n_hidden = len(weights) - 1
-    width = 0
-    for layer in range(n_hidden):
-        width = max(width, weights[layer].shape[1])
-    slopes = np.empty((n_hidden, width), dtype=np.float32)
-    one = np.float32(1.0)
-    hidden = features[0].astype(np.float32)
-    for layer in range(n_hidden):
-        weight = weights[layer]
-        out = biases[layer].copy()
-        for i in range(weight.shape[0]):  # rows of W scaled by the inputs: contiguous inner loop
-            x = hidden[i]
-            for j in range(weight.shape[1]):
-                out[j] += weight[i, j] * x
-        for j in range(out.shape[0]):
-            y = tanh32(out[j])
-            out[j] = y
-            slopes[layer, j] = one - y * y
-        hidden = out
-    last = weights[n_hidden]
-    z = biases[n_hidden][0]
-    back = np.empty(hidden.shape[0], dtype=np.float32)
-    for i in range(hidden.shape[0]):
-        z += last[i, 0] * hidden[i]
-        back[i] = last[i, 0]
-    for layer in range(n_hidden - 1, -1, -1):
-        weight = weights[layer]
-        for j in range(weight.shape[1]):
-            back[j] *= slopes[layer, j]
-        upstream = np.empty(weight.shape[0], dtype=np.float32)
-        for i in range(weight.shape[0]):
-            total = np.float32(0.0)
-            for j in range(weight.shape[1]):
-                total += weight[i, j] * back[j]
-            upstream[i] = total
-        back = upstream
-    grad = pullback_kernel(back.astype(np.float64).reshape(1, -1), layout, stored)[0]
-    for j in range(grad.shape[0]):
-        grad[j] *= mirror[j]
-    return float(z), grad
-
-
-@njit(cache=True, nogil=True)
-def _network_output(q, network):  # pragma: no cover - compiled
-    """z and dz/dq of one pose, from ``LimbModel.network``."""
-    mirror, layout, weights, biases, _ = network
-    return _one_pose_output(q, mirror, FeatureLayout(*layout), weights, biases)
-
-
-@njit(cache=True, nogil=True)
-def one_pose_value(q, network):  # pragma: no cover - compiled
-    """C and dC/dq (n_dof,) of one pose (n_dof,), unchecked, from ``LimbModel.network``: what
-    ``LimbModel.evaluate_one`` returns, callable from other compiled code (the simulator's step)."""
-    z, grad = _network_output(q, network)
-    if not network[4]:  # the output is C itself (DISTANCE)
-        return z, grad
-    sigmoid = 0.5 * (1.0 + np.tanh(0.5 * z))
-    return sigmoid - 0.5, sigmoid * (1.0 - sigmoid) * grad
 
 
 @dataclass(frozen=True, eq=False)  # compared and hashed by identity: caches key on a loaded network
@@ -194,10 +131,9 @@ class LimbModel:
         # The network was trained in float32; evaluating it so halves the cost of its matrix products.
         layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in zip(self.weights, self.biases, strict=True)]
         object.__setattr__(self, "_layers", layers)
-        # What the one-pose kernels read besides q, built once: the simulator's per-step call. A plain tuple:
-        # numba's dispatch reads it in 2 us, against 3.8 us with the layout as its NamedTuple.
-        network = (self.spec.mirror_signs, tuple(self.features.layout), tuple(w for w, _ in layers),
-                   tuple(b for _, b in layers), self.output == SIGMOID)  # fmt: skip
+        # What the one-pose kernels read besides q, built once and packed: the simulator's per-step call
+        # (one_pose.py).
+        network = pack_network(self.spec.mirror_signs, self.features.layout, layers, self.output == SIGMOID)
         object.__setattr__(self, "network", network)
 
     def evaluate_one(self, q: np.ndarray) -> tuple[float, np.ndarray]:
@@ -212,7 +148,7 @@ class LimbModel:
         """The network's output z (N,) and dz/dq, before the output's transform (none for DISTANCE)."""
         q = check_poses(self.spec, q)
         if len(q) == 1 and gradient:
-            z, grad = _network_output(q[0], self.network)
+            z, grad = network_output(q[0], self.network)
             return np.array([z]), grad[None]
         if len(q) <= CHUNK:
             # Small products: BLAS threads only add start-up and spin-waits (measured 1.5-25x slower).

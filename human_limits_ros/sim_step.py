@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 from .lcp import Box, box_violated, build_rows, solve_rows
-from .model import one_pose_value
+from .one_pose import one_pose_value
 
 # The learned row aims a hair beyond the margin: a limb pressed against the limit rests at C = margin + this
 # instead of straddling the margin by round-off.
