@@ -29,6 +29,10 @@ LEVEL_BAND = np.radians(0.5)  # "at C = m": the uniform and perturbed poses with
 INTERIOR_RECALL = 0.90  # share of the oracle's m-interior with C >= m
 BALL_DIRECTIONS = 16  # random directions probing an m-ball ...
 BALL_FRACTIONS = (1.0 / 3.0, 2.0 / 3.0, 1.0)  # ... at these fractions of its radius
+# The survey's sizes, for the model cards (training) and the report's full run: box-uniform poses,
+# perturbed-valid poses, and valid poses whose m-balls are probed (what ten times these would change:
+# docs/distance.md).
+SURVEY_UNIFORM, SURVEY_PERTURBED, SURVEY_INTERIOR = 400_000, 100_000, 20_000
 
 
 def unit_directions(rng: np.random.Generator, count: int, n_dof: int) -> np.ndarray:
@@ -157,9 +161,9 @@ def survey_margins(
     oracle: PosePrior,
     spec: LimbSpec,
     rng: np.random.Generator,
-    uniform: int = 400_000,
-    perturbed: int = 100_000,
-    interior: int = 20_000,
+    uniform: int = SURVEY_UNIFORM,
+    perturbed: int = SURVEY_PERTURBED,
+    interior: int = SURVEY_INTERIOR,
     candidates_deg: tuple[float, ...] = CANDIDATES_DEG,
 ) -> MarginSurvey:
     """Survey C = ``value(q)`` (radians) against the oracle on fresh draws of ``rng``."""

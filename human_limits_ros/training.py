@@ -26,7 +26,7 @@ import numpy as np
 from .distance_labels import MAX_DISTANCE, RaySearch, signed_distance
 from .features import BIN_CHANNELS, FEATURE_SETS, FRAME_SOFTENING, fourier_projection, uses_frame_reference
 from .limbs import LIMBS, LimbSpec, get_limb
-from .margins import gradient_measures, survey_margins
+from .margins import SURVEY_INTERIOR, SURVEY_PERTURBED, SURVEY_UNIFORM, gradient_measures, survey_margins
 from .model import (
     DISTANCE,
     OUTPUTS,
@@ -79,9 +79,9 @@ class TrainConfig:
     seed: int = 0
     test_per_category: int = 50_000
     uniform_test: int = 200_000
-    survey_uniform: int = 400_000  # margins.survey_margins sizes
-    survey_perturbed: int = 100_000
-    survey_interior: int = 20_000
+    survey_uniform: int = SURVEY_UNIFORM  # margins.survey_margins sizes
+    survey_perturbed: int = SURVEY_PERTURBED
+    survey_interior: int = SURVEY_INTERIOR
 
     @classmethod
     def quick(cls, seed: int = 0) -> TrainConfig:

@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from ..limbs import LimbSpec
+from ..margins import SURVEY_INTERIOR, SURVEY_PERTURBED, SURVEY_UNIFORM
 from ..model import LimbModel
 from ..oracle import PosePrior
 from ..sampling import LabelledPoses, balanced_poses, uniform_labelled
@@ -91,9 +92,9 @@ FULL = Sizes(
     gradient_samples=200_000,
     consistency_samples=20_000,
     finite_difference_samples=20_000,
-    margin_uniform=400_000,
-    margin_perturbed=100_000,
-    margin_interior=20_000,
+    margin_uniform=SURVEY_UNIFORM,  # the model cards' survey
+    margin_perturbed=SURVEY_PERTURBED,
+    margin_interior=SURVEY_INTERIOR,
     projection_poses=10_000,
     timing_repetitions=2_000,
     timing_batch=100_000,
