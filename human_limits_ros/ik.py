@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kinematics import check_poses, forward_kinematics
+from .limbs import LimbSpec
 from .model import LimbModel, valid
 from .projection import check_margin, project_to_valid, valid_anchors
 
@@ -25,6 +26,7 @@ TOLERANCE = 1e-4  # metres: converged
 # batch they are in and the path (batched or one-pose) by up to 2.4e-7 rad (measured), so that an answer at the
 # margin by one evaluation could be a hair below it by the next (the report once counted 8-15 % so).
 ROUND_OFF = 1e-6
+TARGET_BALL = 0.9  # random IK targets fill a ball of this share of the limb's reach
 
 
 
@@ -42,6 +44,18 @@ def end_point(model: LimbModel, q: np.ndarray, lengths: Sequence[float] | None, 
     index = spec.point_names.index(spec.end_effector)
     points, jac = forward_kinematics(spec, q, lengths, jacobian=jacobian)
     return points[:, index], (jac[:, index] if jacobian else None)
+
+
+def reach(spec: LimbSpec) -> float:
+    """Root to end effector, stretched (m)."""
+    return float(sum(spec.segment_lengths[: spec.point_names.index(spec.end_effector)]))
+
+
+def random_targets(spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
+    """(count, 3) points uniform in a ball around the root (limb frame, m): TARGET_BALL of the limb's reach."""
+    directions = rng.standard_normal((count, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    return TARGET_BALL * reach(spec) * rng.uniform(0.0, 1.0, (count, 1)) ** (1.0 / 3.0) * directions
 
 
 def _nearest_starts(model: LimbModel, targets: np.ndarray, count: int, margin: float, lengths) -> np.ndarray:

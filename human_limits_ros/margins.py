@@ -3,14 +3,17 @@
 ``survey_margins`` measures, per candidate margin m, the oracle's verdict on the poses with C >= m
 (uniform poses of the box, and oracle-valid poses perturbed by N(0, 10°) per DOF, as a limb moved around
 real poses), on the level set C = m itself (where projection, IK and the simulator hand poses back), and how
-much of the oracle's m-interior (valid poses whose m-ball is valid) has C >= m. ``MarginSurvey.safety_margin``
-is the smallest candidate meeting the three precisions (each by its lower confidence bound), with the
-interior recall where one does; training writes it into the model card. Why and how: docs/distance.md.
+much of the oracle's m-interior (valid poses whose m-ball is valid) has C >= m. Given the poses the package
+hands back at a candidate (projections, IK answers: handed_back.py), it judges them too, candidate by
+candidate in the order the rule takes them. ``MarginSurvey.safety_margin`` is the smallest candidate meeting
+the precisions (each by its lower confidence bound), with the interior recall where one does; training writes
+it into the model card. Why and how: docs/distance.md.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +36,8 @@ BALL_FRACTIONS = (1.0 / 3.0, 2.0 / 3.0, 1.0)  # ... at these fractions of its ra
 # perturbed-valid poses, and valid poses whose m-balls are probed (what ten times these would change:
 # docs/distance.md).
 SURVEY_UNIFORM, SURVEY_PERTURBED, SURVEY_INTERIOR = 400_000, 100_000, 20_000
+# ... and of the handed-back poses judged at a candidate: projections per kind of start, and IK targets
+SURVEY_PROJECTIONS, SURVEY_IK_TARGETS = 3_000, 3_000
 
 
 def unit_directions(rng: np.random.Generator, count: int, n_dof: int) -> np.ndarray:
@@ -80,9 +85,14 @@ class MarginSurvey:
     interior_share: np.ndarray  # share of oracle-valid uniform poses whose m-ball is valid
     interior_recall: np.ndarray  # share of those with C >= m
     samples: dict  # sample sizes, for the card and the report
+    # The handed-back poses judged, one row per candidate judged (margin_deg, and per kind its oracle-valid share
+    # and count), and per candidate whether they passed; None: no handed-back poses given, not judged.
+    handed_back: tuple[dict, ...] = ()
+    handed_back_passed: np.ndarray | None = None
 
-    def precise(self) -> np.ndarray:
-        """(margins,) whether each candidate meets the three precisions, each by its lower confidence bound."""
+    def surveyed_precise(self) -> np.ndarray:
+        """(margins,) whether each candidate meets the three precisions of the survey's own poses, each by its
+        lower confidence bound."""
         with np.errstate(invalid="ignore"):
             return (
                 (precision_lower_bound(self.uniform_precision, self.uniform_selected) >= SAFE_PRECISION)
@@ -91,10 +101,23 @@ class MarginSurvey:
                    | (precision_lower_bound(self.level_precision, self.level_selected) >= SAFE_PRECISION))
             )  # fmt: skip
 
+    def precise(self) -> np.ndarray:
+        """(margins,) surveyed_precise, and where handed-back poses were given, their verdicts passed too (a
+        candidate not judged does not pass)."""
+        precise = self.surveyed_precise()
+        return precise if self.handed_back_passed is None else precise & self.handed_back_passed
+
     def meets(self) -> np.ndarray:
         """(margins,) whether each candidate meets the precisions and the interior recall."""
         with np.errstate(invalid="ignore"):
             return self.precise() & (self.interior_recall >= INTERIOR_RECALL)
+
+    def _rule_order(self) -> list[int]:
+        """The candidates in the order safety_margin takes them: those meeting all targets, then the precise."""
+        with np.errstate(invalid="ignore"):
+            recalled = self.interior_recall >= INTERIOR_RECALL
+        surveyed = self.surveyed_precise()
+        return list(dict.fromkeys([*np.flatnonzero(surveyed & recalled), *np.flatnonzero(surveyed)]))
 
     @property
     def safety_margin(self) -> float | None:
@@ -105,6 +128,24 @@ class MarginSurvey:
             if chosen.any():
                 return float(self.margins[np.argmax(chosen)])
         return None
+
+    def judged(self, oracle: PosePrior, spec: LimbSpec, handed_back: Callable[[float], Mapping[str, np.ndarray]]):
+        """This survey with the poses ``handed_back(m)`` at its candidates judged by the oracle (inside the box
+        and valid), in the rule's order up to the first candidate at which every kind passes SAFE_PRECISION by
+        its lower confidence bound; that one is then the safety margin."""
+        passed, rows = np.zeros(len(self.margins), dtype=bool), []
+        for index in self._rule_order():
+            margin = float(self.margins[index])
+            row: dict = {"margin_deg": float(np.round(np.degrees(margin), 9))}
+            for kind, poses in handed_back(margin).items():
+                share = float(np.mean(spec.in_box(poses) & oracle_valid(oracle, spec, poses)))
+                row[kind] = {"oracle_valid": share, "poses": len(poses),
+                             "lower_bound": float(precision_lower_bound(share, len(poses)))}  # fmt: skip
+            rows.append(row)
+            if all(row[kind]["lower_bound"] >= SAFE_PRECISION for kind in row if kind != "margin_deg"):
+                passed[index] = True
+                break
+        return dataclasses.replace(self, handed_back=tuple(rows), handed_back_passed=passed)
 
     def as_dict(self) -> dict:
         rows = [
@@ -131,6 +172,7 @@ class MarginSurvey:
                         "level_band_deg": float(np.degrees(LEVEL_BAND))},
             "samples": self.samples,
             "candidates": rows,
+            "handed_back": None if self.handed_back_passed is None else list(self.handed_back),
         }
 
 
@@ -165,8 +207,10 @@ def survey_margins(
     perturbed: int = SURVEY_PERTURBED,
     interior: int = SURVEY_INTERIOR,
     candidates_deg: tuple[float, ...] = CANDIDATES_DEG,
+    handed_back: Callable[[float], Mapping[str, np.ndarray]] | None = None,
 ) -> MarginSurvey:
-    """Survey C = ``value(q)`` (radians) against the oracle on fresh draws of ``rng``."""
+    """Survey C = ``value(q)`` (radians) against the oracle on fresh draws of ``rng``; with ``handed_back``
+    (margin -> the poses the package hands back there, by kind), judge those too (MarginSurvey.judged)."""
     margins = np.radians(np.asarray(candidates_deg, dtype=float))
     q = spec.sample_box(uniform, rng)
     c, truth = value(q), oracle_valid(oracle, spec, q)
@@ -184,8 +228,9 @@ def survey_margins(
         recall[i] = np.mean(base_value[inside] >= m) if inside.any() else np.nan
     samples = {"uniform": uniform, "perturbed": len(moved), "interior_base": len(base),
                "ball_directions": BALL_DIRECTIONS, "ball_fractions": list(BALL_FRACTIONS)}  # fmt: skip
-    return MarginSurvey(margins, uniform_precision, uniform_selected, perturbed_precision, perturbed_selected,
-                        level_precision, level_selected, share, recall, samples)  # fmt: skip
+    survey = MarginSurvey(margins, uniform_precision, uniform_selected, perturbed_precision, perturbed_selected,
+                          level_precision, level_selected, share, recall, samples)  # fmt: skip
+    return survey if handed_back is None else survey.judged(oracle, spec, handed_back)
 
 
 BAND = (0.8, 1.25)  # |dC/dq| of a distance near its zero set

@@ -28,6 +28,17 @@ def oracle_valid(oracle: PosePrior, spec: LimbSpec, q: np.ndarray) -> np.ndarray
     return oracle.limb_categories(spec, q) == 0
 
 
+def oracle_invalid_poses(oracle: PosePrior, spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
+    """(count, n_dof) box-uniform poses the oracle calls invalid."""
+    found, total = [], 0
+    while total < count:
+        q = spec.sample_box(2 * count + 64, rng)
+        q = q[~oracle_valid(oracle, spec, q)]
+        found.append(q)
+        total += len(q)
+    return np.concatenate(found)[:count]
+
+
 @dataclass(frozen=True)
 class LabelledPoses:
     poses: np.ndarray  # (N, n_dof)

@@ -25,8 +25,17 @@ import numpy as np
 
 from .distance_labels import MAX_DISTANCE, RaySearch, signed_distance
 from .features import BIN_CHANNELS, FEATURE_SETS, FRAME_SOFTENING, fourier_projection, uses_frame_reference
+from .handed_back import handed_back_poses
 from .limbs import LIMBS, LimbSpec, get_limb
-from .margins import SURVEY_INTERIOR, SURVEY_PERTURBED, SURVEY_UNIFORM, gradient_measures, survey_margins
+from .margins import (
+    SURVEY_IK_TARGETS,
+    SURVEY_INTERIOR,
+    SURVEY_PERTURBED,
+    SURVEY_PROJECTIONS,
+    SURVEY_UNIFORM,
+    gradient_measures,
+    survey_margins,
+)
 from .model import (
     DISTANCE,
     OUTPUTS,
@@ -82,13 +91,15 @@ class TrainConfig:
     survey_uniform: int = SURVEY_UNIFORM  # margins.survey_margins sizes
     survey_perturbed: int = SURVEY_PERTURBED
     survey_interior: int = SURVEY_INTERIOR
+    survey_projections: int = SURVEY_PROJECTIONS  # handed_back.handed_back_poses sizes
+    survey_ik_targets: int = SURVEY_IK_TARGETS
 
     @classmethod
     def quick(cls, seed: int = 0) -> TrainConfig:
         """A small end-to-end run (CI): a few thousand samples, two epochs, small surveys."""
         return cls(per_category=2_000, epochs=2, batch_size=256, uniform_batch=128, test_per_category=2_000,
                    uniform_test=10_000, random_rays=4, seed=seed, survey_uniform=20_000, survey_perturbed=5_000,
-                   survey_interior=1_000)  # fmt: skip
+                   survey_interior=1_000, survey_projections=400, survey_ik_targets=400)  # fmt: skip
 
     @classmethod
     def paper(cls, spec: LimbSpec, seed: int = 0) -> TrainConfig:
@@ -352,15 +363,20 @@ def train_limb(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: P
 
 
 def distance_survey(model: LimbModel, oracle: PosePrior, config: TrainConfig) -> dict:
-    """The card's measures of C as a distance: its gradient and its margin survey (the safety margin), on fresh
-    streams of their own so that they move no training draw."""
+    """The card's measures of C as a distance: its gradient and its margin survey (the safety margin, judged on
+    the poses projection and IK hand back too), on fresh streams of their own so that they move no training
+    draw."""
     measures = gradient_measures(model.evaluate, model.spec, np.random.default_rng([config.seed, 3]))
+    handed_back = handed_back_poses(model, oracle, np.random.default_rng([config.seed, 5]), config.survey_projections,
+                                    config.survey_ik_targets)  # fmt: skip
     survey = survey_margins(model.value, oracle, model.spec, np.random.default_rng([config.seed, 4]),
-                            config.survey_uniform, config.survey_perturbed, config.survey_interior)  # fmt: skip
+                            config.survey_uniform, config.survey_perturbed, config.survey_interior,
+                            handed_back=handed_back)  # fmt: skip
     return {"gradient": measures, "safety_margin": survey.as_dict()}
 
 
-SURVEY_SETTINGS = ("seed", "survey_uniform", "survey_perturbed", "survey_interior")
+SURVEY_SETTINGS = ("seed", "survey_uniform", "survey_perturbed", "survey_interior", "survey_projections",
+                   "survey_ik_targets")  # fmt: skip
 
 
 def resurvey(name: str, directory: Path, oracle: PosePrior) -> LimbModel:

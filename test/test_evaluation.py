@@ -19,7 +19,6 @@ from human_limits_ros.evaluation.distance import PAPER_MARGIN, held_margin
 from human_limits_ros.evaluation.gradients import NORM_BIN_EDGES
 from human_limits_ros.evaluation.motion import SAMPLE_EVERY, ik_targets
 from human_limits_ros.evaluation.report import PAPER_NETWORKS, SECTIONS
-from human_limits_ros.evaluation.verdicts import oracle_invalid_poses
 from human_limits_ros.ik import solve_ik
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.margins import (
@@ -31,7 +30,7 @@ from human_limits_ros.margins import (
 )
 from human_limits_ros.model import SHIPPED_NETWORKS, SIGMOID, load_limb_model
 from human_limits_ros.projection import project_to_valid
-from human_limits_ros.sampling import oracle_valid
+from human_limits_ros.sampling import oracle_invalid_poses, oracle_valid
 from human_limits_ros.sim_experiments import constraint_satisfaction
 
 # deterministic and cheap
@@ -136,6 +135,25 @@ def test_the_paper_networks_are_side_by_side_where_shipped(report):
             assert available(numbers) == list(NETWORKS), key
 
 
+def handed_back_rule(judged: list[dict] | None, order: list[float], sizes: dict) -> float | None:
+    """The safety margin by the rule, from the candidates in its order and the handed-back poses judged (None:
+    not judged, the first candidate in order): those were judged in that order up to the first that passed."""
+    if judged is None:
+        return order[0] if order else None
+    passes = []
+    for row in judged:
+        kinds = {kind: numbers for kind, numbers in row.items() if kind != "margin_deg"}
+        assert {kind: numbers["poses"] for kind, numbers in kinds.items()} == {
+            "projection_uniform_invalid": sizes["margin_projections"],
+            "projection_perturbed_valid": sizes["margin_projections"], "ik": sizes["margin_ik_targets"]}  # fmt: skip
+        passes.append(all(numbers["lower_bound"] >= SAFE_PRECISION for numbers in kinds.values()))
+    assert [row["margin_deg"] for row in judged] == order[: len(judged)] and not any(passes[:-1])
+    if passes and passes[-1]:
+        return judged[-1]["margin_deg"]
+    assert len(judged) == len(order)  # none passed: every candidate in order was judged
+    return None
+
+
 def test_margin_survey_numbers_and_its_safety_margin(report):
     _, document = report
     sizes = document["sizes"]
@@ -166,9 +184,10 @@ def test_margin_survey_numbers_and_its_safety_margin(report):
             ]  # fmt: skip
             recall = {row["margin_deg"]: row["interior_recall"] for row in rows}
             meets = [m for m in precise if recall[m] is not None and recall[m] >= INTERIOR_RECALL]
-            chosen = meets or precise
-            assert survey["safety_margin_deg"] == (chosen[0] if chosen else None), (limb, key)
-            assert survey["meets_interior_recall"] == bool(meets), (limb, key)
+            expected = handed_back_rule(survey["handed_back"], list(dict.fromkeys(meets + precise)), sizes)
+            assert (survey["handed_back"] is None) == (key == "paper"), (limb, key)  # the paper's: its own margin
+            assert survey["safety_margin_deg"] == expected, (limb, key)
+            assert survey["meets_interior_recall"] == (expected in meets), (limb, key)
             shares.append([row["interior_share"] for row in rows])
         assert all(share == shares[0] for share in shares), limb  # the oracle's own share: the same poses
         assert numbers["shipped"]["judged_by"] == "C"
@@ -242,7 +261,7 @@ def test_verdicts_recomputed_from_the_poses_handed_back(report, oracle):
 
     rng = ctx.rng("verdicts", limb)
     starts = {
-        "projection_uniform_invalid": oracle_invalid_poses(ctx, spec, sizes.projection_poses, rng),
+        "projection_uniform_invalid": oracle_invalid_poses(oracle, spec, sizes.projection_poses, rng),
         "projection_perturbed_valid": perturbed_valid_poses(oracle, spec, sizes.projection_poses, rng),
     }
     assert not oracle_valid(oracle, spec, starts["projection_uniform_invalid"]).any()

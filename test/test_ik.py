@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from human_limits_ros.evaluation.motion import random_targets
-from human_limits_ros.ik import end_point, solve_ik
+from human_limits_ros.ik import end_point, random_targets, solve_ik
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.sampling import oracle_valid
 

@@ -95,3 +95,43 @@ def test_a_distance_too_steep_is_caught():
 
     measures = gradient_measures(steep, ARM, np.random.default_rng(0), uniform=20_000, consistency=2_000)
     assert measures["near_in_band"] == 0.0 and measures["consistent"] < 0.9
+
+
+def poses_judged(oracle, valid_from_deg: float, count: int = 400):
+    """handed_back for the arm that hands back oracle-invalid box poses below ``valid_from_deg`` and oracle-valid
+    ones from it on, recording the margins it was asked at."""
+    rng = np.random.default_rng(5)
+    q = ARM.sample_box(20 * count, rng)
+    valid = oracle_valid(oracle, ARM, q)
+    asked = []
+
+    def handed_back(margin: float) -> dict[str, np.ndarray]:
+        asked.append(round(float(np.degrees(margin)), 6))
+        return {"ik": q[valid][:count] if asked[-1] >= valid_from_deg else q[~valid][:count]}
+
+    return handed_back, asked
+
+
+def test_the_poses_handed_back_are_judged_in_the_rules_order_up_to_the_first_that_passes(oracle):
+    """Candidates 3° (meets every target) and 4° (precise only): at 3° projection or IK hand back invalid poses,
+    so the rule goes on to 4°, and judges nothing beyond."""
+    survey = survey_of([0.9, 0.95, 0.991, 0.995], [0.99, 0.95, 0.93, 0.85])
+    handed_back, asked = poses_judged(oracle, valid_from_deg=4.0)
+    judged = survey.judged(oracle, ARM, handed_back)
+    assert asked == [3.0, 4.0]
+    assert judged.safety_margin == np.radians(4.0) and judged.as_dict()["meets_interior_recall"] is False
+    rows = judged.as_dict()["handed_back"]
+    assert [row["margin_deg"] for row in rows] == [3.0, 4.0]
+    assert rows[0]["ik"]["oracle_valid"] == 0.0 and rows[1]["ik"] == {
+        "oracle_valid": 1.0, "poses": 400, "lower_bound": pytest.approx(400 / 404)}  # fmt: skip
+
+
+def test_a_margin_whose_handed_back_poses_pass_is_kept_and_too_few_poses_never_pass(oracle):
+    survey = survey_of([0.9, 0.95, 0.991, 0.995], [0.99, 0.95, 0.93, 0.85])
+    handed_back, asked = poses_judged(oracle, valid_from_deg=0.0)
+    assert survey.judged(oracle, ARM, handed_back).safety_margin == np.radians(3.0) and asked == [3.0]
+    # 100 % of 300 poses is, within two standard errors, as consistent with 98.7 %: no candidate passes
+    few, asked = poses_judged(oracle, valid_from_deg=0.0, count=300)
+    judged = survey.judged(oracle, ARM, few)
+    assert asked == [3.0, 4.0] and judged.safety_margin is None
+    assert survey.as_dict()["handed_back"] is None  # not judged at all

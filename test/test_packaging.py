@@ -32,6 +32,7 @@ LAYERS = {
     "human_limits_ros.model": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.projection": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.ik": ("torch", "dartpy", "rclpy"),
+    "human_limits_ros.handed_back": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.urdf": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.training": ("dartpy", "rclpy"),
     "human_limits_ros.sim_step": ("torch", "dartpy", "rclpy"),  # the step's kernels need no DART

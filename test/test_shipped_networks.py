@@ -53,3 +53,16 @@ def test_every_shipped_network_is_a_distance_with_a_safety_margin(name):
     assert model.safety_margin is not None and 0.0 < model.safety_margin <= np.radians(10.0)
     survey = model.card["safety_margin"]
     assert survey["safety_margin_rad"] == model.safety_margin and survey["samples"]["uniform"] >= 400_000
+
+
+@pytest.mark.parametrize("name", list(LIMBS))
+def test_what_projection_and_ik_hand_back_at_the_card_margin_passed_its_survey(name):
+    """The card's safety margin is a candidate at which the survey judged the poses projection and IK hand back
+    and found each kind oracle-valid at least 99 % of the time by its lower confidence bound."""
+    model = load_limb_model(name)
+    judged = model.card["safety_margin"]["handed_back"]
+    last = judged[-1]
+    assert np.radians(last["margin_deg"]) == pytest.approx(model.safety_margin)
+    kinds = {kind: numbers for kind, numbers in last.items() if kind != "margin_deg"}
+    assert set(kinds) == {"projection_uniform_invalid", "projection_perturbed_valid", "ik"}
+    assert all(numbers["poses"] >= 3_000 and numbers["lower_bound"] >= 0.99 for numbers in kinds.values())

@@ -16,7 +16,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from ..limbs import LimbSpec
-from ..margins import SURVEY_INTERIOR, SURVEY_PERTURBED, SURVEY_UNIFORM
+from ..margins import SURVEY_IK_TARGETS, SURVEY_INTERIOR, SURVEY_PERTURBED, SURVEY_PROJECTIONS, SURVEY_UNIFORM
 from ..model import LimbModel
 from ..oracle import PosePrior
 from ..sampling import LabelledPoses, balanced_poses, uniform_labelled
@@ -46,6 +46,8 @@ class Sizes:
     margin_uniform: int  # margin survey (margins.survey_margins): box-uniform poses ...
     margin_perturbed: int  # ... perturbed-valid poses ...
     margin_interior: int  # ... and oracle-valid poses whose m-balls are probed
+    margin_projections: int  # the handed-back poses judged at a candidate (handed_back.py): projections per kind ...
+    margin_ik_targets: int  # ... and IK answers
     projection_poses: int  # per kind of start (uniform invalid, perturbed valid)
     timing_repetitions: int  # single-pose calls timed
     timing_batch: int  # poses per batched call
@@ -71,6 +73,8 @@ QUICK = Sizes(
     margin_uniform=20_000,
     margin_perturbed=10_000,
     margin_interior=1_000,
+    margin_projections=400,  # the fewest at which a share of 100 % clears 99 % by its lower confidence bound
+    margin_ik_targets=400,
     projection_poses=500,
     timing_repetitions=200,
     timing_batch=10_000,
@@ -95,6 +99,8 @@ FULL = Sizes(
     margin_uniform=SURVEY_UNIFORM,  # the model cards' survey
     margin_perturbed=SURVEY_PERTURBED,
     margin_interior=SURVEY_INTERIOR,
+    margin_projections=SURVEY_PROJECTIONS,
+    margin_ik_targets=SURVEY_IK_TARGETS,
     projection_poses=10_000,
     timing_repetitions=2_000,
     timing_batch=100_000,

@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..handed_back import handed_back_poses
 from ..margins import (
     BALL_DIRECTIONS,
     BALL_FRACTIONS,
@@ -26,6 +27,11 @@ from ..model import SIGMOID, LimbModel
 from .context import EvalContext, Section, every_limb
 from .figures import LEARNED_COLOUR, ORACLE_COLOUR, PAPER_COLOUR, FigureWriter, limb_panels, percent, table
 
+HANDED_BACK_KINDS = {  # handed_back.handed_back_poses' kinds, as the margins table heads them
+    "projection_uniform_invalid": "projections of uniform oracle-invalid poses",
+    "projection_perturbed_valid": "projections of perturbed-valid poses",
+    "ik": "IK solutions, random targets",
+}
 PAPER_MARGIN = 0.02  # the paper's margin on its C = sigmoid(z) - 1/2 (its units, not radians)
 NETWORKS = ("shipped", "paper")
 NETWORK_LABELS = {"shipped": "shipped", "paper": "paper's formulation"}
@@ -110,9 +116,14 @@ def measure_margins(ctx: EvalContext, model: LimbModel) -> dict:
             numbers[key] = not_available(ctx)
             continue
         # The same stream for both networks: the survey draws its poses without looking at C, so both are
-        # judged on the same poses and the oracle's m-interior share is the same.
+        # judged on the same poses and the oracle's m-interior share is the same. The poses a distance network
+        # hands back at a candidate are judged too, as the cards' rule does; the paper's hold its own margin.
+        handed_back = None if is_classifier(network) else handed_back_poses(
+            network, ctx.oracle, ctx.rng("handed_back", spec.name), sizes.margin_projections,
+            sizes.margin_ik_targets, sizes.ik_restarts)  # fmt: skip
         survey = survey_margins(distance_function(network), ctx.oracle, spec, ctx.rng("margins", spec.name),
-                                sizes.margin_uniform, sizes.margin_perturbed, sizes.margin_interior)  # fmt: skip
+                                sizes.margin_uniform, sizes.margin_perturbed, sizes.margin_interior,
+                                handed_back=handed_back)  # fmt: skip
         card = network.safety_margin
         numbers[key] = survey.as_dict() | {
             "judged_by": judged_by(network),
@@ -208,6 +219,7 @@ def render_margins(ctx: EvalContext, results: dict[str, dict], figures: FigureWr
                 ],
                 rows,
             )
+            + _handed_back_table(shipped)
         )
     sizes = ctx.sizes
     caption = ctx.seed_note(
@@ -227,13 +239,34 @@ def render_margins(ctx: EvalContext, results: dict[str, dict], figures: FigureWr
         f"precisions and that of the poses at C = m at least {percent(SAFE_PRECISION, 0)}, each by its lower "
         f"confidence bound ({CONFIDENCE_Z:g} standard errors, Wilson), and the recall at least "
         f"{percent(INTERIOR_RECALL, 0)} (`margins.survey_margins`, the rule the model cards record). "
-        "The paper's networks output "
+        "For the shipped networks the rule also judges what projection and IK hand back at a candidate "
+        f"({sizes.margin_projections:,} projections of uniform oracle-invalid and of perturbed-valid poses, "
+        f"{sizes.margin_ik_targets:,} random IK targets, {sizes.ik_restarts} starts each), in the order it takes "
+        f"the candidates, up to the first at which each kind is oracle-valid at least {percent(SAFE_PRECISION, 0)} "
+        "by the same bound. The paper's networks output "
         "C = sigmoid(z) − ½, no distance: here they are judged by their first-order distance z/|dz/dq| (z: the "
         "logit) in its place. Both networks are judged on the same poses; a cell reads shipped / paper.\n"
         + "".join(parts)
         + "\n"
         + figures.save(figure, "margins", caption)
     )
+
+
+def _handed_back_table(numbers: dict) -> str:
+    """The shipped network's handed-back poses at the candidates the rule judged: oracle-valid share (lower
+    confidence bound) of each kind."""
+    judged = numbers.get("handed_back") or []
+    if not judged:
+        return ""
+    rows = [
+        [f"{row['margin_deg']:g}°"]
+        + [f"{percent(row[kind]['oracle_valid'], 2)} ({percent(row[kind]['lower_bound'], 2)}) of {row[kind]['poses']:,}"
+           for kind in HANDED_BACK_KINDS]
+        + ["yes" if all(row[kind]["lower_bound"] >= SAFE_PRECISION for kind in HANDED_BACK_KINDS) else "no"]
+        for row in judged
+    ]  # fmt: skip
+    heading = "What the shipped network hands back at the candidates the rule judged, oracle-valid (lower bound):"
+    return f"\n{heading}\n\n" + table(["margin m", *HANDED_BACK_KINDS.values(), "passes"], rows)
 
 
 def _degrees(value: float | None) -> str:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..ik import IKSolution, end_point, solve_ik
+from ..ik import TARGET_BALL, IKSolution, end_point, random_targets, reach, solve_ik
 from ..kinematics import forward_kinematics
 from ..limbs import LimbSpec
 from ..model import LimbModel
@@ -21,7 +21,6 @@ from .figures import BOX_COLOUR, LEARNED_COLOUR, FigureWriter, angle, limb_panel
 C_BIN_EDGES_DEG = np.linspace(-30.0, 30.0, 61)  # C in degrees, bins of 1°; beyond ±30° in the end bins
 SAMPLE_EVERY = 5  # simulation steps between sampled configurations
 REACHED = 0.01  # m: a target counts as reached within this distance
-TARGET_BALL = 0.9  # random IK targets fill a ball of this share of the limb's reach
 # A target behind the body that poses inside the box reach but no valid one does (no oracle-valid pose among
 # 400,000 uniform samples came within 12 cm of either), in the left limb's frame (m; x towards the right arm,
 # y up, z backwards); right limbs use the mirror image x -> -x. The report measures that distance again.
@@ -201,18 +200,6 @@ SIMULATION = Section(
 
 # ---------------------------------------------------------------------------------------------------------
 # Inverse kinematics
-
-
-def reach(spec: LimbSpec) -> float:
-    """Root to end effector, stretched (m)."""
-    return float(sum(spec.segment_lengths[: spec.point_names.index(spec.end_effector)]))
-
-
-def random_targets(spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
-    """(count, 3) points uniform in a ball around the root: TARGET_BALL of the limb's reach."""
-    directions = rng.standard_normal((count, 3))
-    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
-    return TARGET_BALL * reach(spec) * rng.uniform(0.0, 1.0, (count, 1)) ** (1.0 / 3.0) * directions
 
 
 def oracle_valid_in_box(ctx: EvalContext, spec: LimbSpec, q: np.ndarray) -> np.ndarray:

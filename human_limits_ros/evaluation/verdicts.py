@@ -15,9 +15,10 @@ from ..limbs import LimbSpec
 from ..margins import PERTURBATION_DEG, SAFE_PRECISION, perturbed_valid_poses
 from ..model import LimbModel
 from ..projection import joint_distance, project_to_valid
-from ..sampling import oracle_valid
+from ..sampling import oracle_invalid_poses
 from .context import EvalContext, Section, SectionSkipped, every_limb
 from .distance import (
+    HANDED_BACK_KINDS,
     NETWORK_COLOURS,
     NETWORK_LABELS,
     NETWORKS,
@@ -31,24 +32,8 @@ from .distance import (
 from .figures import FigureWriter, angle, limb_panels, number, percent, table
 from .motion import SAMPLE_EVERY, ik_solved, oracle_valid_in_box, simulated
 
-OUTPUTS = {
-    "projection_uniform_invalid": "projections of uniform oracle-invalid poses",
-    "projection_perturbed_valid": "projections of perturbed-valid poses",
-    "ik": "IK solutions, random targets",
-    "simulation": "simulated configurations",
-}
+OUTPUTS = {**HANDED_BACK_KINDS, "simulation": "simulated configurations"}
 PROJECTIONS = ("projection_uniform_invalid", "projection_perturbed_valid")
-
-
-def oracle_invalid_poses(ctx: EvalContext, spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
-    """(count, n_dof) box-uniform poses the oracle calls invalid."""
-    found, total = [], 0
-    while total < count:
-        q = spec.sample_box(2 * count + 64, rng)
-        q = q[~oracle_valid(ctx.oracle, spec, q)]
-        found.append(q)
-        total += len(q)
-    return np.concatenate(found)[:count]
 
 
 def verdict(ctx: EvalContext, spec: LimbSpec, poses: np.ndarray, values: np.ndarray, margin: float) -> dict:
@@ -87,7 +72,7 @@ def measure_verdicts(ctx: EvalContext, model: LimbModel) -> dict:
     spec, count = model.spec, ctx.sizes.projection_poses
     rng = ctx.rng("verdicts", spec.name)
     starts = {
-        "projection_uniform_invalid": oracle_invalid_poses(ctx, spec, count, rng),
+        "projection_uniform_invalid": oracle_invalid_poses(ctx.oracle, spec, count, rng),
         "projection_perturbed_valid": perturbed_valid_poses(ctx.oracle, spec, count, rng),
     }
     # The shipped run keeps the box-only mode so that it is the simulation section's own run (one cached run).
