@@ -85,8 +85,8 @@ class MarginSurvey:
     interior_share: np.ndarray  # share of oracle-valid uniform poses whose m-ball is valid
     interior_recall: np.ndarray  # share of those with C >= m
     samples: dict  # sample sizes, for the card and the report
-    # The handed-back poses judged, one row per candidate judged (margin_deg, and per kind its oracle-valid share
-    # and count), and per candidate whether they passed; None: no handed-back poses given, not judged.
+    # The handed-back poses judged, one row per candidate judged (margin_deg, and per kind its oracle-valid share,
+    # count and lower bound), and per candidate whether they passed (None: no handed-back poses given, none judged).
     handed_back: tuple[dict, ...] = ()
     handed_back_passed: np.ndarray | None = None
 
@@ -129,7 +129,9 @@ class MarginSurvey:
                 return float(self.margins[np.argmax(chosen)])
         return None
 
-    def judged(self, oracle: PosePrior, spec: LimbSpec, handed_back: Callable[[float], Mapping[str, np.ndarray]]):
+    def judged(
+        self, oracle: PosePrior, spec: LimbSpec, handed_back: Callable[[float], Mapping[str, np.ndarray]]
+    ) -> MarginSurvey:
         """This survey with the poses ``handed_back(m)`` at its candidates judged by the oracle (inside the box
         and valid), in the rule's order up to the first candidate at which every kind passes SAFE_PRECISION by
         its lower confidence bound; that one is then the safety margin."""
