@@ -291,6 +291,13 @@ class LimbSimulator:
         self._advance(work[0] if force is None else work[1], dt)  # v_free, or v+ with the impulse
         return force
 
+    def _relinearise(self) -> None:
+        """relinearise_step on the last step's rows, as a piece of a split step does; for press_into_limits,
+        whose throwaway simulator is not stepped again (its work arrays and force are overwritten)."""
+        relinearise_step(self._q, self._positions, self._skeleton.getMassMatrix(), self._implicit, self.dt,
+                         self.model.network, self._box, self._work, self._scalars, self._counts,
+                         np.empty(self.spec.n_dof))  # fmt: skip
+
     def _split(self, tau: np.ndarray, pieces: int) -> np.ndarray:
         """The step as ``pieces`` steps of dt / pieces under the same torque; their mean constraint force."""
         piece = self.dt / pieces
@@ -377,11 +384,14 @@ def press_into_limits(model: LimbModel) -> None:
     on the first call (20-90 ms), a stall in a real-time loop's first ticks; precompile compiles by this run."""
     torque = np.zeros(model.spec.n_dof)
     torque[3] = PRESS_TORQUE
-    for enforce in (True, False):
+    for enforce in (False, True):
         simulator = LimbSimulator(model.spec.name, model=model, enforce_learned_limits=enforce)
         for _ in range(PRESS_STEPS):
             simulator.step(torque)
         simulator.value  # noqa: B018  (evaluated on request)
+    # A split step relinearises only where an impact moves a piece far, which a press reaches by chance (the
+    # left leg's at 30, 60 and 100 N m: no, yes, no): the kernel runs once on the pressed simulator's last rows.
+    simulator._relinearise()
 
 
 class RandomTorque:

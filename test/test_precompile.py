@@ -7,6 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from human_limits_ros.limbs import LIMBS
 from human_limits_ros.precompile import remove_stale_caches
 
 CALLEE = "from numba import njit\n\n\n@njit(cache=True)\ndef value():\n    return {}\n"
@@ -67,7 +70,7 @@ from numba.core.registry import CPUDispatcher
 from human_limits_ros import sim_step
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.sim import press_into_limits
-press_into_limits(load_limb_model("left_leg"))
+press_into_limits(load_limb_model(LIMB))
 kernels = {name: kernel for name, kernel in vars(sim_step).items() if isinstance(kernel, CPUDispatcher)
            and kernel.py_func.__module__ == sim_step.__name__ and not name.startswith("_")}
 assert {"plan_step", "plan_box_step", "solve_step", "relinearise_step", "end_step"} <= set(kernels), kernels
@@ -75,10 +78,12 @@ print(sorted(name for name, kernel in kernels.items() if not kernel.signatures))
 """
 
 
-def test_pressing_a_limb_into_its_limits_calls_every_kernel_of_the_simulators_step():
+@pytest.mark.parametrize("limb", list(LIMBS))
+def test_pressing_a_limb_into_its_limits_calls_every_kernel_of_the_simulators_step(limb):
     """What precompile and the simulation loop's start run (``sim.press_into_limits``): a kernel it never calls
     compiles or loads at its first use in the node, a stall of its real-time ticks. In a fresh interpreter, so
-    that no earlier test has called the kernels."""
-    result = subprocess.run([sys.executable, "-c", UNCALLED_KERNELS], capture_output=True, text=True, timeout=600)
+    that no earlier test has called the kernels; every limb, since the simulation process may step any one."""
+    code = UNCALLED_KERNELS.replace("LIMB", repr(limb))
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "[]"
