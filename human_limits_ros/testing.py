@@ -55,12 +55,27 @@ def console_script(name: str) -> str:
     return str(Path(sys.executable).with_name(name))
 
 
-def child_environment(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
+def loopback_udp_profile() -> Path:
+    """The Fast DDS profile installed to the package share (config/fastdds_loopback_udp.xml): UDP on loopback,
+    discovered as LOCALHOST discovers, without shared memory."""
+    return default_params_file().with_name("fastdds_loopback_udp.xml")
+
+
+def child_environment(domain_id: int, base: Mapping[str, str] | None = None,
+                      killable: bool = False) -> dict[str, str]:  # fmt: skip
     """``base`` (default: this environment) on a private ROS domain, loopback only; the wheels' bootstrap
-    runs again in the child."""
+    runs again in the child.
+
+    ``killable``: for a process that will be killed with SIGKILL. Fast DDS's shared-memory transport can leave
+    a port's mutex locked by the killed process, and every participant that sends to that port then blocks
+    for good, a client's close included (docs/reliability.md, "A participant killed with SIGKILL"); such a
+    process speaks UDP on loopback only (``loopback_udp_profile``)."""
     env = dict(os.environ if base is None else base, ROS_DOMAIN_ID=str(domain_id),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
                RCUTILS_LOGGING_BUFFERED_STREAM="0")  # fmt: skip
+    if killable:  # LOCALHOST would add the shared-memory transport to the profile's
+        env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="SYSTEM_DEFAULT",
+                   FASTRTPS_DEFAULT_PROFILES_FILE=str(loopback_udp_profile()))  # fmt: skip
     env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
     return env
 
@@ -97,9 +112,10 @@ class NodeProcess:
 
     def __init__(self, domain_id: int, parameters: Mapping[str, Any] | None = None,
                  params_file: Path | None = None, namespace: str = "", executable: str | None = None,
-                 environment: Mapping[str, str] | None = None) -> None:  # fmt: skip
+                 environment: Mapping[str, str] | None = None, killable: bool = False) -> None:  # fmt: skip
         """``params_file`` None = the installed default configuration; parameters override it. ``executable``
-        None = the venv's console script; ``environment`` None = this process's (both made private)."""
+        None = the venv's console script; ``environment`` None = this process's (both made private);
+        ``killable``: for a node a test will kill with SIGKILL (``child_environment``)."""
         self.domain_id = domain_id
         params_file = params_file or default_params_file()
         self.command = [executable or console_script("human_limits_node"), "--ros-args", "--params-file",
@@ -108,7 +124,7 @@ class NodeProcess:
             self.command += ["-r", f"__ns:={namespace}"]
         for name, value in (parameters or {}).items():
             self.command += ["-p", f"{name}:={ros_argument(value)}"]
-        self.environment = child_environment(domain_id, environment)
+        self.environment = child_environment(domain_id, environment, killable)
         self.lines: list[str] = []
         self._changed = threading.Condition()
         self._finished = False  # the child closed its output: it has exited

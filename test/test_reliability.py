@@ -186,6 +186,12 @@ def heavy_requests(rng: np.random.Generator) -> dict[str, object]:
             "project_pose": ProjectPose.Request(state=far, margin=[float(rng.uniform(0.0, 0.2))])}  # fmt: skip
 
 
+def shared_memory_ports(pid: int) -> set[str]:
+    """The Fast DDS shared-memory ports that process ``pid`` has mapped."""
+    return {line.split()[-1] for line in Path(f"/proc/{pid}/maps").read_text().splitlines()
+            if "/dev/shm/fastrtps_port" in line}  # fmt: skip
+
+
 def simulation_processes(pid: int) -> list[int]:
     """The processes under ``pid`` that multiprocessing spawned, but its resource tracker."""
     commands = {child: Path(f"/proc/{child}/cmdline").read_bytes().decode() for child in process_tree(pid)[1:]}
@@ -365,13 +371,14 @@ def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
 def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, networks):
     """SIGKILL mid-load, then a new node under the same name: the same LimitsClient, still calling, is answered by
     the new one without being restarted itself, and so is a ``human-limits watch`` left running; the killed
-    node's simulation process ends by itself (its pipe closed) instead of publishing on."""
+    node's simulation process ends by itself (its pipe closed) instead of publishing on. The killed processes
+    speak UDP only: killed on shared memory, one left this test process's DDS blocked for good."""
     parameters = {"network_directory": str(networks)}
-    first = NodeProcess(domain, parameters, namespace="/killed").start()
+    first = NodeProcess(domain, parameters, namespace="/killed", killable=True).start()
     second = NodeProcess(domain, parameters, namespace="/killed")
     client = LimitsClient("/killed/human_limits", client_name="test_reliability_killed_client")
     watch = subprocess.Popen([console_script("human-limits"), "watch", "--json", "--node", "/killed/human_limits",
-                              "--timeout", "30"], env=child_environment(domain), stdout=subprocess.PIPE,
+                              "--timeout", "30"], env=child_environment(domain, killable=True), stdout=subprocess.PIPE,
                              stderr=subprocess.STDOUT, text=True)  # fmt: skip
     (orphan,) = simulation_processes(first.process.pid)
     outcomes: list[str] = []
@@ -390,6 +397,7 @@ def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, ne
         worker.start()
         time.sleep(1.0)
         assert "stamp" in json.loads(watch.stdout.readline()), "watch printed nothing before the kill"
+        assert not shared_memory_ports(first.process.pid) | shared_memory_ports(watch.pid)
         first.process.kill()
         first.process.wait(10.0)
         killed_at, killed_ns = len(outcomes), time.time_ns()
