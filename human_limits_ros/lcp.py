@@ -17,11 +17,10 @@ GAUSS_SEIDEL_SWEEPS = 100  # only when exact pivoting fails (a singular or cycli
 
 
 class Box(NamedTuple):
-    """The training box in DART's coordinates (q_dart = signs * q), as the compiled row builders read it: four
-    float rows over the DOFs, the rows of the simulator's ``limb`` array (sim_step.limb_rows)."""
+    """The training box in DART's coordinates (q_dart = signs * q), as the compiled row builders read it."""
 
     signs: np.ndarray
-    bounded: np.ndarray  # 1.0 where a DOF has box rows (two each, in DOF order), 0.0 for the full circles
+    bounded_dofs: np.ndarray  # the DOFs with box rows, in row order
     lower: np.ndarray
     upper: np.ndarray
 
@@ -44,9 +43,7 @@ def build_rows(q, goal, value_at, gradient_at, v_at, v_free, dt, box, rows, targ
 def box_violated(q, box, v_free, dt, targets):  # pragma: no cover - compiled
     """The box rows' targets alone (the learned constraint off); returns whether v_free violates one."""
     violated, row = False, 0
-    for j in range(q.shape[0]):
-        if box.bounded[j] == 0.0:
-            continue
+    for j in box.bounded_dofs:
         targets[row] = (box.lower[j] - q[j]) / dt
         targets[row + 1] = (q[j] - box.upper[j]) / dt
         violated |= v_free[j] < targets[row] or -v_free[j] < targets[row + 1]

@@ -18,28 +18,24 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .lcp import Box
 from .limbs import LimbSpec, get_limb
 from .model import LimbModel, load_limb_model
 from .sim_step import (
     ACTIVATIONS,
-    ANCHOR,
     DIVERGED_SPEED,
     EVALUATIONS,
-    GRADIENT,
     MAX_SPLIT,
     NO_ROWS,
     RELINEARISATION_MOVE,
-    STATE_ROWS,
     VIOLATIONS,
     all_finite,
     end_step,
     evaluate_at,
-    limb_rows,
     plan_box_step,
     plan_step,
     relinearise_step,
     solve_step,
-    step_work,
     to_project,
 )
 from .skeleton import BODY_MASS, build_skeleton
@@ -117,13 +113,20 @@ class LimbSimulator:
         self._skeleton.setGravity(gravity)
         self._skeleton.setTimeStep(self.dt)  # the implicit damping's and springs' dt (a World would set it)
         self._periodic = np.array(spec.periodic, dtype=bool)
-        # What the step's kernels read (sim_step.py): the signs and the box in DART's coordinates, and what they
-        # write: free and constrained velocities, the free motion's end, the last evaluation (dC/dq and where,
-        # the gradient bound's base; its C in _scalars), the LCP's rows, targets and impulses, in one array
-        # each, since a kernel call pays a dispatch for every array; their scalars and counters.
-        self._limb = limb_rows(self._signs, self._periodic, spec.lower, spec.upper)
-        self._work = step_work(self._limb)
-        self._gradient, self._anchor = self._work[GRADIENT, :n], self._work[ANCHOR, :n]
+        bounded_dofs = np.flatnonzero(~self._periodic)
+        lower, upper = np.sort([self._signs * spec.lower, self._signs * spec.upper], axis=0)
+        self._box = tuple(Box(self._signs, bounded_dofs, lower, upper))  # plain: numba reads it faster
+        # The LCP's rows in one array: a relinearised step's learned row where the free motion ends, the learned
+        # row (where the free motion ends, or halfway along the impulse's move), then the box rows.
+        rows = np.zeros((2 + 2 * len(bounded_dofs), n))
+        for k, dof in enumerate(bounded_dofs):
+            rows[2 + 2 * k, dof], rows[3 + 2 * k, dof] = 1.0, -1.0
+        self._gradient = np.zeros(n)  # dC/dq of the last evaluation, this limb's coordinates
+        self._anchor = np.zeros(n)  # where C was last evaluated (the gradient bound's base; its C in _scalars)
+        # What the step's kernels read and write (sim_step.py): free and constrained velocities, the free
+        # motion's end, the last evaluation, the LCP's rows, targets and impulses; their scalars and counters.
+        self._work = (np.zeros(n), np.zeros(n), np.zeros(n), self._gradient, self._anchor, rows,
+                      np.zeros(len(rows)), np.zeros(len(rows)))  # fmt: skip
         self._scalars, self._counts = np.zeros(2), np.zeros(3, dtype=np.int64)
         self._no_torque = np.zeros(n)
         self._no_torque.setflags(write=False)
@@ -193,7 +196,7 @@ class LimbSimulator:
             self._skeleton.resetGeneralizedForces()
             self._q, self._v = self._skeleton.getPositions(), self._skeleton.getVelocities()
             self._positions, self._velocities = np.empty(spec.n_dof), np.empty(spec.n_dof)
-            to_project(self._q, self._v, self._limb, self._positions, self._velocities)
+            to_project(self._q, self._v, self._signs, self._periodic, self._positions, self._velocities)
             self.steps = self.splits = 0  # steps taken, and of them split (sim_step.MAX_SPLIT)
             self._counts[:] = 0
             self._diverged = False
@@ -242,17 +245,16 @@ class LimbSimulator:
             constraint_torque = self._no_torque if force is None else self._signs * force
             self._state = SimState(self._time, self._positions, self._velocities, torque, constraint_torque)
 
-    def _advance(self, constrained: bool, dt: float) -> None:
-        """Integrates the step's end velocities (v_free, or v+ with the impulse if ``constrained``) into DART's
-        state, refusing a non-finite or runaway one."""
-        state = np.empty((STATE_ROWS, self.spec.n_dof))
-        if not end_step(self._q, self._work, constrained, dt, self._limb, state):
+    def _advance(self, v_next: np.ndarray, dt: float) -> None:
+        """Integrates the step's end velocities into DART's state, refusing a non-finite or runaway one."""
+        n = self.spec.n_dof
+        q, v, positions, velocities = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        if not end_step(self._q, v_next, dt, self._signs, self._periodic, q, v, positions, velocities):
             self._diverged = True
             raise SimulationDiverged(
                 f"{self.spec.name}: non-finite or runaway state (|v| >= {DIVERGED_SPEED:g} rad/s) after "
                 f"t = {self._state.time:.3f} s, q = {self._positions}; the last sane state is kept, call reset()"
             )
-        q, v, positions, velocities = state
         self._skeleton.setPositions(q)
         self._skeleton.setVelocities(v)
         self._q, self._v, self._positions, self._velocities = q, v, positions, velocities
@@ -273,9 +275,10 @@ class LimbSimulator:
         acceleration, work = skeleton.getAccelerations(), self._work
         if self._enforce:
             left = plan_step(self._q, self._v, acceleration, self._positions, dt, self._margin, self._lipschitz,
-                             self.model.network, self._limb, work, self._scalars, self._counts)  # fmt: skip
+                             self._periodic, self.model.network, self._box, work, self._scalars,
+                             self._counts)  # fmt: skip
         else:
-            left = plan_box_step(self._q, self._v, acceleration, self._positions, dt, self._limb, work)
+            left = plan_box_step(self._q, self._v, acceleration, self._positions, dt, self._box, work)
         force = None
         if left != NO_ROWS:
             force, mass = np.empty(self.spec.n_dof), skeleton.getMassMatrix()  # the LCP adds the implicit joint terms
@@ -283,16 +286,16 @@ class LimbSimulator:
             if move and may_split:
                 return self._split(tau, min(math.ceil(move / RELINEARISATION_MOVE), MAX_SPLIT))
             if move:
-                relinearise_step(self._q, self._positions, mass, self._implicit, dt, self.model.network, self._limb,
+                relinearise_step(self._q, self._positions, mass, self._implicit, dt, self.model.network, self._box,
                                  work, self._scalars, self._counts, force)  # fmt: skip
-        self._advance(force is not None, dt)
+        self._advance(work[0] if force is None else work[1], dt)  # v_free, or v+ with the impulse
         return force
 
     def _relinearise(self) -> None:
         """relinearise_step on the last step's rows, as a piece of a split step does; for press_into_limits,
         whose throwaway simulator is not stepped again (its work arrays and force are overwritten)."""
         relinearise_step(self._q, self._positions, self._skeleton.getMassMatrix(), self._implicit, self.dt,
-                         self.model.network, self._limb, self._work, self._scalars, self._counts,
+                         self.model.network, self._box, self._work, self._scalars, self._counts,
                          np.empty(self.spec.n_dof))  # fmt: skip
 
     def _split(self, tau: np.ndarray, pieces: int) -> np.ndarray:

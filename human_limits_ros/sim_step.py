@@ -1,10 +1,9 @@
 """The simulator's step around DART's, compiled as two calls: a plan (the free motion, the gradient bound's
 skip, the network where the free motion ends, the LCP's rows) and ``solve_step`` (the LCP), with a third,
 ``relinearise_step``, where the impulse moves the step's end far, then ``end_step``, the integration that
-ends it. Each numba call from Python costs a dispatch for every array it is handed, as much as the
-arithmetic of most of these kernels, so a step makes two or three calls, the simulator's arrays are packed
-into a few (``limb_rows``, ``step_work``), and only the calls that evaluate the network are handed it
-(docs/simulator.md).
+ends it. Each numba call from Python costs
+1-4 us of dispatch, as much as the arithmetic of most of these kernels, so a step makes two where it
+made up to eight, and only the calls that evaluate the network are handed it (docs/simulator.md).
 """
 
 from __future__ import annotations
@@ -46,45 +45,6 @@ LEARNED_ROWS = 2  # the learned row and the box rows
 # Slots of the step's scalars and counters (LimbSimulator's arrays, written by the kernels).
 ANCHOR_VALUE, GOAL = 0, 1  # C where the network was last evaluated; the learned row's goal this step
 EVALUATIONS, VIOLATIONS, ACTIVATIONS = 0, 1, 2
-# Rows of the step's work array (step_work): n-vectors (the free and the constrained velocities, the free
-# motion's end, the last evaluation's gradient and pose), then the LCP's rows, their targets and impulses.
-V_FREE, V_PLUS, END_POSE, GRADIENT, ANCHOR, FIRST_ROW = range(6)
-# Rows of the integrated state (end_step's output): DART's q and v, then the project's positions and velocities.
-STATE_ROWS = 4
-
-
-def limb_rows(signs: np.ndarray, periodic: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """(4, n) float rows of a limb's constants as the kernels read them (lcp.Box): DART's signs, 1.0 where a
-    DOF is bounded by the box (not a full circle), the box in DART's coordinates."""
-    lower, upper = np.sort([signs * lower, signs * upper], axis=0)
-    return np.stack([signs, (~np.asarray(periodic, dtype=bool)).astype(float), lower, upper])
-
-
-def step_work(limb: np.ndarray) -> np.ndarray:
-    """The zeroed work array of a limb (``limb_rows``): its n-vectors, then the LCP's rows (room for a second
-    linearisation of the learned row, the learned row, two box rows per bounded DOF, whose G is fixed here),
-    their targets and impulses; as wide as the wider of n and the rows' count."""
-    bounded = np.flatnonzero(limb[1])
-    n, count = limb.shape[1], 2 + 2 * len(bounded)
-    work = np.zeros((FIRST_ROW + count + 2, max(n, count)))
-    for k, dof in enumerate(bounded):
-        work[FIRST_ROW + 2 + 2 * k, dof], work[FIRST_ROW + 3 + 2 * k, dof] = 1.0, -1.0
-    return work
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _views(work, n):  # pragma: no cover - compiled
-    """The work array's parts: v_free, v_plus, end_pose, gradient, anchor (n,), rows (count, n), targets and
-    impulses (count,)."""
-    count = work.shape[0] - FIRST_ROW - 2
-    return (work[V_FREE, :n], work[V_PLUS, :n], work[END_POSE, :n], work[GRADIENT, :n], work[ANCHOR, :n],
-            work[FIRST_ROW : FIRST_ROW + count, :n], work[FIRST_ROW + count, :count],
-            work[FIRST_ROW + count + 1, :count])  # fmt: skip
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _box(limb):  # pragma: no cover - compiled
-    return Box(limb[0], limb[1], limb[2], limb[3])
 
 
 @njit(cache=True, nogil=True)
@@ -96,13 +56,13 @@ def _free_motion(v, acceleration, positions, signs, dt, v_free, end_pose):  # pr
 
 
 @njit(cache=True, nogil=True)
-def _distance_bound(value, anchor, pose, bounded, lipschitz):  # pragma: no cover - compiled
-    """The least C can be at ``pose`` given C = value at ``anchor`` and |dC/dq| <= lipschitz (full circles,
-    the DOFs not ``bounded``, on the circle)."""
+def _distance_bound(value, anchor, pose, periodic, lipschitz):  # pragma: no cover - compiled
+    """The least C can be at ``pose`` given C = value at ``anchor`` and |dC/dq| <= lipschitz (full circles on
+    the circle)."""
     total = 0.0
     for j in range(pose.shape[0]):
         difference = pose[j] - anchor[j]
-        if bounded[j] == 0.0:
+        if periodic[j]:
             difference = (difference + np.pi) % (2.0 * np.pi) - np.pi
         total += difference * difference
     return value - lipschitz * np.sqrt(total)
@@ -148,26 +108,26 @@ def _box_rows_left(q, box, v_free, dt, targets):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def plan_box_step(q, v, acceleration, positions, dt, limb, work):  # pragma: no cover - compiled
+def plan_box_step(q, v, acceleration, positions, dt, box, work):  # pragma: no cover - compiled
     """The step up to its LCP with the learned limit off: the free motion and the box rows. Returns what is
-    left to solve, NO_ROWS or BOX_ROWS; ``limb`` and ``work`` are LimbSimulator's (limb_rows, step_work)."""
-    box = _box(limb)
-    v_free, _, end_pose, _, _, _, targets, _ = _views(work, q.shape[0])
+    left to solve, NO_ROWS or BOX_ROWS; ``work`` is LimbSimulator's."""
+    box = Box(*box)
+    v_free, _, end_pose, _, _, _, targets, _ = work
     _free_motion(v, acceleration, positions, box.signs, dt, v_free, end_pose)
     return _box_rows_left(q, box, v_free, dt, targets)
 
 
 @njit(cache=True, nogil=True)
-def plan_step(q, v, acceleration, positions, dt, margin, lipschitz, network, limb, work, scalars,
+def plan_step(q, v, acceleration, positions, dt, margin, lipschitz, periodic, network, box, work, scalars,
               counts):  # fmt: skip  # pragma: no cover - compiled
     """The step up to its LCP with the learned limit on: the free motion, and unless the gradient bound
     ``lipschitz`` (inf: none) from the last evaluation puts the limit out of reach, C and its row where the
     free motion ends. Returns what is left to solve: NO_ROWS, BOX_ROWS or LEARNED_ROWS."""
-    box = _box(limb)
-    v_free, _, end_pose, gradient, anchor, rows, targets, _ = _views(work, q.shape[0])
+    box = Box(*box)
+    v_free, _, end_pose, gradient, anchor, rows, targets, _ = work
     _free_motion(v, acceleration, positions, box.signs, dt, v_free, end_pose)
     if lipschitz < np.inf:
-        bound = _distance_bound(scalars[ANCHOR_VALUE], anchor, end_pose, box.bounded, lipschitz)
+        bound = _distance_bound(scalars[ANCHOR_VALUE], anchor, end_pose, periodic, lipschitz)
         if bound >= margin + SKIP_CLEARANCE:
             return _box_rows_left(q, box, v_free, dt, targets)
     value_free = evaluate_at(end_pose, network, gradient, anchor, scalars)
@@ -185,8 +145,8 @@ def solve_step(left, mass, implicit, dt, work, counts, force):  # pragma: no cov
     """The LCP the plan left (BOX_ROWS or LEARNED_ROWS); writes the constraint force G^T lam / dt. Returns how
     far (radians, largest DOF) the impulse moves the step's end if that is more than RELINEARISATION_MOVE,
     else 0: then the step is split (sim.py), or within a split ``relinearise_step`` solves it again (the
-    rows hold room for a second linearisation, then the learned row, then the box rows)."""
-    v_free, v_plus, _, _, _, rows, targets, impulses = _views(work, force.shape[0])
+    rows' array holds room for a second linearisation, then the learned row, then the box rows)."""
+    v_free, v_plus, _, _, _, rows, targets, impulses = work
     if left == BOX_ROWS:
         solve_rows(rows[2:], targets[2:], v_free, mass, implicit, dt, impulses[2:], force, v_plus)
         return 0.0
@@ -199,12 +159,12 @@ def solve_step(left, mass, implicit, dt, work, counts, force):  # pragma: no cov
 
 
 @njit(cache=True, nogil=True)
-def relinearise_step(q, positions, mass, implicit, dt, network, limb, work, scalars, counts,
+def relinearise_step(q, positions, mass, implicit, dt, network, box, work, scalars, counts,
                      force):  # fmt: skip  # pragma: no cover - compiled
     """C evaluated halfway along the impulse's move, and the LCP solved again with both linearisations as
     rows (docs/simulator.md); overwrites the constraint force."""
-    box = _box(limb)
-    v_free, v_plus, _, gradient, anchor, rows, targets, impulses = _views(work, q.shape[0])
+    box = Box(*box)
+    v_free, v_plus, _, gradient, anchor, rows, targets, impulses = work
     v_at = 0.5 * (v_free + v_plus)
     value_at = evaluate_at(positions + dt * box.signs * v_at, network, gradient, anchor, scalars)
     counts[EVALUATIONS] += 1
@@ -215,31 +175,27 @@ def relinearise_step(q, positions, mass, implicit, dt, network, limb, work, scal
 
 
 @njit(cache=True, nogil=True)
-def to_project(q, v, limb, positions, velocities):  # pragma: no cover - compiled
-    """DART state to project coordinates (full circles wrapped into [0, 2 pi)); False if not sane."""
-    box = _box(limb)
+def to_project(q, v, signs, periodic, positions, velocities):  # pragma: no cover - compiled
+    """DART state to project coordinates (periodic DOFs wrapped into [0, 2 pi)); False if not sane."""
     sane = True
     for j in range(q.shape[0]):
         sane &= np.isfinite(q[j]) and np.isfinite(v[j]) and abs(v[j]) < DIVERGED_SPEED
-        positions[j] = box.signs[j] * q[j]
-        if box.bounded[j] == 0.0:
+        positions[j] = signs[j] * q[j]
+        if periodic[j]:
             positions[j] %= 2.0 * np.pi
-        velocities[j] = box.signs[j] * v[j]
+        velocities[j] = signs[j] * v[j]
     return sane
 
 
 @njit(cache=True, nogil=True)
-def end_step(q, work, constrained, dt, limb, state):  # pragma: no cover - compiled
-    """DART's semi-implicit integration from the step's end velocities v+ (the work array's v_free, or with
-    ``constrained`` its LCP answer): q+ = q + dt v+, as ``World.step`` integrates these joints, whose positions
-    are vectors. Writes ``state`` (STATE_ROWS, n): q+, v+ and the same in project coordinates. False if the
-    new state is not sane."""
-    v_next = work[V_PLUS if constrained else V_FREE]
-    q_out, v_out = state[0], state[1]
+def end_step(q, v_next, dt, signs, periodic, q_out, v_out, positions, velocities):  # pragma: no cover - compiled
+    """DART's semi-implicit integration from the step's end velocities v+ (v_free, or the LCP's): q+ = q + dt v+,
+    as ``World.step`` integrates these joints, whose positions are vectors; the new state also in project
+    coordinates. False if it is not sane."""
     for j in range(q.shape[0]):
         v_out[j] = v_next[j]
         q_out[j] = q[j] + dt * v_next[j]
-    return to_project(q_out, v_out, limb, state[2], state[3])
+    return to_project(q_out, v_out, signs, periodic, positions, velocities)
 
 
 @njit(cache=True, nogil=True)
