@@ -379,17 +379,20 @@ SURVEY_SETTINGS = ("seed", "survey_uniform", "survey_perturbed", "survey_interio
                    "survey_ik_targets")  # fmt: skip
 
 
-def resurvey(name: str, directory: Path, oracle: PosePrior) -> LimbModel:
+def resurvey(name: str, directory: Path, oracle: PosePrior, sizes: dict[str, int] | None = None) -> LimbModel:
     """Measure a trained network's card again (``--survey``), in place: the gradient and the margin survey with
-    the seed and sizes its training used, so that unchanged code reproduces the card."""
+    the seed and sizes its training used, so that unchanged code reproduces the card; ``sizes`` (TrainConfig's
+    survey_* fields) replace the card's sizes, and the card records them."""
     model = load_limb_model(name, directory)
     if model.output != DISTANCE:
         raise ValueError(f"{name}: the network in {directory} is no distance; its margins mean nothing in degrees")
     path = directory / f"{name}.json"
     card = json.loads(path.read_text())
     settings = card.get("training", {})
-    config = TrainConfig(**{key: settings[key] for key in SURVEY_SETTINGS if key in settings})
+    config = TrainConfig(**{key: settings[key] for key in SURVEY_SETTINGS if key in settings} | (sizes or {}))
     card |= distance_survey(model, oracle, config)
+    if sizes:
+        card["training"] = settings | sizes
     path.write_text(json.dumps(card, indent=2) + "\n")
     return load_limb_model(name, directory)
 
@@ -420,6 +423,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bin-subdivision", type=int, help="bin-table knots per oracle bin and axis")
     parser.add_argument("--overshoot-weight", type=float,
                         help="weight of the squared penalty on C above the oracle's distance")  # fmt: skip
+    parser.add_argument("--survey-sizes", type=int, nargs=3, metavar=("UNIFORM", "PERTURBED", "INTERIOR"),
+                        help="the margin survey's poses (margins.survey_margins); with --survey they replace "
+                             "the card's")  # fmt: skip
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -440,10 +446,12 @@ def main(argv: list[str] | None = None) -> int:
         "overshoot_weight": args.overshoot_weight,
         "bin_subdivision": args.bin_subdivision,
     }
+    sizes = dict(zip(("survey_uniform", "survey_perturbed", "survey_interior"), args.survey_sizes or (), strict=False))
+    overrides |= sizes
     if args.survey:
         for name in names:
             try:
-                margin = resurvey(name, args.output, oracle).safety_margin
+                margin = resurvey(name, args.output, oracle, sizes).safety_margin
             except (ModelError, ValueError) as error:
                 print(f"human-limits-train: {error}", file=sys.stderr)
                 return 2

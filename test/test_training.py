@@ -92,6 +92,18 @@ def test_survey_measures_a_trained_network_again(trained, tmp_path, capsys):
     assert "left_arm: safety margin" in capsys.readouterr().out
 
 
+def test_survey_sizes_replace_the_cards_and_are_recorded(trained, tmp_path):
+    for path in trained.glob("left_arm.*"):
+        shutil.copy2(path, tmp_path / path.name)
+    sizes = ["--survey-sizes", "3000", "800", "200"]
+    assert main(["--limb", "left_arm", "--survey", *sizes, "--output", str(tmp_path)]) == 0
+    card = json.loads((tmp_path / "left_arm.json").read_text())
+    samples, settings = card["safety_margin"]["samples"], card["training"]
+    assert (samples["uniform"], samples["perturbed"]) == (3000, 800) and samples["interior_base"] <= 200
+    assert (settings["survey_uniform"], settings["survey_perturbed"], settings["survey_interior"]) == (3000, 800, 200)
+    assert settings["per_category"] == TrainConfig.quick().per_category  # the rest of the record is kept
+
+
 def test_survey_refuses_a_classifier(oracle, tmp_path, capsys):  # the tables load first: skipped without them
     for path in (SHIPPED_NETWORKS / "paper").glob("left_arm.*"):
         shutil.copy2(path, tmp_path / path.name)
