@@ -375,8 +375,8 @@ def distance_survey(model: LimbModel, oracle: PosePrior, config: TrainConfig) ->
     return {"gradient": measures, "safety_margin": survey.as_dict()}
 
 
-SURVEY_SETTINGS = ("seed", "survey_uniform", "survey_perturbed", "survey_interior", "survey_projections",
-                   "survey_ik_targets")  # fmt: skip
+SURVEY_SIZES = ("survey_uniform", "survey_perturbed", "survey_interior")  # --survey-sizes
+SURVEY_SETTINGS = ("seed", *SURVEY_SIZES, "survey_projections", "survey_ik_targets")
 
 
 def resurvey(name: str, directory: Path, oracle: PosePrior, sizes: dict[str, int] | None = None) -> LimbModel:
@@ -446,7 +446,7 @@ def main(argv: list[str] | None = None) -> int:
         "overshoot_weight": args.overshoot_weight,
         "bin_subdivision": args.bin_subdivision,
     }
-    sizes = dict(zip(("survey_uniform", "survey_perturbed", "survey_interior"), args.survey_sizes or (), strict=False))
+    sizes = {} if args.survey_sizes is None else dict(zip(SURVEY_SIZES, args.survey_sizes, strict=True))
     overrides |= sizes
     if args.survey:
         for name in names:
