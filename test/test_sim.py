@@ -169,14 +169,18 @@ def test_torques_move_the_limb_anatomically(models, limb, dof, point, axis, dire
 
 
 # -- box and learned limits ----------------------------------------------------------------------------------
-def run_random_torques(sim: LimbSimulator, steps: int, scale: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(positions, C) at every step under scale x the exploration torques."""
+def run_random_torques(
+    sim: LimbSimulator, steps: int, scale: float, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(positions, C, network evaluations the step made) at every step under scale x the exploration torques."""
     source = RandomTorque(sim.spec, scale * np.asarray(EXPLORATION_TORQUE[sim.spec.kind]), 0.2, seed)
     positions, values = np.empty((steps, sim.spec.n_dof)), np.empty(steps)
+    evaluations = np.empty(steps, dtype=int)
     for k in range(steps):
+        before = sim.evaluations
         sim.step(source.sample(sim.dt))
-        positions[k], values[k] = sim.state.positions, sim.value
-    return positions, values
+        positions[k], values[k], evaluations[k] = sim.state.positions, sim.value, sim.evaluations - before
+    return positions, values, evaluations
 
 
 def box_excess(spec, positions: np.ndarray) -> float:
@@ -213,9 +217,11 @@ def test_the_margin_is_held_and_far_from_it_no_network_is_evaluated(models, limb
     start = random_valid_poses(model, 1, np.random.default_rng(13), margin=model.safety_margin + 0.1)[0]
     sim = LimbSimulator(limb, model=model, margin=model.safety_margin)
     sim.reset(start)
-    _, values = run_random_torques(sim, 4000, scale=1.0, seed=17)
+    _, values, evaluations = run_random_torques(sim, 4000, scale=1.0, seed=17)
     assert values.min() >= model.safety_margin + TOLERANCE
-    assert sim.evaluations < sim.steps and sim.activations > 0
+    # Pressed against the limit most of the run (a split step evaluates once a piece: the right arm at 5
+    # degrees made 4,973 evaluations in these 4,000 steps), yet the bound skipped some steps.
+    assert np.any(evaluations == 0) and sim.activations > 0
     resting = LimbSimulator(limb, model=model, margin=model.safety_margin, gravity=NO_GRAVITY)
     resting.reset(start)
     for _ in range(200):  # at rest far inside: the bound keeps every step clear
