@@ -35,7 +35,7 @@ BALL_FRACTIONS = (1.0 / 3.0, 2.0 / 3.0, 1.0)  # ... at these fractions of its ra
 # The survey's sizes, for the model cards (training) and the report's full run: box-uniform poses,
 # perturbed-valid poses, and valid poses whose m-balls are probed. The level sets C = m then hold 12,000-78,000
 # poses per candidate, so that a share's lower confidence bound lies 0.1 points under it, not 0.3 (a tenth of
-# these sizes did: docs/distance.md); three to eight minutes a limb.
+# these sizes did: docs/distance.md); about 100 s a limb, 3-8 minutes with the handed-back poses judged.
 SURVEY_UNIFORM, SURVEY_PERTURBED, SURVEY_INTERIOR = 4_000_000, 1_000_000, 200_000
 # ... and of the handed-back poses judged at a candidate: projections per kind of start, and IK targets
 SURVEY_PROJECTIONS, SURVEY_IK_TARGETS = 3_000, 3_000
