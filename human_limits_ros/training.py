@@ -6,7 +6,8 @@ C/tau for the sign and an eikonal term that keeps |dC/dq| near 1 on training and
 measures the network on fresh draws (classification, |dC/dq|, the margin survey whose safety margin goes
 into the card) and writes ``<limb>.npz``, ``<limb>.json`` and ``<limb>.curve.csv``. ``--paper`` trains the
 paper's formulation instead (3x128 tanh on its angle encoding, sigmoid output, 400k samples, binary cross
--entropy). The loss and the measured reasons for it: docs/distance.md and networks/RATIONALE.md.
+-entropy). ``--refine`` fine-tunes trained networks on the poses they hand back (refinement.py). The loss
+and the measured reasons for it: docs/distance.md and networks/RATIONALE.md.
 """
 
 from __future__ import annotations
@@ -168,6 +169,11 @@ class _Draws:
     projection: np.ndarray | None
 
 
+def ray_search(config: TrainConfig) -> RaySearch:
+    """The distance labels' search: random directions, then two narrowing cones around the best (half each)."""
+    return RaySearch(config.random_rays, ((0.3, config.random_rays // 2), (0.12, config.random_rays // 2)))
+
+
 def _draws(oracle: PosePrior, spec: LimbSpec, config: TrainConfig, progress: bool) -> _Draws:
     rng = np.random.default_rng(config.seed)
     train = balanced_poses(oracle, spec, config.per_category, rng)
@@ -180,8 +186,8 @@ def _draws(oracle: PosePrior, spec: LimbSpec, config: TrainConfig, progress: boo
     distance = None
     if config.distance:
         started = time.perf_counter()
-        search = RaySearch(config.random_rays, ((0.3, config.random_rays // 2), (0.12, config.random_rays // 2)))
-        distance, verdict = signed_distance(oracle, spec, train.poses, np.random.default_rng([config.seed, 2]), search)
+        distance, verdict = signed_distance(oracle, spec, train.poses, np.random.default_rng([config.seed, 2]),
+                                            ray_search(config))  # fmt: skip
         assert np.array_equal(verdict, train.valid)
         if progress:
             print(f"{spec.name}: distances of {len(distance):,} poses in {time.perf_counter() - started:.0f} s",
@@ -193,7 +199,6 @@ def _fit(spec: LimbSpec, oracle: PosePrior, draws: _Draws, config: TrainConfig, 
     """AdamW with a one-cycle schedule on the loss of the module docstring; returns the trained torch features
     and MLP, and the learning curve."""
     import torch
-    from tqdm import tqdm
 
     from .torch_features import TorchFeatures
 
@@ -215,23 +220,46 @@ def _fit(spec: LimbSpec, oracle: PosePrior, draws: _Draws, config: TrainConfig, 
     def network(q):
         return mlp(features(q))[:, 0]
 
-    x = torch.tensor(draws.train.poses, dtype=torch.float32)
-    y = torch.tensor(draws.train.valid, dtype=torch.float32)
-    target = torch.tensor(draws.distance, dtype=torch.float32) if draws.distance is not None else None
-    x_test, y_test = torch.tensor(draws.test.poses, dtype=torch.float32), draws.test.valid
+    balance = float((~draws.train.valid).sum()) / max(1, int(draws.train.valid.sum()))
+    curve = fit_epochs(network, list(mlp.parameters()) + list(features.parameters()), spec,
+                       TrainingSet(draws.train, draws.distance), draws.test, config, balance, config.epochs,
+                       config.learning_rate, progress)  # fmt: skip
+    return features, mlp, curve
+
+
+@dataclass(frozen=True)
+class TrainingSet:
+    """Labelled poses and, for a distance network, the oracle's estimated signed distance of each."""
+
+    labelled: LabelledPoses
+    distance: np.ndarray | None
+
+
+def fit_epochs(network, parameters: list, spec: LimbSpec, data: TrainingSet, test: LabelledPoses,
+               config: TrainConfig, balance: float, epochs: int, learning_rate: float, progress: bool,
+               warmup: float = 0.3, first_epoch: int = 1) -> list[dict]:  # fmt: skip
+    """AdamW with a one-cycle schedule (``warmup``: its rising share) on the loss of the module docstring over
+    ``data``, the valid class weighed by ``balance``; returns the learning curve (epochs numbered from
+    ``first_epoch``)."""
+    import torch
+    from tqdm import tqdm
+
+    x = torch.tensor(data.labelled.poses, dtype=torch.float32)
+    y = torch.tensor(data.labelled.valid, dtype=torch.float32)
+    target = torch.tensor(data.distance, dtype=torch.float32) if data.distance is not None else None
+    x_test, y_test = torch.tensor(test.poses, dtype=torch.float32), test.valid
     lower, upper = torch.tensor(spec.lower, dtype=torch.float32), torch.tensor(spec.upper, dtype=torch.float32)
     steps_per_epoch = max(1, len(x) // config.batch_size)
-    parameters = list(mlp.parameters()) + list(features.parameters())
-    optimiser = torch.optim.AdamW(parameters, lr=config.learning_rate, weight_decay=0.0)
-    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=config.learning_rate,
-                                                   total_steps=config.epochs * steps_per_epoch)  # fmt: skip
-    balance = torch.tensor(float((~draws.train.valid).sum()) / max(1, int(draws.train.valid.sum())))
-    sign_loss = torch.nn.BCEWithLogitsLoss(pos_weight=balance if config.balance_classes else None)
+    optimiser = torch.optim.AdamW(parameters, lr=learning_rate, weight_decay=0.0)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=learning_rate, pct_start=warmup,
+                                                   total_steps=epochs * steps_per_epoch)  # fmt: skip
+    weight_valid = torch.tensor(balance)
+    sign_loss = torch.nn.BCEWithLogitsLoss(pos_weight=weight_valid if config.balance_classes else None)
     scale, huber, floor = np.radians(config.sign_scale_deg), np.radians(config.huber_deg), float(MAX_DISTANCE)
-    generator = torch.Generator().manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed + first_epoch - 1)
     curve = []
-    bar = tqdm(total=config.epochs * steps_per_epoch, desc=f"train {spec.name}", unit="batch", disable=not progress)
-    for epoch in range(1, config.epochs + 1):
+    bar = tqdm(total=epochs * steps_per_epoch, desc=f"train {spec.name}", unit="batch", disable=not progress)
+    for epoch in range(first_epoch, first_epoch + epochs):
         order = torch.randperm(len(x), generator=generator)
         totals = {"sign": 0.0, "distance": 0.0, "eikonal": 0.0}
         for step in range(steps_per_epoch):
@@ -247,7 +275,8 @@ def _fit(spec: LimbSpec, oracle: PosePrior, draws: _Draws, config: TrainConfig, 
                 goal = target[batch]
                 far = goal.abs() >= floor  # "at least this far": one-sided
                 error = torch.where(far, torch.relu(floor - torch.sign(goal) * labelled), labelled - goal) / huber
-                weight = torch.where(y[batch] > 0.5, balance, torch.ones_like(goal)) if config.balance_classes else 1.0
+                weight = torch.where(y[batch] > 0.5, weight_valid, torch.ones_like(goal)) if config.balance_classes \
+                    else 1.0  # fmt: skip
                 loss = torch.nn.functional.huber_loss(error, torch.zeros_like(error), delta=1.0, reduction="none")
                 if config.overshoot_weight:  # C above d: closer to the limit than C says; squared, not linear
                     overshoot = torch.where(far, torch.where(goal < 0, error, 0.0), torch.relu(error))
@@ -272,7 +301,7 @@ def _fit(spec: LimbSpec, oracle: PosePrior, draws: _Draws, config: TrainConfig, 
                       "test_accuracy": accuracy})  # fmt: skip
         bar.set_postfix(acc=f"{accuracy:.4f}")
     bar.close()
-    return features, mlp, curve
+    return curve
 
 
 def _exported(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, features, mlp,
@@ -311,6 +340,20 @@ def train_limb(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: P
     draws = _draws(oracle, spec, config, progress)
     features, mlp, curve = _fit(spec, oracle, draws, config, progress)
     model = _exported(spec, oracle, config, features, mlp, draws.projection)
+    record = {**{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
+              "samples": len(draws.train.poses), "categories": len(spec.oracle_bones) + 1,
+              "oracle_side_bones": list(spec.oracle_bones)}  # fmt: skip
+    return write_network(spec, oracle, config, model, curve, draws.test, draws.uniform, output, started,
+                         {"training": record}, left_networks)  # fmt: skip
+
+
+def write_network(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, model: LimbModel, curve: list[dict],
+                  test: LabelledPoses, uniform: LabelledPoses, output: Path, started: float, records: dict,
+                  left_networks: Path | None = None) -> LimbModel:  # fmt: skip
+    """Calibrate a fitted network, measure it (classification on ``test`` and ``uniform``, and for a distance
+    its gradient and margin survey with ``config``'s seed and sizes), write it with its card and learning curve
+    into ``output``; returns it loaded back. ``records``: the card's sections of how it was made, the last of
+    them this run's (its wall time and calibration shift go there)."""
     shift = 0.0
     if config.calibrate:  # on balanced draws of a stream of their own
         shift = calibrated_shift(model, balanced_poses(oracle, spec, config.test_per_category,
@@ -321,32 +364,27 @@ def train_limb(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: P
         writer = csv.DictWriter(file, fieldnames=list(curve[0]))
         writer.writeheader()
         writer.writerows(curve)
-    metrics = {"balanced_test": classification_metrics(model, draws.test),
-               "uniform_test": classification_metrics(model, draws.uniform)}  # fmt: skip
+    metrics = {"balanced_test": classification_metrics(model, test),
+               "uniform_test": classification_metrics(model, uniform)}  # fmt: skip
     left = f"left_{spec.kind}"
     if spec.side == "right" and left_networks is not None and (left_networks / f"{left}.json").is_file():
         # The left network evaluated on this limb: features are canonical, so this is its mirror image.
         mirrored = dataclasses.replace(load_limb_model(left, left_networks), spec=spec)
         metrics["mirrored_left_network"] = {
-            "balanced_test": classification_metrics(mirrored, draws.test),
-            "uniform_test": classification_metrics(mirrored, draws.uniform),
+            "balanced_test": classification_metrics(mirrored, test),
+            "uniform_test": classification_metrics(mirrored, uniform),
         }
     # Fresh streams of their own for the measures of C as a distance, so they do not move any draw above.
     card: dict = {}
     if config.distance:
         norms = np.concatenate([np.linalg.norm(model.evaluate(q)[1], axis=1) for q in
-                                (draws.uniform.poses, draws.test.poses)])  # fmt: skip
+                                (uniform.poses, test.poses)])  # fmt: skip
         bound = float(np.ceil(20.0 * np.percentile(norms, GRADIENT_BOUND_PERCENTILE)) / 20.0)  # up, to 0.05
         card = distance_survey(model, oracle, config) | {"gradient_bound": bound}
+    this_run = list(records)[-1]
     card |= {
-        "training": {
-            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
-            "samples": len(draws.train.poses),
-            "categories": len(spec.oracle_bones) + 1,
-            "oracle_side_bones": list(spec.oracle_bones),
-            "wall_time_s": round(time.perf_counter() - started, 1),
-            "output_shift": shift,
-        },
+        **records,
+        this_run: records[this_run] | {"wall_time_s": round(time.perf_counter() - started, 1), "output_shift": shift},
         "poseprior_sha256": poseprior_hashes(oracle.path),
         "metrics": metrics,
         "rationale": RATIONALE,
@@ -412,6 +450,9 @@ def main(argv: list[str] | None = None) -> int:
     modes.add_argument("--survey", action="store_true",
                        help="train nothing: measure the networks in --output again (gradient, margin survey, "
                             "safety margin) and rewrite their cards")  # fmt: skip
+    modes.add_argument("--refine", action="store_true",
+                       help="fine-tune the networks in --output on the poses they hand back, with fresh "
+                            "balanced poses, and measure them again (refinement.py)")  # fmt: skip
     parser.add_argument("--per-category", type=int, help="balanced samples per category (K)")
     parser.add_argument("--epochs", type=int)
     parser.add_argument("--features", choices=FEATURE_SETS)
@@ -456,6 +497,19 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"human-limits-train: {error}", file=sys.stderr)
                 return 2
             print(f"{name}: safety margin {'none' if margin is None else f'{np.degrees(margin):.1f}°'}")
+        return 0
+    if args.refine:
+        from .refinement import RefineConfig, refine_limb
+
+        for name in names:
+            try:
+                model = refine_limb(name, args.output, oracle, RefineConfig(), progress=not args.no_progress)
+            except (ModelError, ValueError) as error:
+                print(f"human-limits-train: {error}", file=sys.stderr)
+                return 2
+            test = model.card["metrics"]["balanced_test"]
+            print(f"{name}: refined; balanced accuracy {test['accuracy']:.4f}, safety margin "
+                  f"{np.degrees(model.safety_margin or np.nan):.1f}°")  # fmt: skip
         return 0
     left_networks = args.mirror_from or args.output
     for name in sorted(names, key=lambda n: not n.startswith("left")):  # left first, for the mirror check
