@@ -501,6 +501,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.refine:
         from .refinement import RefineConfig, refine_limb
 
+        given = sorted(f"--{k.replace('_', '-')}" for k, v in overrides.items() if v is not None)
+        if given or args.seed != parser.get_default("seed"):
+            print(f"human-limits-train: --refine takes its settings from refinement.RefineConfig and its seed from "
+                  f"the card, not {', '.join(given) or '--seed'}", file=sys.stderr)  # fmt: skip
+            return 2
         for name in names:
             try:
                 model = refine_limb(name, args.output, oracle, RefineConfig(), progress=not args.no_progress)

@@ -55,6 +55,12 @@ def test_the_cli_refuses_a_classifier(oracle, tmp_path, capsys):  # the tables l
     assert "no distance" in capsys.readouterr().err
 
 
+def test_the_cli_refuses_training_options_it_would_not_use(oracle, tmp_path, capsys):
+    for options in (["--epochs", "3"], ["--seed", "1"], ["--survey-sizes", "1", "1", "1"]):
+        assert main(["--limb", "left_leg", "--refine", "--output", str(tmp_path), *options]) == 2
+        assert "RefineConfig" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("limb", list(LIMBS))
 def test_torch_modules_hold_the_shipped_network(limb, rng):
     """What refinement fine-tunes is the network the card describes: the same C, to float32 round-off."""
