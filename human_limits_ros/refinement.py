@@ -25,7 +25,7 @@ from .margins import CANDIDATES_DEG, perturbed_valid_poses
 from .model import DISTANCE, LimbModel, load_limb_model
 from .oracle import PosePrior
 from .sampling import LabelledPoses, balanced_poses, uniform_labelled
-from .training import TrainConfig, TrainingSet, fit_epochs, ray_search, write_network
+from .training import TrainConfig, TrainingSet, exported_model, fit_epochs, ray_search, write_network
 
 LEVEL_BAND_DEG = (2.0, 10.0)  # the level sets whose poses of the survey's kind are refined on
 JITTER_DEG = (1.0, 2.0)  # each hard pose is added as drawn and moved by N(0, each of these) per DOF
@@ -76,7 +76,7 @@ def hard_poses(model: LimbModel, oracle: PosePrior, config: RefineConfig, rng: n
 
 
 def torch_modules(model: LimbModel, bin_rows: int, bin_channels: int):
-    """The torch features and MLP holding a LimbModel's arrays (training._exported's inverse), float32."""
+    """The torch features and MLP holding a LimbModel's arrays (training.exported_model's inverse), float32."""
     import torch
 
     from .torch_features import TorchFeatures
@@ -101,8 +101,6 @@ def refine_limb(name: str, directory: Path, oracle: PosePrior, config: RefineCon
                 output: Path | None = None, progress: bool = True) -> LimbModel:  # fmt: skip
     """Refine the network ``name`` in ``directory`` and write it into ``output`` (default: in place); returns
     it loaded back. The draws come from streams of the card's seed that training does not use."""
-    import torch
-
     started = time.perf_counter()
     model = load_limb_model(name, directory)
     if model.output != DISTANCE:
@@ -135,17 +133,10 @@ def refine_limb(name: str, directory: Path, oracle: PosePrior, config: RefineCon
     curve += fit_epochs(network, list(mlp.parameters()) + list(features.parameters()), spec, data, test,
                         train_config, balance, config.epochs, config.learning_rate, progress, config.warmup,
                         first_epoch=len(curve) + 1)  # fmt: skip
-    linear = [m for m in mlp if isinstance(m, torch.nn.Linear)]
-
-    def array(tensor):
-        return None if tensor is None else tensor.detach().double().numpy().copy()
-
     # C as it was before training's calibration shift, which calibrating again replaces
-    biases = [array(m.bias) for m in linear]
-    biases[-1] = biases[-1] - base.get("output_shift", 0.0)
-    refined = dataclasses.replace(model, weights=tuple(array(m.weight).T.copy() for m in linear),
-                                  biases=tuple(biases), bin_table=array(features.table),
-                                  bin_table2=array(features.table2))  # fmt: skip
+    refined = exported_model(spec, oracle, train_config, features, mlp, model.projection)
+    refined = dataclasses.replace(refined, biases=(*refined.biases[:-1],
+                                                   refined.biases[-1] - base.get("output_shift", 0.0)))  # fmt: skip
     record = asdict(config) | {"from_weights_sha256": card["weights_sha256"], "hard_poses": len(hard),
                                "samples": len(poses), "margins_deg": [round(float(np.degrees(m)), 6)
                                                                       for m in mined_margins(model)]}  # fmt: skip

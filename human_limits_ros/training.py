@@ -304,7 +304,7 @@ def fit_epochs(network, parameters: list, spec: LimbSpec, data: TrainingSet, tes
     return curve
 
 
-def _exported(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, features, mlp,
+def exported_model(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, features, mlp,
               projection: np.ndarray | None) -> LimbModel:  # fmt: skip
     """The trained torch modules as a LimbModel (float64 arrays, the compiled features; the fixed arrays as
     drawn, not their float32 copies in the torch features)."""
@@ -339,7 +339,7 @@ def train_limb(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, output: P
     started = time.perf_counter()
     draws = _draws(oracle, spec, config, progress)
     features, mlp, curve = _fit(spec, oracle, draws, config, progress)
-    model = _exported(spec, oracle, config, features, mlp, draws.projection)
+    model = exported_model(spec, oracle, config, features, mlp, draws.projection)
     record = {**{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
               "samples": len(draws.train.poses), "categories": len(spec.oracle_bones) + 1,
               "oracle_side_bones": list(spec.oracle_bones)}  # fmt: skip
