@@ -127,7 +127,7 @@ class LimbSimulator:
         # motion's end, the last evaluation, the LCP's rows, targets and impulses; their scalars and counters.
         self._work = (np.zeros(n), np.zeros(n), np.zeros(n), self._gradient, self._anchor, rows,
                       np.zeros(len(rows)), np.zeros(len(rows)))  # fmt: skip
-        self._scalars, self._counts = np.zeros(2), np.zeros(3, dtype=np.int64)
+        self._scalars, self._counts = np.zeros(4), np.zeros(3, dtype=np.int64)
         self._no_torque = np.zeros(n)
         self._no_torque.setflags(write=False)
         self._lock = threading.RLock()
@@ -282,7 +282,7 @@ class LimbSimulator:
         force = None
         if left != NO_ROWS:
             force, mass = np.empty(self.spec.n_dof), skeleton.getMassMatrix()  # the LCP adds the implicit joint terms
-            move = solve_step(left, mass, self._implicit, dt, work, self._counts, force)
+            move = solve_step(left, mass, self._implicit, dt, work, self._scalars, self._counts, force)
             if move and may_split:
                 return self._split(tau, min(math.ceil(move / RELINEARISATION_MOVE), MAX_SPLIT))
             if move:

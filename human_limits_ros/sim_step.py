@@ -19,9 +19,22 @@ from .one_pose import one_pose_value
 TARGET_CLEARANCE = np.radians(0.05)
 # Error reduction once the margin is violated: each step asks back ERROR_REDUCTION of the violation, at most
 # MAX_ERROR_REDUCTION_VELOCITY dt, so that a pose started deep in the invalid set is pushed back without a
-# kick (radians of C per second; from C = -30 degrees, at the margin again within half a second).
+# kick (radians of C per second; from C = -30 degrees, at the margin again within half a second where the
+# increment's cap below does not slow it).
 ERROR_REDUCTION = 0.2
 MAX_ERROR_REDUCTION_VELOCITY = 1.0
+# What the learned row asks beyond holding C where the step begins (its increment: the error reduction
+# below the margin, the rest of the way to the margin's clearance above it) is scaled down where it would
+# change a DOF by more than MAX_INCREMENT_CHANGE (rad/s) in a step, or, more than PUSH_BACK_DEPTH below the
+# margin, speed one past MAX_PUSH_SPEED or past its speed before the step, whichever is more. With a DOF at
+# its box bound, or near a peak of C below the margin, the rest of C's gradient can be hundredths of a radian
+# per radian, and the increment swung the light foot at tens to hundreds of rad/s, until the state diverged.
+# The depth leaves a limb pressed against the limit at speed, whose steps dip shallowly, as it was: with the
+# speed bound there too, random torques took the legs 0.35 degrees below the margin, not 0.12
+# (docs/simulator.md).
+MAX_INCREMENT_CHANGE = 10.0
+MAX_PUSH_SPEED = 2.0
+PUSH_BACK_DEPTH = np.radians(0.25)
 # A step whose free motion ends, by the gradient bound, at least this far beyond the margin cannot meet the
 # learned limit: it runs with the box rows alone and evaluates no network (docs/simulator.md).
 SKIP_CLEARANCE = np.radians(0.5)
@@ -43,7 +56,10 @@ NO_ROWS = 0  # no row is violated: DART's step alone
 BOX_ROWS = 1  # the box rows alone (the learned limit off, or out of reach this step)
 LEARNED_ROWS = 2  # the learned row and the box rows
 # Slots of the step's scalars and counters (LimbSimulator's arrays, written by the kernels).
-ANCHOR_VALUE, GOAL = 0, 1  # C where the network was last evaluated; the learned row's goal this step
+# C where the network was last evaluated; the learned row's goal this step, and its increment over C where
+# the step begins (0 from the margin plus its clearance on); 1.0 if the step begins PUSH_BACK_DEPTH or more
+# below the margin.
+ANCHOR_VALUE, GOAL, INCREMENT, PUSHED_BACK = 0, 1, 2, 3
 EVALUATIONS, VIOLATIONS, ACTIVATIONS = 0, 1, 2
 
 
@@ -70,15 +86,17 @@ def _distance_bound(value, anchor, pose, periodic, lipschitz):  # pragma: no cov
 
 @njit(cache=True, nogil=True)
 def _row_goal(value_free, gradient, end_pose, positions, margin, dt):  # pragma: no cover - compiled
-    """The learned row's goal, and whether the step begins below the margin: C where it begins is C(q_f)
-    carried back along the free motion to first order; below the margin the goal is an error-reduction step."""
+    """The learned row's goal, its increment over C where the step begins, and that C: C(q_f) carried back
+    along the free motion to first order. The goal is the margin plus TARGET_CLEARANCE, or below the margin
+    that C plus an error-reduction step."""
     value_now = value_free
     for j in range(end_pose.shape[0]):
         value_now -= gradient[j] * (end_pose[j] - positions[j])
     goal = margin + TARGET_CLEARANCE
     if value_now >= margin:
-        return goal, False
-    return value_now + min(ERROR_REDUCTION * (goal - value_now), MAX_ERROR_REDUCTION_VELOCITY * dt), True
+        return goal, max(goal - value_now, 0.0), value_now
+    increment = min(ERROR_REDUCTION * (goal - value_now), MAX_ERROR_REDUCTION_VELOCITY * dt)
+    return value_now + increment, increment, value_now
 
 
 @njit(cache=True, nogil=True)
@@ -132,17 +150,57 @@ def plan_step(q, v, acceleration, positions, dt, margin, lipschitz, periodic, ne
             return _box_rows_left(q, box, v_free, dt, targets)
     value_free = evaluate_at(end_pose, network, gradient, anchor, scalars)
     counts[EVALUATIONS] += 1
-    goal, below = _row_goal(value_free, gradient, end_pose, positions, margin, dt)
-    scalars[GOAL] = goal
-    counts[VIOLATIONS] += below
-    if build_rows(q, goal, value_free, gradient, v_free, v_free, dt, box, rows[1:], targets[1:]):
+    scalars[GOAL], scalars[INCREMENT], value_now = _row_goal(value_free, gradient, end_pose, positions, margin, dt)
+    scalars[PUSHED_BACK] = value_now < margin - PUSH_BACK_DEPTH
+    counts[VIOLATIONS] += value_now < margin
+    if build_rows(q, scalars[GOAL], value_free, gradient, v_free, v_free, dt, box, rows[1:], targets[1:]):
         return LEARNED_ROWS
     return NO_ROWS
 
 
 @njit(cache=True, nogil=True)
-def solve_step(left, mass, implicit, dt, work, counts, force):  # pragma: no cover - compiled
-    """The LCP the plan left (BOX_ROWS or LEARNED_ROWS); writes the constraint force G^T lam / dt. Returns how
+def _pushes_too_fast(v_plus, v_free, pushed_back):  # pragma: no cover - compiled
+    """Whether the increment may break its bounds: the impulse changes some DOF by more than
+    MAX_INCREMENT_CHANGE, or, in a push-back (PUSH_BACK_DEPTH or more below the margin), some DOF ends
+    faster than MAX_PUSH_SPEED and than it began."""
+    for j in range(v_plus.shape[0]):
+        if abs(v_plus[j] - v_free[j]) > MAX_INCREMENT_CHANGE:
+            return True
+        if pushed_back and abs(v_plus[j]) > MAX_PUSH_SPEED and abs(v_plus[j]) > abs(v_free[j]):
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _capped_push(v_plus, v_free, mass, implicit, dt, work, scalars, force):  # pragma: no cover - compiled
+    """The LCP solved again with the learned row's increment scaled into its bounds: solved holding C (the
+    increment removed), then with the increment scaled by the largest fraction that keeps every DOF within
+    them along the line between the two answers (exact while the active set stays). Lowers scalars[GOAL] to
+    match, for a relinearisation."""
+    _, _, _, _, _, rows, targets, impulses = work
+    pushed = v_plus.copy()
+    increment, pushed_back = scalars[INCREMENT], scalars[PUSHED_BACK] > 0.0
+    targets[1] -= increment / dt
+    solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
+    fraction = 1.0
+    for j in range(v_plus.shape[0]):
+        held, change = v_plus[j], pushed[j] - v_plus[j]
+        if change == 0.0:
+            continue
+        room = MAX_INCREMENT_CHANGE  # how far the increment may move the DOF in change's direction
+        if pushed_back:
+            bound = max(MAX_PUSH_SPEED, abs(v_free[j]))
+            room = min(room, max(bound - held if change > 0.0 else bound + held, 0.0))
+        fraction = min(fraction, room / abs(change))
+    targets[1] += fraction * increment / dt
+    scalars[GOAL] -= (1.0 - fraction) * increment
+    solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
+
+
+@njit(cache=True, nogil=True)
+def solve_step(left, mass, implicit, dt, work, scalars, counts, force):  # pragma: no cover - compiled
+    """The LCP the plan left (BOX_ROWS or LEARNED_ROWS); writes the constraint force G^T lam / dt. A row's
+    increment that would swing a DOF too fast is scaled down (``_capped_push``). Returns how
     far (radians, largest DOF) the impulse moves the step's end if that is more than RELINEARISATION_MOVE,
     else 0: then the step is split (sim.py), or within a split ``relinearise_step`` solves it again (the
     rows' array holds room for a second linearisation, then the learned row, then the box rows)."""
@@ -151,6 +209,8 @@ def solve_step(left, mass, implicit, dt, work, counts, force):  # pragma: no cov
         solve_rows(rows[2:], targets[2:], v_free, mass, implicit, dt, impulses[2:], force, v_plus)
         return 0.0
     solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
+    if scalars[INCREMENT] > 0.0 and _pushes_too_fast(v_plus, v_free, scalars[PUSHED_BACK] > 0.0):
+        _capped_push(v_plus, v_free, mass, implicit, dt, work, scalars, force)
     move = dt * _largest_change(v_plus, v_free)
     if move > RELINEARISATION_MOVE:
         return move

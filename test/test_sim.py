@@ -338,6 +338,26 @@ def test_an_invalid_start_is_pushed_back_gently(models, rng):
     assert max(speeds[:100]) < 5.0  # rad/s: the capped push-back (and gravity), no kick
 
 
+@pytest.mark.parametrize("limb", list(LIMBS))
+def test_invalid_starts_held_at_the_safety_margin_are_pushed_back_without_diverging(models, limb):
+    """From 20 starts at C = -0.1 rad (seeds 0-19) with margin = the safety margin, where C can peak below the
+    margin or a DOF rest at its box bound: no run diverges in a second of falling, and few swing a DOF past
+    50 rad/s. Before the row's increment was capped (sim_step.MAX_PUSH_SPEED), 11 of these 80 runs diverged
+    and 13 more passed 50 rad/s, up to 826; after it, none diverged and 5 passed it (docs/simulator.md)."""
+    model = models(limb)
+    fastest = []
+    for seed in range(20):
+        poses = model.spec.sample_box(4000, np.random.default_rng(seed))
+        sim = LimbSimulator(limb, model=model, margin=model.safety_margin)
+        sim.reset(poses[np.argmin(np.abs(model.value(poses) + 0.1))])
+        speeds = []
+        for _ in range(1000):
+            sim.step(np.zeros(sim.spec.n_dof))  # raises SimulationDiverged on a runaway state
+            speeds.append(np.abs(sim.velocities).max())
+        fastest.append(max(speeds))
+    assert sum(speed > 50.0 for speed in fastest) <= 3, np.round(fastest, 1)
+
+
 def test_enforcement_can_be_switched_at_run_time(models, rng):
     model = models("right_arm")
     poses = model.spec.sample_box(4000, rng)
