@@ -1,9 +1,10 @@
-"""Refine a trained network on the poses it hands back, where its level sets err (``human-limits-train --refine``).
+"""Refine a trained network on the poses it hands back, where its level sets err (``human-limits-refine``).
 
 Projection, IK and the simulator end pressed against the level set C = margin, and IK's answers there, near
 the edges of a leg's reach, are where its level sets were wrong most (docs/distance.md). Refinement draws
 those poses from the network itself (projections and IK answers at its safety margin and the two candidates
-below it, and poses of the survey's kind on the level sets 2-10 degrees), jitters them by 1 and 2 degrees,
+below it, and poses of the survey's kind on the level sets 2-10 degrees), takes the simulator's pressed
+configurations from its caller (simulated_refinement.py, a layer up), jitters them all by 1 and 2 degrees,
 adds fresh balanced poses, labels all of them with the oracle's distance, and fine-tunes the network for a few
 epochs with the training loss; it then calibrates, measures and writes it as training does. The measured
 reasons: networks/RATIONALE.md.
@@ -40,6 +41,12 @@ class RefineConfig:
     starts: int = 6_000  # projections of each kind and IK targets per margin
     ik_restarts: int = 8  # as the node's SolveIK
     level_poses: int = 60_000
+    # The simulator's configurations pressed against the level sets of mined_margins below the safety margin:
+    # random-torque runs of these seeds at each (the report judges on others), each sampled at this many
+    # configurations, and this many of those pressed kept at random.
+    pressed_seeds: tuple[int, ...] = (100, 101, 102)
+    pressed_samples: int = 40_000
+    pressed_poses: int = 40_000
     epochs: int = 3
     learning_rate: float = 1e-3
     warmup: float = 0.1  # the one-cycle schedule's rising share
@@ -47,7 +54,8 @@ class RefineConfig:
     @classmethod
     def quick(cls) -> RefineConfig:
         """A small end-to-end run (CI)."""
-        return cls(per_category=2_000, starts=200, ik_restarts=2, level_poses=1_000, epochs=1)
+        return cls(per_category=2_000, starts=200, ik_restarts=2, level_poses=1_000, pressed_seeds=(100,),
+                   pressed_samples=2_000, pressed_poses=500, epochs=1)  # fmt: skip
 
 
 def mined_margins(model: LimbModel) -> tuple[float, ...]:
@@ -59,9 +67,11 @@ def mined_margins(model: LimbModel) -> tuple[float, ...]:
     return tuple(float(m) for m in (*below, top))
 
 
-def hard_poses(model: LimbModel, oracle: PosePrior, config: RefineConfig, rng: np.random.Generator) -> np.ndarray:
+def hard_poses(model: LimbModel, oracle: PosePrior, config: RefineConfig, rng: np.random.Generator,
+               pressed: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """The poses the network hands back at ``mined_margins`` and of the survey's kind on its level sets 2-10
-    degrees, each as drawn and jittered, inside the box."""
+    degrees, then the simulator's ``pressed`` configurations (if given), each as drawn and jittered, inside
+    the box."""
     spec = model.spec
     handed_back = handed_back_poses(model, oracle, rng, config.starts, config.starts, config.ik_restarts)
     found = [poses for margin in mined_margins(model) for poses in handed_back(margin).values()]
@@ -69,10 +79,13 @@ def hard_poses(model: LimbModel, oracle: PosePrior, config: RefineConfig, rng: n
                            perturbed_valid_poses(oracle, spec, BAND_POOL * config.level_poses // 5, rng)])  # fmt: skip
     value = np.degrees(model.value(pool))
     found.append(pool[(value >= LEVEL_BAND_DEG[0]) & (value < LEVEL_BAND_DEG[1])][: config.level_poses])
-    drawn = np.concatenate(found)
-    moved = [drawn + rng.normal(scale=np.radians(jitter), size=drawn.shape) for jitter in JITTER_DEG]
-    poses = np.concatenate([drawn, *moved])
-    return poses[spec.in_box(poses)]
+    groups = [np.concatenate(found)] if pressed is None else [np.concatenate(found), pressed]
+    poses = []
+    for drawn in groups:
+        moved = [drawn + rng.normal(scale=np.radians(jitter), size=drawn.shape) for jitter in JITTER_DEG]
+        jittered = np.concatenate([drawn, *moved])
+        poses.append(jittered[spec.in_box(jittered)])
+    return np.concatenate(poses)
 
 
 def torch_modules(model: LimbModel, bin_rows: int, bin_channels: int):
@@ -97,22 +110,30 @@ def torch_modules(model: LimbModel, bin_rows: int, bin_channels: int):
     return features, torch.nn.Sequential(*layers[:-1])
 
 
-def refine_limb(name: str, directory: Path, oracle: PosePrior, config: RefineConfig = RefineConfig(),
-                output: Path | None = None, progress: bool = True) -> LimbModel:  # fmt: skip
-    """Refine the network ``name`` in ``directory`` and write it into ``output`` (default: in place); returns
-    it loaded back. The draws come from streams of the card's seed that training does not use."""
-    started = time.perf_counter()
+def refinable(name: str, directory: Path) -> LimbModel:
+    """The network ``name`` in ``directory``, if it can be refined: a distance not refined before."""
     model = load_limb_model(name, directory)
     if model.output != DISTANCE:
         raise ValueError(f"{name}: the network in {directory} is no distance; it has no level sets to refine")
-    spec, card = model.spec, model.card
-    if "refinement" in card:
+    if "refinement" in model.card:
         raise ValueError(f"{name}: the network in {directory} is refined already; refine the one training wrote")
+    return model
+
+
+def refine_limb(name: str, directory: Path, oracle: PosePrior, config: RefineConfig = RefineConfig(),
+                output: Path | None = None, progress: bool = True,
+                pressed: np.ndarray | None = None) -> LimbModel:  # fmt: skip
+    """Refine the network ``name`` in ``directory`` and write it into ``output`` (default: in place); returns
+    it loaded back. ``pressed``: the simulator's configurations pressed against its level sets (the caller
+    mines them as ``config`` says). The draws come from streams of the card's seed that training does not use."""
+    started = time.perf_counter()
+    model = refinable(name, directory)
+    spec, card = model.spec, model.card
     base = card["training"]
     train_config = TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in base.items()
                                   if k in {f.name for f in dataclasses.fields(TrainConfig)}})  # fmt: skip
     rng = np.random.default_rng([train_config.seed, 6])
-    hard = hard_poses(model, oracle, config, rng)
+    hard = hard_poses(model, oracle, config, rng, pressed)
     fresh = balanced_poses(oracle, spec, config.per_category, rng)
     poses = np.concatenate([fresh.poses, hard])
     distance, valid = signed_distance(oracle, spec, poses, np.random.default_rng([train_config.seed, 7]),
@@ -138,6 +159,7 @@ def refine_limb(name: str, directory: Path, oracle: PosePrior, config: RefineCon
     refined = dataclasses.replace(refined, biases=(*refined.biases[:-1],
                                                    refined.biases[-1] - base.get("output_shift", 0.0)))  # fmt: skip
     record = asdict(config) | {"from_weights_sha256": card["weights_sha256"], "hard_poses": len(hard),
+                               "pressed_configurations": 0 if pressed is None else len(pressed),
                                "samples": len(poses), "margins_deg": [round(float(np.degrees(m)), 6)
                                                                       for m in mined_margins(model)]}  # fmt: skip
     return write_network(spec, oracle, train_config, refined, curve, test, uniform, output or directory, started,

@@ -6,8 +6,9 @@ C/tau for the sign and an eikonal term that keeps |dC/dq| near 1 on training and
 measures the network on fresh draws (classification, |dC/dq|, the margin survey whose safety margin goes
 into the card) and writes ``<limb>.npz``, ``<limb>.json`` and ``<limb>.curve.csv``. ``--paper`` trains the
 paper's formulation instead (3x128 tanh on its angle encoding, sigmoid output, 400k samples, binary cross
--entropy). ``--refine`` fine-tunes trained networks on the poses they hand back (refinement.py). The loss
-and the measured reasons for it: docs/distance.md and networks/RATIONALE.md.
+-entropy). ``human-limits-refine`` fine-tunes trained networks on the poses they hand back
+(simulated_refinement.py). The loss and the measured reasons for it: docs/distance.md and
+networks/RATIONALE.md.
 """
 
 from __future__ import annotations
@@ -450,9 +451,6 @@ def main(argv: list[str] | None = None) -> int:
     modes.add_argument("--survey", action="store_true",
                        help="train nothing: measure the networks in --output again (gradient, margin survey, "
                             "safety margin) and rewrite their cards")  # fmt: skip
-    modes.add_argument("--refine", action="store_true",
-                       help="fine-tune the networks in --output on the poses they hand back, with fresh "
-                            "balanced poses, and measure them again (refinement.py)")  # fmt: skip
     parser.add_argument("--per-category", type=int, help="balanced samples per category (K)")
     parser.add_argument("--epochs", type=int)
     parser.add_argument("--features", choices=FEATURE_SETS)
@@ -497,24 +495,6 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"human-limits-train: {error}", file=sys.stderr)
                 return 2
             print(f"{name}: safety margin {'none' if margin is None else f'{np.degrees(margin):.1f}°'}")
-        return 0
-    if args.refine:
-        from .refinement import RefineConfig, refine_limb
-
-        given = sorted(f"--{k.replace('_', '-')}" for k, v in overrides.items() if v is not None)
-        if given or args.seed != parser.get_default("seed"):
-            print(f"human-limits-train: --refine takes its settings from refinement.RefineConfig and its seed from "
-                  f"the card, not {', '.join(given) or '--seed'}", file=sys.stderr)  # fmt: skip
-            return 2
-        for name in names:
-            try:
-                model = refine_limb(name, args.output, oracle, RefineConfig(), progress=not args.no_progress)
-            except (ModelError, ValueError) as error:
-                print(f"human-limits-train: {error}", file=sys.stderr)
-                return 2
-            test = model.card["metrics"]["balanced_test"]
-            print(f"{name}: refined; balanced accuracy {test['accuracy']:.4f}, safety margin "
-                  f"{np.degrees(model.safety_margin or np.nan):.1f}°")  # fmt: skip
         return 0
     left_networks = args.mirror_from or args.output
     for name in sorted(names, key=lambda n: not n.startswith("left")):  # left first, for the mirror check

@@ -35,8 +35,10 @@ LAYERS = {
     "human_limits_ros.handed_back": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.urdf": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.training": ("dartpy", "rclpy"),
+    "human_limits_ros.refinement": ("dartpy", "rclpy"),
     "human_limits_ros.sim_step": ("torch", "dartpy", "rclpy"),  # the step's kernels need no DART
     "human_limits_ros.sim": ("torch", "rclpy"),
+    "human_limits_ros.simulated_refinement": ("rclpy",),
     # The console scripts' module spawns the simulation process before the node's imports, so that the two
     # import side by side (docs/reliability.md, "The start"); the process's interpreter imports it too. Heavy
     # imports there would run one after the other again.

@@ -3,14 +3,13 @@
 import csv
 import dataclasses
 import json
-import shutil
 
 import numpy as np
 import pytest
 import torch
 
 from human_limits_ros.limbs import LIMBS
-from human_limits_ros.model import SHIPPED_NETWORKS, load_limb_model, sha256_file
+from human_limits_ros.model import load_limb_model, sha256_file
 from human_limits_ros.refinement import RefineConfig, hard_poses, mined_margins, refine_limb, torch_modules
 from human_limits_ros.training import main
 
@@ -48,19 +47,6 @@ def test_a_refined_network_is_not_refined_again(refined, oracle):
         refine_limb("left_leg", refined[1], oracle, RefineConfig.quick(), progress=False)
 
 
-def test_the_cli_refuses_a_classifier(oracle, tmp_path, capsys):  # the tables load first: skipped without them
-    for path in (SHIPPED_NETWORKS / "paper").glob("left_arm.*"):
-        shutil.copy2(path, tmp_path / path.name)
-    assert main(["--limb", "left_arm", "--refine", "--output", str(tmp_path)]) == 2
-    assert "no distance" in capsys.readouterr().err
-
-
-def test_the_cli_refuses_training_options_it_would_not_use(oracle, tmp_path, capsys):
-    for options in (["--epochs", "3"], ["--seed", "1"], ["--survey-sizes", "1", "1", "1"]):
-        assert main(["--limb", "left_leg", "--refine", "--output", str(tmp_path), *options]) == 2
-        assert "RefineConfig" in capsys.readouterr().err
-
-
 @pytest.mark.parametrize("limb", list(LIMBS))
 def test_torch_modules_hold_the_shipped_network(limb, rng):
     """What refinement fine-tunes is the network the card describes: the same C, to float32 round-off."""
@@ -83,10 +69,15 @@ def test_the_margins_mined_are_the_safety_margin_and_two_below(refined):
 
 
 def test_hard_poses_lie_near_the_level_sets_inside_the_box(refined, oracle, rng):
-    """The poses refined on are what the network hands back and its level sets, 2-10 degrees, jittered."""
+    """The poses refined on are what the network hands back and its level sets, 2-10 degrees, jittered, then
+    the caller's pressed configurations, as given and jittered."""
     model = load_limb_model("left_leg", refined[0])
     model = dataclasses.replace(model, card={"safety_margin": {"safety_margin_rad": np.radians(6.0)}})
     poses = hard_poses(model, oracle, RefineConfig.quick(), rng)
     assert model.spec.in_box(poses).all()
     value = np.degrees(model.value(poses))
     assert 2.0 < np.median(value) < 10.0 and np.mean(value > -5.0) > 0.9
+    pressed = model.spec.sample_box(300, rng)
+    with_pressed = hard_poses(model, oracle, RefineConfig.quick(), np.random.default_rng(1), pressed)
+    assert model.spec.in_box(with_pressed).all()
+    assert any(np.array_equal(with_pressed[-k:][:300], pressed) for k in range(300, 901))  # as given, then moved

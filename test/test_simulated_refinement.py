@@ -1,0 +1,46 @@
+"""Refinement with the simulator's pressed configurations: the mining, and the command end to end on a quick
+network (real oracle labels, real torch, real DART)."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from human_limits_ros.model import SHIPPED_NETWORKS
+from human_limits_ros.refinement import RefineConfig
+from human_limits_ros.simulated_refinement import PRESSED_BAND_DEG, main, pressed_configurations, refine_with_simulator
+from human_limits_ros.training import main as train
+
+
+def test_pressed_configurations_lie_against_the_level_set_inside_the_box(models):
+    model = models("left_leg")
+    margin = np.radians(6.0)
+    pressed = pressed_configurations(model, [margin], [100], 4_000, 1_000, np.random.default_rng(0))
+    assert pressed.shape == (1_000, model.spec.n_dof) and model.spec.in_box(pressed).all()
+    offset = np.degrees(model.value(pressed) - margin)
+    assert offset.min() >= PRESSED_BAND_DEG[0] and offset.max() < PRESSED_BAND_DEG[1]
+
+
+def test_a_quick_network_is_refined_on_what_the_simulator_pressed(oracle, tmp_path):
+    before, after = tmp_path / "trained", tmp_path / "refined"
+    assert train(["--limb", "left_leg", "--quick", "--seed", "7", "--output", str(before), "--no-progress"]) == 0
+    config = RefineConfig.quick()
+    refine_with_simulator("left_leg", before, oracle, config, output=after, progress=False)
+    record = json.loads((after / "left_leg.json").read_text())["refinement"]
+    assert record["pressed_configurations"] == config.pressed_poses and record["pressed_seeds"] == [100]
+    assert record["hard_poses"] > 3 * config.pressed_poses  # the pressed ones jittered, beside the handed-back
+
+
+def test_the_command_refuses_a_classifier(oracle, tmp_path, capsys):  # the tables load first: skipped without them
+    for path in (SHIPPED_NETWORKS / "paper").glob("left_arm.*"):
+        shutil.copy2(path, tmp_path / path.name)
+    assert main(["--limb", "left_arm", "--output", str(tmp_path)]) == 2
+    assert "no distance" in capsys.readouterr().err
+
+
+def test_the_command_takes_no_training_options(tmp_path, capsys):
+    for options in (["--epochs", "3"], ["--seed", "1"], ["--survey-sizes", "1", "1", "1"]):
+        with pytest.raises(SystemExit) as refused:
+            main(["--limb", "left_leg", "--output", str(tmp_path), *options])
+        assert refused.value.code == 2 and "unrecognized arguments" in capsys.readouterr().err
