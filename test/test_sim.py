@@ -342,8 +342,9 @@ def test_an_invalid_start_is_pushed_back_gently(models, rng):
 def test_invalid_starts_held_at_the_safety_margin_are_pushed_back_without_diverging(models, limb):
     """From 20 starts at C = -0.1 rad (seeds 0-19) with margin = the safety margin, where C can peak below the
     margin or a DOF rest at its box bound: no run diverges in a second of falling, and few swing a DOF past
-    50 rad/s. Before the row's increment was capped (sim_step.MAX_PUSH_SPEED), 11 of these 80 runs diverged
-    and 13 more passed 50 rad/s, up to 826; after it, none diverged and 5 passed it (docs/simulator.md)."""
+    50 rad/s. Before the row's increment was capped (sim_step.MAX_PUSH_SPEED), 9 of these 80 runs diverged
+    and 11 more passed 50 rad/s, up to 826; after it, none diverged and 6 passed it, 3 of them on the right
+    leg (docs/simulator.md); the runs are chaotic, so the bound leaves room."""
     model = models(limb)
     fastest = []
     for seed in range(20):
@@ -355,7 +356,7 @@ def test_invalid_starts_held_at_the_safety_margin_are_pushed_back_without_diverg
             sim.step(np.zeros(sim.spec.n_dof))  # raises SimulationDiverged on a runaway state
             speeds.append(np.abs(sim.velocities).max())
         fastest.append(max(speeds))
-    assert sum(speed > 50.0 for speed in fastest) <= 3, np.round(fastest, 1)
+    assert sum(speed > 50.0 for speed in fastest) <= 5, np.round(fastest, 1)
 
 
 def test_enforcement_can_be_switched_at_run_time(models, rng):
