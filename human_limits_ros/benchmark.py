@@ -46,7 +46,7 @@ from .oracle import PosePrior, default_poseprior_dir, poseprior_available
 from .parameters import PARAMETERS_BY_NAME
 from .projection import project_to_valid
 from .sim_experiments import simulator_benchmark
-from .testing import NodeProcess, call_service, child_environment, first_answer, private_domain_id
+from .testing import NodeProcess, call_service, child_environment, first_answer, reserved_domain
 from .timing import timings
 
 BENCH_LIMB = PARAMETERS_BY_NAME["simulate.limbs"].default[0]  # the limb the default configuration simulates
@@ -260,6 +260,25 @@ def print_section(title: str, rows: Sequence[Figure | str]) -> list[Figure]:
     return [row for row in rows if isinstance(row, Figure) and not row.met]
 
 
+def bench_over_dds(domain_id: int, network_directory: str, quick: bool) -> tuple[list, dict, list]:
+    """The node's start, its services and its joint_states, the node on ``domain_id`` and this process its client."""
+    os.environ.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # before init
+    parameters = {"network_directory": network_directory} if network_directory else {}
+    rclpy.init(domain_id=domain_id)
+    try:
+        start, process, client = bench_start(domain_id, parameters)
+        try:
+            client.wait(30.0)
+            services = bench_services(client, quick)
+            joint_states = bench_joint_states(client, 3.0 if quick else 10.0, publish_rate=PUBLISH_RATE)
+        finally:
+            client.close()
+            process.stop()
+    finally:
+        rclpy.try_shutdown()
+    return start, services, joint_states
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
@@ -269,30 +288,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--urdf", default="", help="with --bodies: ROS4HRI's model expanded for body b1 (default: "
                         "expand human-tpl.xacro from ../shared/models with xacro)")  # fmt: skip
     args = parser.parse_args(argv)
-    domain_id = private_domain_id()
     if args.bodies:
         from . import bench_bodies  # it uses this module's figures
 
-        with tempfile.TemporaryDirectory() as scratch:
+        with reserved_domain() as domain_id, tempfile.TemporaryDirectory() as scratch:
             return bench_bodies.main(args.urdf, args.network_directory, args.quick, domain_id, Path(scratch))
     in_process = bench_in_process(args.network_directory or None, args.quick)
     oracle = bench_oracle(args.quick)
     simulator = bench_simulator(args.network_directory or None, args.quick)
     projection = bench_projection(args.network_directory or None, args.quick)
-    os.environ.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # before init
-    parameters = {"network_directory": args.network_directory} if args.network_directory else {}
-    rclpy.init(domain_id=domain_id)
-    try:
-        start, process, client = bench_start(domain_id, parameters)
-        try:
-            client.wait(30.0)
-            services = bench_services(client, args.quick)
-            joint_states = bench_joint_states(client, 3.0 if args.quick else 10.0, publish_rate=PUBLISH_RATE)
-        finally:
-            client.close()
-            process.stop()
-    finally:
-        rclpy.try_shutdown()
+    with reserved_domain() as domain_id:
+        start, services, joint_states = bench_over_dds(domain_id, args.network_directory, args.quick)
     print(f"human_limits benchmark{' (--quick)' if args.quick else ''}: the node in its default configuration "
           f"(simulating at {PUBLISH_RATE:g} Hz); node and client share {os.cpu_count()} cores")  # fmt: skip
     missed = print_section(f"one {BENCH_LIMB} pose with gradient", services["one"] + in_process["one"])

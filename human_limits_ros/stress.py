@@ -32,7 +32,7 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from .cli import LimitsClient, NodeUnavailable, refused_as_busy
 from .limbs import LIMBS
 from .messages import float_array
-from .testing import Recorder, copy_networks, private_domain_id, process_tree, running_node
+from .testing import Recorder, copy_networks, process_tree, reserved_domain, running_node
 
 TIMEOUT = 5.0  # s a client waits for an answer; none by then = lost
 NOMINAL_RATE = 100.0  # Hz, simulate.publish_rate of the default configuration
@@ -159,11 +159,11 @@ def rss_mb(pid: int) -> float:
 
 def stress(clients: int, seconds: float, warmup: float, fuzz: bool = True) -> dict:
     """Run the load against a node of its own; the figures ``report`` prints."""
-    domain = private_domain_id()
-    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     context = multiprocessing.get_context("spawn")
     results = context.Queue()
-    with tempfile.TemporaryDirectory() as scratch, running_node(domain, copy_networks(Path(scratch) / "n")) as node:
+    with (reserved_domain() as domain, tempfile.TemporaryDirectory() as scratch,
+          running_node(domain, copy_networks(Path(scratch) / "n")) as node):  # fmt: skip
+        os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # the workers'
         rclpy.init(domain_id=domain)
         watcher = LimitsClient(client_name="human_limits_stress_watcher")
         try:

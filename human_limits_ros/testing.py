@@ -2,13 +2,14 @@
 
 ``NodeProcess`` starts ``human_limits_node`` (the venv's console script, or any installed executable)
 with parameters, collects its log lines as they come and stops it with Ctrl-C. The helpers give each
-run its own ROS_DOMAIN_ID, loopback discovery and a child environment in which the ROS wheels'
-bootstrap runs again; ``Recorder`` keeps a topic's messages as they arrive.
+run a ROS_DOMAIN_ID reserved on the machine (``reserved_domain``), loopback discovery and a child
+environment in which the ROS wheels' bootstrap runs again; ``Recorder`` keeps a topic's messages as they arrive.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import math
 import os
 import random
@@ -17,11 +18,12 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 from rcl_interfaces.msg import Parameter as ParameterMessage
@@ -41,6 +43,10 @@ KERNEL_COMPILED = re.compile(r"\[cache\] data saved to '([^']+)'")
 # s: a message counts as made after a moment when stamped this much later (the simulator's stamps are the system
 # clock's reading at its start plus monotonic time, from which the system clock may drift).
 STAMP_GUARD = 0.02
+# The ROS domains the tests, the benchmark and the stress run take for themselves (clear of the default 0), and
+# where they hold them.
+PRIVATE_DOMAINS = range(100, 201)
+LOCK_DIRECTORY = Path(tempfile.gettempdir()) / "human_limits_ros_domains"
 
 
 def default_params_file() -> Path:
@@ -80,9 +86,43 @@ def child_environment(domain_id: int, base: Mapping[str, str] | None = None,
     return env
 
 
-def private_domain_id() -> int:
-    """A ROS_DOMAIN_ID for one test module or benchmark run (100-200: clear of the default 0 and of others)."""
-    return random.SystemRandom().randint(100, 200)
+@contextlib.contextmanager
+def reserved_domain(candidates: Sequence[int] = PRIVATE_DOMAINS, directory: Path = LOCK_DIRECTORY) -> Iterator[int]:
+    """A ROS_DOMAIN_ID among ``candidates`` that no other run on this machine holds while the block runs.
+
+    Each is held by an exclusive lock on a file in ``directory``, which the kernel drops when the block
+    ends or the process dies. A random pick alone let two test suites or benchmarks running at once meet on
+    one domain, and each then received the other's joint_states (docs/reliability.md, "Private domains")."""
+    lock = None
+    for domain in random.SystemRandom().sample(list(candidates), len(candidates)):
+        lock = _locked_file(directory / f"{domain}.lock")
+        if lock is not None:
+            break
+    if lock is None:
+        raise RuntimeError(f"no free ROS domain among {min(candidates)}-{max(candidates)}: every one is held by "
+                           f"another run on this machine (locks in {directory})")  # fmt: skip
+    try:
+        yield domain
+    finally:
+        lock.close()  # closing the file drops its lock
+
+
+def _locked_file(path: Path) -> IO[bytes] | None:
+    """``path`` opened and exclusively locked, or None where another process holds it (or may not share it)."""
+    if not path.parent.is_dir():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(PermissionError):  # other users' runs may create their locks beside ours
+            path.parent.chmod(0o1777)
+    try:
+        file = open(path, "ab")  # noqa: SIM115 - held open while the domain is reserved
+    except PermissionError:  # another user's lock file
+        return None
+    try:
+        fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        file.close()
+        return None
+    return file
 
 
 def ros_argument(value: Any) -> str:

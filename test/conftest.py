@@ -15,7 +15,7 @@ import xacro
 from human_limits_ros.model import LimbModel, load_limb_model
 from human_limits_ros.oracle import POSEPRIOR_ENV, PosePrior, default_poseprior_dir, poseprior_available
 from human_limits_ros.precompile import remove_stale_caches
-from human_limits_ros.testing import copy_networks, private_domain_id
+from human_limits_ros.testing import copy_networks, reserved_domain
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
@@ -70,9 +70,9 @@ def networks(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def domain() -> Iterator[int]:
-    """A private ROS_DOMAIN_ID, loopback only, for this process while the module's tests run."""
-    domain = private_domain_id()
-    with pytest.MonkeyPatch.context() as patch:
+    """A ROS_DOMAIN_ID reserved on this machine (testing.reserved_domain), loopback only, for this process while
+    the module's tests run."""
+    with reserved_domain() as domain, pytest.MonkeyPatch.context() as patch:
         patch.setenv("ROS_DOMAIN_ID", str(domain))
         patch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         yield domain

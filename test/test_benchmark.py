@@ -13,7 +13,7 @@ import subprocess
 import pytest
 
 from human_limits_ros.oracle import poseprior_available
-from human_limits_ros.testing import child_environment, console_script, private_domain_id
+from human_limits_ros.testing import child_environment, console_script, reserved_domain
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -35,8 +35,9 @@ def figure_value(line: str) -> float:
 
 
 def test_the_quick_benchmark_reports_every_section():
-    done = subprocess.run([console_script("human-limits-bench"), "--quick"], env=child_environment(private_domain_id()),
-                          capture_output=True, text=True, timeout=280)  # fmt: skip
+    with reserved_domain() as domain:
+        done = subprocess.run([console_script("human-limits-bench"), "--quick"], env=child_environment(domain),
+                              capture_output=True, text=True, timeout=280)  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     lines = done.stdout.splitlines()
     assert lines[0].startswith("human_limits benchmark (--quick): the node in its default configuration")

@@ -51,7 +51,7 @@ from human_limits_ros.testing import (
     first_answer,
     get_parameter,
     grid_ticks,
-    private_domain_id,
+    reserved_domain,
     ros_argument,
     running_node,
     set_parameters,
@@ -275,8 +275,9 @@ def test_bad_start_exits_with_one_clear_line(networks, tmp_path, parameters, mes
                "-p", f"network_directory:={networks}"]  # fmt: skip
     for name, value in parameters.items():
         command += ["-p", f"{name}:={ros_argument(value)}"]
-    done = subprocess.run(command, env=child_environment(private_domain_id()), capture_output=True, text=True,
-                          timeout=60)  # fmt: skip
+    with reserved_domain() as domain:
+        done = subprocess.run(command, env=child_environment(domain), capture_output=True, text=True,
+                              timeout=60)  # fmt: skip
     assert done.returncode == 1
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("human_limits: cannot start: "), done.stderr

@@ -34,7 +34,7 @@ from human_limits_ros.testing import (
     connected_client,
     console_script,
     default_params_file,
-    private_domain_id,
+    reserved_domain,
     ros_argument,
     running_node,
 )
@@ -294,8 +294,9 @@ def test_a_urdf_that_cannot_serve_is_refused_at_start_with_one_line(networks, tm
                "-p", f"network_directory:={networks}"]  # fmt: skip
     for name, value in parameters.items():
         command += ["-p", f"{name}:={ros_argument(value)}"]
-    done = subprocess.run(command, env=child_environment(private_domain_id()), capture_output=True, text=True,
-                          timeout=60)  # fmt: skip
+    with reserved_domain() as domain:
+        done = subprocess.run(command, env=child_environment(domain), capture_output=True, text=True,
+                              timeout=60)  # fmt: skip
     assert done.returncode == 1, done.stdout + done.stderr
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("human_limits: cannot start: parameters urdf.*: "), done.stderr

@@ -44,8 +44,8 @@ from human_limits_ros.testing import (
     default_params_file,
     get_parameter,
     grid_ticks,
-    private_domain_id,
     process_tree,
+    reserved_domain,
     ros_argument,
     running_node,
     set_parameters,
@@ -516,8 +516,9 @@ def start_failure(parameters: dict, params_file: Path | None = None) -> list[str
                str(params_file or default_params_file())]  # fmt: skip
     for name, value in parameters.items():
         command += ["-p", f"{name}:={ros_argument(value)}"]
-    done = subprocess.run(command, env=child_environment(private_domain_id()), capture_output=True, text=True,
-                          timeout=60)  # fmt: skip
+    with reserved_domain() as domain:
+        done = subprocess.run(command, env=child_environment(domain), capture_output=True, text=True,
+                              timeout=60)  # fmt: skip
     assert done.returncode == 1, done.stdout + done.stderr
     assert "Traceback" not in done.stdout + done.stderr
     return done.stderr.strip().splitlines()
