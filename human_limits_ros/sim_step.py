@@ -222,8 +222,7 @@ def solve_step(left, mass, implicit, dt, work, scalars, counts, force):  # pragm
 def relinearise_step(q, positions, mass, implicit, dt, network, box, work, scalars, counts,
                      force):  # fmt: skip  # pragma: no cover - compiled
     """C evaluated halfway along the impulse's move, and the LCP solved again with both linearisations as
-    rows (docs/simulator.md); overwrites the constraint force, unless the second answer would change some DOF
-    by more than MAX_INCREMENT_CHANGE from the first, which it then keeps."""
+    rows (docs/simulator.md); overwrites the constraint force."""
     box = Box(*box)
     v_free, v_plus, _, gradient, anchor, rows, targets, impulses = work
     v_at = 0.5 * (v_free + v_plus)
@@ -231,13 +230,7 @@ def relinearise_step(q, positions, mass, implicit, dt, network, box, work, scala
     counts[EVALUATIONS] += 1
     rows[0], targets[0] = rows[1], targets[1]  # the first linearisation stays a row
     build_rows(q, scalars[GOAL], value_at, gradient, v_at, v_free, dt, box, rows[1:], targets[1:])
-    first_answer, first_force, first_learned = v_plus.copy(), force.copy(), impulses[1]
     solve_rows(rows, targets, v_free, mass, implicit, dt, impulses, force, v_plus)
-    if _largest_change(v_plus, first_answer) > MAX_INCREMENT_CHANGE:  # would swing a DOF: keep the first answer
-        v_plus[:] = first_answer
-        force[:] = first_force
-        counts[ACTIVATIONS] += first_learned > 0.0
-        return
     counts[ACTIVATIONS] += impulses[0] + impulses[1] > 0.0
 
 
