@@ -49,6 +49,14 @@ SKIP_CLEARANCE = np.radians(0.5)
 # the end by degrees, left steps 1-2 degrees below the margin (docs/simulator.md).
 RELINEARISATION_MOVE = np.radians(0.25)
 MAX_SPLIT = 32
+# The second answer only adds a cutting plane to the first, so it may redirect the limb but not speed it up:
+# where it ends with more kinetic energy than the free motion and the first answer both, by more than this
+# fraction of theirs plus this many joules, the first answer is kept. At a DOF that carries almost none of C's
+# gradient (the shoulder's twist about a straight arm: 0.005-0.02 per rad, almost no inertia), the halfway
+# row asked for C through it and added up to 2,500 J in one solve; under 100 N m pushes the second answer
+# never added more than 0.19 J, 1 % (docs/simulator.md).
+RELINEARISATION_ENERGY_FRACTION = 0.05
+RELINEARISATION_ENERGY_SLACK = 0.05
 DIVERGED_SPEED = 1e3  # rad/s: beyond this the state is no longer physical
 
 # What plan_step leaves to solve.
@@ -106,6 +114,12 @@ def _largest_change(after, before):  # pragma: no cover - compiled
     for j in range(after.shape[0]):
         change = max(change, abs(after[j] - before[j]))
     return change
+
+
+@njit(cache=True, nogil=True)
+def _kinetic_energy(mass, v):  # pragma: no cover - compiled
+    """v^T M v / 2."""
+    return 0.5 * v @ (mass @ v)
 
 
 @njit(cache=True, nogil=True)
@@ -222,15 +236,23 @@ def solve_step(left, mass, implicit, dt, work, scalars, counts, force):  # pragm
 def relinearise_step(q, positions, mass, implicit, dt, network, box, work, scalars, counts,
                      force):  # fmt: skip  # pragma: no cover - compiled
     """C evaluated halfway along the impulse's move, and the LCP solved again with both linearisations as
-    rows (docs/simulator.md); overwrites the constraint force."""
+    rows (docs/simulator.md); overwrites the constraint force, unless the second answer would end with more
+    kinetic energy than the free motion and the first answer (RELINEARISATION_ENERGY_FRACTION and _SLACK):
+    then the first answer stays."""
     box = Box(*box)
     v_free, v_plus, _, gradient, anchor, rows, targets, impulses = work
+    first, first_force, first_active = v_plus.copy(), force.copy(), impulses[1] > 0.0
     v_at = 0.5 * (v_free + v_plus)
     value_at = evaluate_at(positions + dt * box.signs * v_at, network, gradient, anchor, scalars)
     counts[EVALUATIONS] += 1
     rows[0], targets[0] = rows[1], targets[1]  # the first linearisation stays a row
     build_rows(q, scalars[GOAL], value_at, gradient, v_at, v_free, dt, box, rows[1:], targets[1:])
     solve_rows(rows, targets, v_free, mass, implicit, dt, impulses, force, v_plus)
+    energy = max(_kinetic_energy(mass, v_free), _kinetic_energy(mass, first))
+    if _kinetic_energy(mass, v_plus) > (1.0 + RELINEARISATION_ENERGY_FRACTION) * energy + RELINEARISATION_ENERGY_SLACK:
+        v_plus[:], force[:] = first, first_force
+        counts[ACTIVATIONS] += first_active
+        return
     counts[ACTIVATIONS] += impulses[0] + impulses[1] > 0.0
 
 

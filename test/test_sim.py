@@ -344,19 +344,24 @@ def test_invalid_starts_held_at_the_safety_margin_are_pushed_back_without_diverg
     margin or a DOF rest at its box bound: no run diverges in a second of falling, and few swing a DOF past
     50 rad/s. Before the row's increment was capped (sim_step.MAX_PUSH_SPEED), 9 of these 80 runs diverged
     and 11 more passed 50 rad/s, up to 826; after it, none diverged and 6 passed it, 3 of them on the right
-    leg (docs/simulator.md); the runs are chaotic, so the bound leaves room."""
+    leg (docs/simulator.md); the runs are chaotic, so the bound leaves room. Nothing but the constraint adds
+    energy here (no torque): before a second linearisation was kept from speeding the limb up
+    (sim_step.RELINEARISATION_ENERGY_FRACTION), the arms gained up to 595 and 322 J; since, at most 17 J."""
     model = models(limb)
-    fastest = []
+    fastest, gains = [], []
     for seed in range(20):
         poses = model.spec.sample_box(4000, np.random.default_rng(seed))
         sim = LimbSimulator(limb, model=model, margin=model.safety_margin)
         sim.reset(poses[np.argmin(np.abs(model.value(poses) + 0.1))])
-        speeds = []
+        start_energy, speeds, energies = sim.energy(), [], []
         for _ in range(1000):
             sim.step(np.zeros(sim.spec.n_dof))  # raises SimulationDiverged on a runaway state
             speeds.append(np.abs(sim.velocities).max())
+            energies.append(sim.energy())
         fastest.append(max(speeds))
+        gains.append(max(energies) - start_energy)
     assert sum(speed > 50.0 for speed in fastest) <= 5, np.round(fastest, 1)
+    assert max(gains) < 50.0, np.round(gains, 1)  # J
 
 
 def test_enforcement_can_be_switched_at_run_time(models, rng):
