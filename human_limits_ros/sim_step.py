@@ -49,14 +49,15 @@ SKIP_CLEARANCE = np.radians(0.5)
 # the end by degrees, left steps 1-2 degrees below the margin (docs/simulator.md).
 RELINEARISATION_MOVE = np.radians(0.25)
 MAX_SPLIT = 32
-# The second answer only adds a cutting plane to the first, so it may redirect the limb but not speed it up:
-# where it ends with more kinetic energy than the free motion and the first answer both, by more than this
-# fraction of theirs plus this many joules, the first answer is kept. At a DOF that carries almost none of C's
-# gradient (the shoulder's twist about a straight arm: 0.005-0.02 per rad, almost no inertia), the halfway
-# row asked for C through it and added up to 2,500 J in one solve; under 100 N m pushes the second answer
-# never added more than 0.19 J, 1 % (docs/simulator.md).
-RELINEARISATION_ENERGY_FRACTION = 0.05
-RELINEARISATION_ENERGY_SLACK = 0.05
+# A constraint answer may end with at most this fraction more kinetic energy than the free motion (and the
+# answer it is measured against), plus this many joules: the increment over the answer that holds C, and a
+# relinearised step's second answer over its first, which only adds a cutting plane. At a DOF that carries
+# almost none of C's gradient (the shoulder's twist about a straight arm: 0.005-0.02 per rad, almost no
+# inertia), the halfway row asked for C through it and added up to 2,500 J in one solve, and the increment,
+# bounded in speed but not in energy, up to 277 J on a DOF already spinning; under 100 N m pushes the second
+# answer never added more than 0.19 J, 1 % (docs/simulator.md).
+ENERGY_FRACTION = 0.05
+ENERGY_SLACK = 0.05
 DIVERGED_SPEED = 1e3  # rad/s: beyond this the state is no longer physical
 
 # What plan_step leaves to solve.
@@ -80,31 +81,28 @@ def _free_motion(v, acceleration, positions, signs, dt, v_free, end_pose):  # pr
 
 
 @njit(cache=True, nogil=True)
-def _distance_bound(value, anchor, pose, periodic, lipschitz):  # pragma: no cover - compiled
-    """The least C can be at ``pose`` given C = value at ``anchor`` and |dC/dq| <= lipschitz (full circles on
-    the circle)."""
-    total = 0.0
+def _carried(value, gradient, base, pose, periodic):  # pragma: no cover - compiled
+    """C at ``pose`` to first order from C = value and dC/dq = gradient at ``base``, and the distance it is
+    carried over (full circles on the circle)."""
+    total, square = value, 0.0
     for j in range(pose.shape[0]):
-        difference = pose[j] - anchor[j]
+        difference = pose[j] - base[j]
         if periodic[j]:
             difference = (difference + np.pi) % (2.0 * np.pi) - np.pi
-        total += difference * difference
-    return value - lipschitz * np.sqrt(total)
+        total += gradient[j] * difference
+        square += difference * difference
+    return total, np.sqrt(square)
 
 
 @njit(cache=True, nogil=True)
-def _row_goal(value_free, gradient, end_pose, positions, margin, dt):  # pragma: no cover - compiled
-    """The learned row's goal, its increment over C where the step begins, and that C: C(q_f) carried back
-    along the free motion to first order. The goal is the margin plus TARGET_CLEARANCE, or below the margin
-    that C plus an error-reduction step."""
-    value_now = value_free
-    for j in range(end_pose.shape[0]):
-        value_now -= gradient[j] * (end_pose[j] - positions[j])
+def _row_goal(value_now, margin, dt):  # pragma: no cover - compiled
+    """The learned row's goal and its increment over C where the step begins (``value_now``): the margin plus
+    TARGET_CLEARANCE, or below the margin that C plus an error-reduction step."""
     goal = margin + TARGET_CLEARANCE
     if value_now >= margin:
-        return goal, max(goal - value_now, 0.0), value_now
+        return goal, max(goal - value_now, 0.0)
     increment = min(ERROR_REDUCTION * (goal - value_now), MAX_ERROR_REDUCTION_VELOCITY * dt)
-    return value_now + increment, increment, value_now
+    return value_now + increment, increment
 
 
 @njit(cache=True, nogil=True)
@@ -120,6 +118,14 @@ def _largest_change(after, before):  # pragma: no cover - compiled
 def _kinetic_energy(mass, v):  # pragma: no cover - compiled
     """v^T M v / 2."""
     return 0.5 * v @ (mass @ v)
+
+
+@njit(cache=True, nogil=True)
+def _energy_allowance(mass, v_free, reference):  # pragma: no cover - compiled
+    """The most kinetic energy a constraint answer may end with: ENERGY_FRACTION more than the free motion's
+    and the reference answer's, whichever is more, plus ENERGY_SLACK."""
+    energy = max(_kinetic_energy(mass, v_free), _kinetic_energy(mass, reference))
+    return (1.0 + ENERGY_FRACTION) * energy + ENERGY_SLACK
 
 
 @njit(cache=True, nogil=True)
@@ -159,12 +165,19 @@ def plan_step(q, v, acceleration, positions, dt, margin, lipschitz, periodic, ne
     v_free, _, end_pose, gradient, anchor, rows, targets, _ = work
     _free_motion(v, acceleration, positions, box.signs, dt, v_free, end_pose)
     if lipschitz < np.inf:
-        bound = _distance_bound(scalars[ANCHOR_VALUE], anchor, end_pose, periodic, lipschitz)
-        if bound >= margin + SKIP_CLEARANCE:
+        _, reach = _carried(0.0, gradient, anchor, end_pose, periodic)
+        if scalars[ANCHOR_VALUE] - lipschitz * reach >= margin + SKIP_CLEARANCE:
             return _box_rows_left(q, box, v_free, dt, targets)
+    # C where the step begins, to first order from the nearer of the last evaluation and the free motion's
+    # end: at tens of rad/s the free motion moves degrees, and across a turn of the gradient C(q_f) carried
+    # back along it put C at the start 2 degrees below what the last evaluation, there, had found.
+    value_now, last_distance = _carried(scalars[ANCHOR_VALUE], gradient, anchor, positions, periodic)
     value_free = evaluate_at(end_pose, network, gradient, anchor, scalars)
     counts[EVALUATIONS] += 1
-    scalars[GOAL], scalars[INCREMENT], value_now = _row_goal(value_free, gradient, end_pose, positions, margin, dt)
+    value_back, end_distance = _carried(value_free, gradient, end_pose, positions, periodic)
+    if end_distance <= last_distance:
+        value_now = value_back
+    scalars[GOAL], scalars[INCREMENT] = _row_goal(value_now, margin, dt)
     scalars[PUSHED_BACK] = value_now < margin - PUSH_BACK_DEPTH
     counts[VIOLATIONS] += value_now < margin
     if build_rows(q, scalars[GOAL], value_free, gradient, v_free, v_free, dt, box, rows[1:], targets[1:]):
@@ -174,7 +187,7 @@ def plan_step(q, v, acceleration, positions, dt, margin, lipschitz, periodic, ne
 
 @njit(cache=True, nogil=True)
 def _pushes_too_fast(v_plus, v_free, pushed_back):  # pragma: no cover - compiled
-    """Whether the increment may break its bounds: the impulse changes some DOF by more than
+    """Whether the increment may break its speed bounds: the impulse changes some DOF by more than
     MAX_INCREMENT_CHANGE, or, in a push-back (PUSH_BACK_DEPTH or more below the margin), some DOF ends
     faster than MAX_PUSH_SPEED and than it began."""
     for j in range(v_plus.shape[0]):
@@ -189,8 +202,9 @@ def _pushes_too_fast(v_plus, v_free, pushed_back):  # pragma: no cover - compile
 def _capped_push(v_plus, v_free, mass, implicit, dt, work, scalars, force):  # pragma: no cover - compiled
     """The LCP solved again with the learned row's increment scaled into its bounds: solved holding C (the
     increment removed), then with the increment scaled by the largest fraction that keeps every DOF within
-    them along the line between the two answers (exact while the active set stays). Lowers scalars[GOAL] to
-    match, for a relinearisation."""
+    them, and the kinetic energy within ``_energy_allowance`` over the held answer, along the line between
+    the two answers (exact while the active set stays). Lowers scalars[GOAL] to match, for a
+    relinearisation."""
     _, _, _, _, _, rows, targets, impulses = work
     pushed = v_plus.copy()
     increment, pushed_back = scalars[INCREMENT], scalars[PUSHED_BACK] > 0.0
@@ -206,6 +220,13 @@ def _capped_push(v_plus, v_free, mass, implicit, dt, work, scalars, force):  # p
             bound = max(MAX_PUSH_SPEED, abs(v_free[j]))
             room = min(room, max(bound - held if change > 0.0 else bound + held, 0.0))
         fraction = min(fraction, room / abs(change))
+    # and that keeps the kinetic energy within the allowance, along the same line (quadratic in the fraction)
+    change = pushed - v_plus
+    excess = _kinetic_energy(mass, pushed) - _energy_allowance(mass, v_free, v_plus)
+    if excess > 0.0:
+        curvature, slope = _kinetic_energy(mass, change), v_plus @ (mass @ change)
+        held_room = _energy_allowance(mass, v_free, v_plus) - _kinetic_energy(mass, v_plus)
+        fraction = min(fraction, (np.sqrt(slope * slope + 4.0 * curvature * held_room) - slope) / (2.0 * curvature))
     targets[1] += fraction * increment / dt
     scalars[GOAL] -= (1.0 - fraction) * increment
     solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
@@ -223,7 +244,8 @@ def solve_step(left, mass, implicit, dt, work, scalars, counts, force):  # pragm
         solve_rows(rows[2:], targets[2:], v_free, mass, implicit, dt, impulses[2:], force, v_plus)
         return 0.0
     solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
-    if scalars[INCREMENT] > 0.0 and _pushes_too_fast(v_plus, v_free, scalars[PUSHED_BACK] > 0.0):
+    if scalars[INCREMENT] > 0.0 and (_pushes_too_fast(v_plus, v_free, scalars[PUSHED_BACK] > 0.0)
+                                     or _kinetic_energy(mass, v_plus) > _energy_allowance(mass, v_free, v_free)):
         _capped_push(v_plus, v_free, mass, implicit, dt, work, scalars, force)
     move = dt * _largest_change(v_plus, v_free)
     if move > RELINEARISATION_MOVE:
@@ -237,8 +259,8 @@ def relinearise_step(q, positions, mass, implicit, dt, network, box, work, scala
                      force):  # fmt: skip  # pragma: no cover - compiled
     """C evaluated halfway along the impulse's move, and the LCP solved again with both linearisations as
     rows (docs/simulator.md); overwrites the constraint force, unless the second answer would end with more
-    kinetic energy than the free motion and the first answer (RELINEARISATION_ENERGY_FRACTION and _SLACK):
-    then the first answer stays."""
+    kinetic energy than the free motion and the first answer allow (``_energy_allowance``): then the first
+    answer stays."""
     box = Box(*box)
     v_free, v_plus, _, gradient, anchor, rows, targets, impulses = work
     first, first_force, first_active = v_plus.copy(), force.copy(), impulses[1] > 0.0
@@ -248,8 +270,7 @@ def relinearise_step(q, positions, mass, implicit, dt, network, box, work, scala
     rows[0], targets[0] = rows[1], targets[1]  # the first linearisation stays a row
     build_rows(q, scalars[GOAL], value_at, gradient, v_at, v_free, dt, box, rows[1:], targets[1:])
     solve_rows(rows, targets, v_free, mass, implicit, dt, impulses, force, v_plus)
-    energy = max(_kinetic_energy(mass, v_free), _kinetic_energy(mass, first))
-    if _kinetic_energy(mass, v_plus) > (1.0 + RELINEARISATION_ENERGY_FRACTION) * energy + RELINEARISATION_ENERGY_SLACK:
+    if _kinetic_energy(mass, v_plus) > _energy_allowance(mass, v_free, first):
         v_plus[:], force[:] = first, first_force
         counts[ACTIVATIONS] += first_active
         return

@@ -246,9 +246,11 @@ def push_into_invalid(model: LimbModel, start: np.ndarray, magnitude: float) -> 
 
 # The arms' starts are those of seeds 0-39 at which, before steps were split (sim_step.MAX_SPLIT), a step ended
 # more than 0.5 degrees below the limit: near the shoulder's Euler singularity the push drives the arm to
-# 40-125 rad/s (docs/simulator.md, "Strong pushes").
-@pytest.mark.parametrize(("limb", "seed"), [("left_arm", 0), ("left_arm", 11), ("left_arm", 39), ("right_arm", 7),
-                                            ("right_arm", 38), ("left_leg", 5)])  # fmt: skip
+# 40-125 rad/s (docs/simulator.md, "Strong pushes"); left arm 27 and right arm 26 are those at which, before C
+# at a step's start was taken from the nearer evaluation, a step ended 0.79 and 1.80 degrees below it.
+@pytest.mark.parametrize(("limb", "seed"), [("left_arm", 0), ("left_arm", 11), ("left_arm", 27), ("left_arm", 39),
+                                            ("right_arm", 7), ("right_arm", 26), ("right_arm", 38),
+                                            ("left_leg", 5)])  # fmt: skip
 def test_a_strong_constant_push_does_not_cross_the_learned_limit(models, limb, seed):
     model = models(limb)
     start = random_valid_poses(model, 1, np.random.default_rng(seed))[0]
@@ -345,8 +347,8 @@ def test_invalid_starts_held_at_the_safety_margin_are_pushed_back_without_diverg
     50 rad/s. Before the row's increment was capped (sim_step.MAX_PUSH_SPEED), 9 of these 80 runs diverged
     and 11 more passed 50 rad/s, up to 826; after it, none diverged and 6 passed it, 3 of them on the right
     leg (docs/simulator.md); the runs are chaotic, so the bound leaves room. Nothing but the constraint adds
-    energy here (no torque): before a second linearisation was kept from speeding the limb up
-    (sim_step.RELINEARISATION_ENERGY_FRACTION), the arms gained up to 595 and 322 J; since, at most 17 J."""
+    energy here (no torque): before its answers were held to an energy allowance (sim_step.ENERGY_FRACTION),
+    the arms gained up to 595 and 322 J, the left arm spinning at 250 rad/s; since, at most 1.3 J."""
     model = models(limb)
     fastest, gains = [], []
     for seed in range(20):
@@ -361,7 +363,7 @@ def test_invalid_starts_held_at_the_safety_margin_are_pushed_back_without_diverg
         fastest.append(max(speeds))
         gains.append(max(energies) - start_energy)
     assert sum(speed > 50.0 for speed in fastest) <= 5, np.round(fastest, 1)
-    assert max(gains) < 50.0, np.round(gains, 1)  # J
+    assert max(gains) < 10.0, np.round(gains, 1)  # J
 
 
 def test_enforcement_can_be_switched_at_run_time(models, rng):
