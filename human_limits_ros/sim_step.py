@@ -220,13 +220,13 @@ def _capped_push(v_plus, v_free, mass, implicit, dt, work, scalars, force):  # p
             bound = max(MAX_PUSH_SPEED, abs(v_free[j]))
             room = min(room, max(bound - held if change > 0.0 else bound + held, 0.0))
         fraction = min(fraction, room / abs(change))
-    # and that keeps the kinetic energy within the allowance, along the same line (quadratic in the fraction)
-    change = pushed - v_plus
-    excess = _kinetic_energy(mass, pushed) - _energy_allowance(mass, v_free, v_plus)
-    if excess > 0.0:
-        curvature, slope = _kinetic_energy(mass, change), v_plus @ (mass @ change)
-        held_room = _energy_allowance(mass, v_free, v_plus) - _kinetic_energy(mass, v_plus)
-        fraction = min(fraction, (np.sqrt(slope * slope + 4.0 * curvature * held_room) - slope) / (2.0 * curvature))
+    # and that keeps the kinetic energy within the allowance along the same line, where it is quadratic in the
+    # fraction: KE(held) + slope fraction + curvature fraction^2
+    allowance, line = _energy_allowance(mass, v_free, v_plus), pushed - v_plus
+    if _kinetic_energy(mass, pushed) > allowance:
+        curvature, slope = _kinetic_energy(mass, line), v_plus @ (mass @ line)
+        room = allowance - _kinetic_energy(mass, v_plus)
+        fraction = min(fraction, (np.sqrt(slope * slope + 4.0 * curvature * room) - slope) / (2.0 * curvature))
     targets[1] += fraction * increment / dt
     scalars[GOAL] -= (1.0 - fraction) * increment
     solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
@@ -235,7 +235,8 @@ def _capped_push(v_plus, v_free, mass, implicit, dt, work, scalars, force):  # p
 @njit(cache=True, nogil=True)
 def solve_step(left, mass, implicit, dt, work, scalars, counts, force):  # pragma: no cover - compiled
     """The LCP the plan left (BOX_ROWS or LEARNED_ROWS); writes the constraint force G^T lam / dt. A row's
-    increment that would swing a DOF too fast is scaled down (``_capped_push``). Returns how
+    increment that would swing a DOF too fast or add more kinetic energy than ``_energy_allowance`` is scaled
+    down (``_capped_push``). Returns how
     far (radians, largest DOF) the impulse moves the step's end if that is more than RELINEARISATION_MOVE,
     else 0: then the step is split (sim.py), or within a split ``relinearise_step`` solves it again (the
     rows' array holds room for a second linearisation, then the learned row, then the box rows)."""
@@ -244,8 +245,10 @@ def solve_step(left, mass, implicit, dt, work, scalars, counts, force):  # pragm
         solve_rows(rows[2:], targets[2:], v_free, mass, implicit, dt, impulses[2:], force, v_plus)
         return 0.0
     solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
-    if scalars[INCREMENT] > 0.0 and (_pushes_too_fast(v_plus, v_free, scalars[PUSHED_BACK] > 0.0)
-                                     or _kinetic_energy(mass, v_plus) > _energy_allowance(mass, v_free, v_free)):
+    if scalars[INCREMENT] > 0.0 and (
+        _pushes_too_fast(v_plus, v_free, scalars[PUSHED_BACK] > 0.0)
+        or _kinetic_energy(mass, v_plus) > _energy_allowance(mass, v_free, v_free)
+    ):
         _capped_push(v_plus, v_free, mass, implicit, dt, work, scalars, force)
     move = dt * _largest_change(v_plus, v_free)
     if move > RELINEARISATION_MOVE:
