@@ -213,6 +213,12 @@ def test_ik_parameters_take_effect_at_run_time(client, arm, rng):
     assert client.call("solve_ik", request, timeout=30.0).reach_error > 0.0
 
 
+def _explored_since(joint_states: Recorder, since: float) -> list:
+    """The joint states that arrived since ``since`` (time.monotonic()) with an elbow torque."""
+    return [message for arrived, message in joint_states.messages
+            if arrived >= since and message.effort[ARM.n_dof - 1] != 0.0]  # fmt: skip
+
+
 def test_exploration_settings_take_effect_as_the_seeded_torques(client, joint_states):
     """Exploration on with an elbow-only amplitude at run time: the efforts published are the torques of a
     RandomTorque with that amplitude, the correlation time and seed (simulate.exploration.seed + the limb's
@@ -221,14 +227,14 @@ def test_exploration_settings_take_effect_as_the_seeded_torques(client, joint_st
     changed = {"simulate.exploration.amplitude.left_arm": amplitude, "simulate.exploration.enabled": True}
     for name, value in changed.items():  # one at a time, amplitude first: a request's changes apply one by one
         assert set_parameters(client, {name: value})[0].successful
+    since = time.monotonic()
     try:
-        since = time.monotonic()
-        time.sleep(0.5)
-        published = [message for arrived, message in joint_states.messages if arrived >= since]
+        # 21 explored messages; 0.5 s at 100 Hz gave 50, but only 20 once with two test suites on the 2 cores
+        while len(explored := _explored_since(joint_states, since)) <= 20 and time.monotonic() < since + 10.0:
+            time.sleep(0.05)
     finally:
         defaults = {name: PARAMETERS_BY_NAME[name].default for name in changed}
         assert all(result.successful for result in set_parameters(client, defaults | SIMULATED_EXPLORATION))
-    explored = [message for message in published if message.effort[ARM.n_dof - 1] != 0.0]
     assert len(explored) > 20
     efforts = np.array([message.effort[: ARM.n_dof] for message in explored])
     assert np.all(efforts[:, :-1] == 0.0)
