@@ -312,6 +312,12 @@ class Recorder:
                     return match
                 self._arrived.wait(remaining)
 
+    def wait_until(self, holds: Any, timeout: float = 10.0) -> bool:
+        """Whether ``holds(messages)`` (the (arrival time, message) pairs so far) became true within ``timeout`` s,
+        checked again as each message arrives."""
+        with self._arrived:
+            return self._arrived.wait_for(lambda: holds(self.messages), timeout)
+
     def during(self, seconds: float) -> list[tuple[float, Any]]:
         """The messages (with their arrival times) that arrive in the next ``seconds``."""
         with self._arrived:

@@ -213,10 +213,10 @@ def test_ik_parameters_take_effect_at_run_time(client, arm, rng):
     assert client.call("solve_ik", request, timeout=30.0).reach_error > 0.0
 
 
-def _explored_since(joint_states: Recorder, since: float) -> list:
-    """The joint states that arrived since ``since`` (time.monotonic()) with an elbow torque."""
-    return [message for arrived, message in joint_states.messages
-            if arrived >= since and message.effort[ARM.n_dof - 1] != 0.0]  # fmt: skip
+def _explored_since(messages: list, since: float) -> list:
+    """The joint states of ``messages`` (Recorder's pairs) that arrived since ``since`` (time.monotonic()) with an
+    elbow torque."""
+    return [message for arrived, message in messages if arrived >= since and message.effort[ARM.n_dof - 1] != 0.0]
 
 
 def test_exploration_settings_take_effect_as_the_seeded_torques(client, joint_states):
@@ -230,8 +230,8 @@ def test_exploration_settings_take_effect_as_the_seeded_torques(client, joint_st
     since = time.monotonic()
     try:
         # 21 explored messages; 0.5 s at 100 Hz gave 50, but only 20 once with two test suites on the 2 cores
-        while len(explored := _explored_since(joint_states, since)) <= 20 and time.monotonic() < since + 10.0:
-            time.sleep(0.05)
+        joint_states.wait_until(lambda messages: len(_explored_since(messages, since)) > 20)
+        explored = _explored_since(joint_states.messages, since)
     finally:
         defaults = {name: PARAMETERS_BY_NAME[name].default for name in changed}
         assert all(result.successful for result in set_parameters(client, defaults | SIMULATED_EXPLORATION))
