@@ -21,7 +21,14 @@ import numpy as np
 from .kinematics import axis_rotation
 from .limbs import LIMBS
 from .model import LimbModel, load_limb_model
-from .sim import CORRELATION_TIME, EXPLORATION_TORQUE, LimbSimulator, RandomTorque, SimulationDiverged
+from .sim import (
+    CORRELATION_TIME,
+    EXPLORATION_TORQUE,
+    LimbSimulator,
+    RandomTorque,
+    SimulationDiverged,
+    press_into_limits,
+)
 
 START_MARGIN = 0.05  # C that random start poses must clear
 BENCHMARK_EPISODES = 8  # exploration runs, from their own starts, that simulator_benchmark spreads its steps over
@@ -357,10 +364,12 @@ def simulator_benchmark(
             start = random_valid_poses(model, 1, np.random.default_rng(seed + episode))[0]
             runs.append((start, [source.sample(dt) for _ in range(episode_steps)]))
         # The two modes take turns, episode by episode, so that a slow phase of the machine meets both.
+        # Every kernel of a step loaded outside the clock, as the node's start does: the first relinearisation
+        # of a process loaded its kernel from numba's cache inside the first limb's timed steps (70 ms, 3 us a
+        # step of 20,000 on the left arm).
+        press_into_limits(model)
         sims = {mode: LimbSimulator(limb, dt=dt, model=model, enforce_learned_limits=mode == "on") for mode in MODES}
         wall, cpu, evaluations = dict.fromkeys(MODES, 0.0), dict.fromkeys(MODES, 0.0), 0
-        for sim in sims.values():
-            sim.step(runs[0][1][0])  # first call outside the clock
         for start, torques in runs:
             for mode, sim in sims.items():
                 sim.reset(start)
