@@ -31,10 +31,6 @@ class RaySearch:
     random_directions: int = 24
     refinements: tuple[tuple[float, int], ...] = ((0.3, 8), (0.12, 8))
 
-    @property
-    def rays(self) -> int:
-        return self.random_directions + sum(count for _, count in self.refinements)
-
 
 def _first_flip(oracle: PosePrior, spec: LimbSpec, q: np.ndarray, valid: np.ndarray, direction: np.ndarray,
                 shortest: np.ndarray) -> np.ndarray:  # fmt: skip

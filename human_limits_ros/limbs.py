@@ -17,6 +17,7 @@ import numpy as np
 
 TWO_PI = 2.0 * np.pi
 BOX_TOLERANCE = 1e-6  # radians
+FLEXION_DOF = 3  # the elbow or the knee: the fourth DOF of every limb (the DOF tables below)
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ import numpy as np
 
 from .limbs import LimbSpec
 from .oracle import PosePrior
-from .sampling import oracle_valid
+from .sampling import oracle_valid, rejection_sample
 
 CANDIDATES_DEG = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
 PERTURBATION_DEG = 10.0  # standard deviation per DOF of the perturbed-valid poses
@@ -61,15 +61,14 @@ def ball_valid(oracle: PosePrior, spec: LimbSpec, q: np.ndarray, radius: float, 
 
 def perturbed_valid_poses(oracle: PosePrior, spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
     """Oracle-valid poses of the box, each DOF moved by N(0, PERTURBATION_DEG); those left inside the box."""
-    found, total = [], 0
-    while total < count:
+
+    def draw() -> np.ndarray:
         q = spec.sample_box(100_000, rng)
         q = q[oracle_valid(oracle, spec, q)]
         q = q + rng.normal(scale=np.radians(PERTURBATION_DEG), size=q.shape)
-        q = q[spec.in_box(q)]
-        found.append(q)
-        total += len(q)
-    return np.concatenate(found)[:count]
+        return q[spec.in_box(q)]
+
+    return rejection_sample(count, draw)
 
 
 @dataclass(frozen=True)

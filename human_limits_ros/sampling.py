@@ -4,10 +4,12 @@ Poses are drawn uniformly in the limb's training box and labelled by the
 oracle; the category of a pose is 0 when every bone is valid, else
 n_bones - (index of the first invalid bone from the root). Rejection sampling
 keeps the first K poses of each category, so the classes are balanced.
+The oracle and its categories: docs/oracle.md.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,15 +30,23 @@ def oracle_valid(oracle: PosePrior, spec: LimbSpec, q: np.ndarray) -> np.ndarray
     return oracle.limb_categories(spec, q) == 0
 
 
-def oracle_invalid_poses(oracle: PosePrior, spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
-    """(count, n_dof) box-uniform poses the oracle calls invalid."""
+def rejection_sample(count: int, draw: Callable[[], np.ndarray]) -> np.ndarray:
+    """The first ``count`` poses of successive ``draw()`` batches, each the accepted poses of one draw."""
     found, total = [], 0
     while total < count:
-        q = spec.sample_box(2 * count + 64, rng)
-        q = q[~oracle_valid(oracle, spec, q)]
-        found.append(q)
-        total += len(q)
+        found.append(draw())
+        total += len(found[-1])
     return np.concatenate(found)[:count]
+
+
+def oracle_invalid_poses(oracle: PosePrior, spec: LimbSpec, count: int, rng: np.random.Generator) -> np.ndarray:
+    """(count, n_dof) box-uniform poses the oracle calls invalid."""
+
+    def draw() -> np.ndarray:
+        q = spec.sample_box(2 * count + 64, rng)
+        return q[~oracle_valid(oracle, spec, q)]
+
+    return rejection_sample(count, draw)
 
 
 @dataclass(frozen=True)
@@ -68,30 +78,6 @@ def balanced_poses(
             progress(int(counts.clip(max=per_category).sum()))
     poses = np.concatenate([np.concatenate(chunks) for chunks in kept])
     return LabelledPoses(poses, np.repeat(np.arange(n_categories), per_category))
-
-
-def boundary_poses(
-    oracle: PosePrior, spec: LimbSpec, base: LabelledPoses, count: int, jitter: float, rng: np.random.Generator
-) -> LabelledPoses:
-    """Pairs of poses straddling the oracle's boundary, for sharper training.
-
-    Poses of ``base`` are jittered uniformly by up to ``jitter`` radians per DOF;
-    where the verdict changes, both the pose and its jittered twin are kept
-    (about half valid). Jittered poses outside the box are dropped.
-    """
-    kept_poses, kept_categories, total = [], [], 0
-    while total < count:
-        index = rng.integers(len(base.poses), size=CHUNK)
-        twin = base.poses[index] + rng.uniform(-jitter, jitter, size=(CHUNK, spec.n_dof))
-        inside = spec.in_box(twin)
-        index, twin = index[inside], twin[inside]
-        labels = oracle_categories(oracle, spec, twin)
-        flipped = (labels == 0) != base.valid[index]
-        kept_poses += [base.poses[index[flipped]], twin[flipped]]
-        kept_categories += [base.categories[index[flipped]], labels[flipped]]
-        total += 2 * int(flipped.sum())
-    poses, categories_ = np.concatenate(kept_poses)[:count], np.concatenate(kept_categories)[:count]
-    return LabelledPoses(poses, categories_)
 
 
 def uniform_labelled(oracle: PosePrior, spec: LimbSpec, count: int, rng: np.random.Generator) -> LabelledPoses:

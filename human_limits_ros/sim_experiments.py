@@ -8,6 +8,7 @@ ones take a seed. Used by the tests, the evaluation report and the benchmark:
 - ``shoulder_unlocking``: elbow torque with the arm behind the back and the shoulder passive (Fig. 9);
 - ``stability``: long runs of strong random torques, energy per window;
 - ``simulator_benchmark``: steps per second on and off, and the share spent evaluating the network.
+The simulator and what these runs measured: docs/simulator.md.
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kinematics import axis_rotation
-from .limbs import LIMBS
+from .limbs import FLEXION_DOF, LIMBS
 from .model import LimbModel, load_limb_model
+from .sampling import rejection_sample
 from .sim import (
     CORRELATION_TIME,
     EXPLORATION_TORQUE,
@@ -34,7 +36,6 @@ START_MARGIN = 0.05  # C that random start poses must clear
 BENCHMARK_EPISODES = 8  # exploration runs, from their own starts, that simulator_benchmark spreads its steps over
 MODES = ("on", "off")  # simulator_benchmark: the learned limit enforced, and the box limits alone
 
-FLEXION_DOF = 3  # the elbow or the knee
 # Parent poses held fixed for the pose-dependent range (project coordinates, left limb; the flexion entry is
 # scanned). +q1 is adduction, +q2 extension, +q3 external rotation. Upper arm beside the torso (20 degrees
 # abducted, clear of the body), or behind it (extended 60 degrees, rotated out 30): the oracle gives the
@@ -66,11 +67,12 @@ STABILITY_SAMPLE_EVERY = 10  # steps between the energy and C samples of a stabi
 
 def random_valid_poses(model: LimbModel, count: int, rng: np.random.Generator, margin: float = START_MARGIN):
     """(count, n_dof) uniform samples of the box with C > margin (rejection sampling)."""
-    spec, found = model.spec, []
-    while sum(len(batch) for batch in found) < count:
-        batch = spec.sample_box(4 * count + 64, rng)
-        found.append(batch[model.value(batch) > margin])
-    return np.concatenate(found)[:count]
+
+    def draw() -> np.ndarray:
+        batch = model.spec.sample_box(4 * count + 64, rng)
+        return batch[model.value(batch) > margin]
+
+    return rejection_sample(count, draw)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -154,7 +156,6 @@ class JointRange:
     """How far the elbow/knee flexes at one held parent pose, simulated and read from the model."""
 
     label: str
-    held_pose: np.ndarray  # the pose whose parent DOFs are held (project coordinates; flexion entry unused)
     start: float  # flexion angle the simulation starts from (rad): the low end of the valid range
     simulated_max: float  # largest flexion reached under the flexing torque (rad)
     model_range: tuple[float, float]  # the largest contiguous valid interval along the flexion DOF (rad)
@@ -163,10 +164,6 @@ class JointRange:
     # The same interval at the pose of simulated_max: the push moves the held joints a little, and where the
     # held pose sits at an edge of the oracle's 3-degree bins, a quarter degree moves the limit by degrees.
     model_range_at_max: tuple[float, float] = (np.nan, np.nan)
-
-    @property
-    def model_max(self) -> float:
-        return self.model_range[1]
 
 
 def valid_interval(model: LimbModel, pose: np.ndarray, dof: int, points: int) -> tuple[float, float]:
@@ -198,7 +195,7 @@ def pose_dependent_range(model: LimbModel, scan_points: int = 1801, duration: fl
         pose = np.asarray(pose) * spec.mirror_signs
         low, high = valid_interval(model, pose, FLEXION_DOF, scan_points)
         if np.isnan(low):
-            results.append(JointRange(label, pose, np.nan, np.nan, (low, high), np.nan, np.nan))
+            results.append(JointRange(label, np.nan, np.nan, (low, high), np.nan, np.nan))
             continue
         start = pose.copy()
         start[FLEXION_DOF] = min(low + np.radians(1.0), 0.5 * (low + high))
@@ -215,7 +212,7 @@ def pose_dependent_range(model: LimbModel, scan_points: int = 1801, duration: fl
                 reached, at_max = q[FLEXION_DOF], q
             drift = max(drift, float(np.max(np.abs(_angle_difference(q[held], start[held])))))
             lowest = min(lowest, sim.value)
-        results.append(JointRange(label, pose, float(start[FLEXION_DOF]), float(reached), (low, high), drift,
+        results.append(JointRange(label, float(start[FLEXION_DOF]), float(reached), (low, high), drift,
                                   float(lowest), valid_interval(model, at_max, FLEXION_DOF, scan_points)))  # fmt: skip
     return results
 
@@ -229,7 +226,6 @@ def _angle_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class UnlockingRun:
     shoulder_rotation: float  # rotation of the upper arm between start and end (rad, geodesic)
-    final_elbow: float  # rad
     max_elbow: float  # rad
     min_value: float  # lowest C along the run
     final_value: float
@@ -282,7 +278,7 @@ def shoulder_unlocking(model: LimbModel, duration: float = 2.0, elbow_torque: fl
         end = sim.positions
         before, after = _shoulder_rotation(spec.to_canonical(start)), _shoulder_rotation(spec.to_canonical(end))
         cosine = np.clip((np.trace(before.T @ after) - 1.0) / 2.0, -1.0, 1.0)
-        runs[enforce] = UnlockingRun(float(np.arccos(cosine)), float(end[FLEXION_DOF]), float(max_elbow),
+        runs[enforce] = UnlockingRun(float(np.arccos(cosine)), float(max_elbow),
                                      float(lowest), float(sim.value))  # fmt: skip
     return ShoulderUnlocking(start, runs[True], runs[False], (low, high))
 

@@ -8,10 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from human_limits_ros.limbs import LIMBS
+from human_limits_ros.limbs import FLEXION_DOF, LIMBS
 from human_limits_ros.model import SHIPPED_NETWORKS
 from human_limits_ros.sim_experiments import (
-    FLEXION_DOF,
     constraint_satisfaction,
     pose_dependent_range,
     shoulder_unlocking,

@@ -2,19 +2,19 @@
 
 At the paper's two held poses per limb (simulated, and scanned on the network and on the oracle), and as a
 map over a grid of shoulder/hip orientations, network beside oracle.
+The paper's pose-dependent range: docs/distance.md; the maps: docs/report/report.md.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..limbs import LimbSpec
+from ..limbs import FLEXION_DOF, LimbSpec
 from ..model import LimbModel
 from ..sampling import oracle_categories
 from .context import EvalContext, Section, every_limb, sim_experiments
 from .figures import ORACLE_COLOUR, PAPER_COLOUR, FigureWriter, angle, limb_panels, percent, plt, table
 
-FLEXION_DOF = 3  # the elbow or the knee, in every limb's coordinates
 # The paper's figures of the pose-dependent range, by the held poses' labels in sim_experiments.RANGE_POSES.
 PAPER_MAX_FLEXION_DEG = {
     "upper arm beside the torso": 180.0,
