@@ -29,9 +29,8 @@ from tqdm import tqdm
 from .joint_map import JointMap
 from .limbs import LIMBS
 from .model import LimbModel, ModelError, load_limb_model
-from .urdf_joints import BODY_TOPIC, UrdfJointMap, urdf_joint_map
+from .urdf_joints import BODY_TOPIC, JOINT_STATE, UrdfJointMap, urdf_joint_map
 
-JOINT_STATE = "sensor_msgs/msg/JointState"
 EXIT_AUDIT_FAILED = 2
 PROGRESS_FROM = 20_000  # messages: a progress bar (on a terminal) for recordings at least this long
 

@@ -32,9 +32,8 @@ from .joint_map import JointMap, project_joints
 from .messages import float_array, limb_check
 from .model import LimbModel
 from .parameters import BodySettings
-from .urdf_joints import BODY_TOPIC, body_topic
+from .urdf_joints import BODY_TOPIC, JOINT_STATE, body_topic
 
-JOINT_STATE = "sensor_msgs/msg/JointState"
 DEPTH = 10
 WARNING_PERIOD = 5.0  # s between warnings about dropped messages
 

@@ -15,6 +15,7 @@ starts without numba or the models.
 Exit status: 0 success, 1 the node answered success: false (a refused
 request, its reason on stderr; or an IK or projection that fell short, its
 pose printed), 2 bad command line, 3 no node answered in time.
+Its answers and exit statuses under bad input: docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
+
+from .messages import check_verdict, radians_and_degrees
 
 DEFAULT_NODE = "/human_limits"
 SERVICES = {"check_pose": CheckPose, "check_batch": CheckBatch, "project_pose": ProjectPose, "solve_ik": SolveIK}
@@ -205,20 +208,10 @@ def message_to_dict(message: Any) -> Any:
     return message
 
 
-def angle(radians: float) -> str:
-    """Radians, with degrees beside them: C and margins are distances in joint space."""
-    return f"{radians:+.4f} rad ({math.degrees(radians):+.2f}°)"
-
-
 def format_check(check: Any, velocities: dict[str, float] | None = None) -> str:
     """A LimbCheck for people: the verdict line, then one line per joint."""
-    if not check.in_box:
-        verdict = "outside the box"
-    elif not check.valid:
-        verdict = "INVALID"
-    else:
-        verdict = "safe" if check.safe else "valid, within the safety margin"
-    lines = [f"{check.limb}: {verdict} (C = {angle(check.value)}, safety margin {angle(check.safety_margin)})"]
+    lines = [f"{check.limb}: {check_verdict(check)} (C = {radians_and_degrees(check.value)}, "
+             f"safety margin {radians_and_degrees(check.safety_margin)})"]  # fmt: skip
     gradient = list(check.gradient) or [None] * len(check.joint_names)
     for name, position, slope in zip(check.joint_names, check.positions, gradient, strict=True):
         line = f"  {name:<24} {position:+9.4f} rad ({math.degrees(position):+8.2f}°)"

@@ -67,7 +67,7 @@ def canonical_limb(spec: LimbSpec) -> LimbSpec:
     return LIMBS[f"left_{spec.kind}"]
 
 
-def _angle_layout(spec: LimbSpec) -> tuple[np.ndarray, np.ndarray]:
+def angle_layout(spec: LimbSpec) -> tuple[np.ndarray, np.ndarray]:
     """Per angle feature: the DOF it reads and the phase, as cos(q[dof] - phase)."""
     dofs, phases = [], []
     for dof in range(spec.n_dof):
@@ -513,7 +513,7 @@ class FeatureMap:
                 raise ValueError(f"feature set {name!r} {need} {what}")
         self.spec, self.name = spec, name
         self.canonical = canonical_limb(spec)
-        self.dofs, self.phases = _angle_layout(self.canonical)
+        self.dofs, self.phases = angle_layout(self.canonical)
         self.use_angles, self.use_directions, self.use_frames = (
             part in parts for part in ("angles", "directions", "frames")
         )

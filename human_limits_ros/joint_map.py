@@ -9,6 +9,7 @@ thing passed over is joints of no served limb, which a robot's full joint
 state legitimately carries. Here a limb's joints are its q; ``urdf_joints.UrdfJointMap``
 overrides the conversions for a URDF's joints, so that callers go through ``to_limb``,
 ``from_limb`` and ``judge`` alike for both.
+Joint names and URDF maps: docs/urdf.md.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ class JointMap:
         names = dict(names or {})
         if not limbs:
             raise ValueError("no limbs to serve")
-        repeated = _repeated(limbs)
+        repeated = repeated_names(limbs)
         if repeated:
             raise ValueError(f"limb listed twice: {', '.join(repeated)}")
         specs = [get_limb(limb) for limb in limbs]
@@ -77,7 +78,7 @@ class JointMap:
                 raise ValueError(f"{spec.name}: joint names must be non-empty, without surrounding blanks: "
                                  f"{list(limb_names)}")  # fmt: skip
             joints[spec.name] = limb_names
-        repeated = _repeated([name for limb_names in joints.values() for name in limb_names])
+        repeated = repeated_names([name for limb_names in joints.values() for name in limb_names])
         if repeated:
             raise ValueError(f"joint names used twice: {', '.join(repeated)}")
         return cls(joints)
@@ -104,7 +105,7 @@ class JointMap:
             raise ValueError("empty joint state: no joint names")
         if values.shape != (len(names),):
             raise ValueError(f"{len(names)} joint names but {values.size} {what}")
-        repeated = _repeated(names)
+        repeated = repeated_names(names)
         if repeated:
             raise ValueError(f"duplicate joint names: {', '.join(repeated)}")
         index = {name: i for i, name in enumerate(names)}
@@ -230,5 +231,6 @@ def solve_joints_ik(model: LimbModel, joint_map: JointMap, target: np.ndarray, i
     return JointIK(values=answer[0], judgement=judged, reach_error=float(np.linalg.norm(point[0] - target)))
 
 
-def _repeated(items: Sequence[str]) -> list[str]:
+def repeated_names(items: Sequence[str]) -> list[str]:
+    """The names that occur more than once (a joint or limb claimed twice)."""
     return [item for item, count in Counter(items).items() if count > 1]

@@ -23,7 +23,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from .joint_map import JointMap
 from .limbs import LIMBS, LimbSpec, get_limb
 from .projection import MARGIN_RANGE
-from .sim import CORRELATION_TIME, EXPLORATION_TORQUE
+from .sim import CORRELATION_TIME, EXPLORATION_TORQUE, MAX_DT
 from .urdf_joints import ROS4HRI_LINKS, UrdfJointMap, urdf_joint_map
 
 MARKER_RATE = 30.0  # Hz at most: RViz and Foxglove need no more, and MarkerArrays are big
@@ -175,7 +175,7 @@ def _parameter_table() -> tuple[ParameterSpec, ...]:
                       requirement=limb_list, accept=_limb_list, read_only=True),
         ParameterSpec("simulate.dt", 0.001,
                       "Physics time step (s); each tick of joint_states steps the limbs to its time.",
-                      Interval(0.0, 0.01, low_open=True), read_only=True),
+                      Interval(0.0, MAX_DT, low_open=True), read_only=True),
         ParameterSpec("simulate.publish_rate", 100.0,
                       f"joint_states rate (Hz); markers follow at up to {MARKER_RATE:g} Hz, diagnostics at 1 Hz.",
                       Interval(1.0, 1000.0, unit="Hz")),

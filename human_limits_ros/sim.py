@@ -45,6 +45,7 @@ from .skeleton import BODY_MASS, build_skeleton
 # The ankle's is as high as the hip's: the foot is light (1 kg), and with less it whips at tens of rad/s
 # under a few N m, far faster than a foot moves and beyond what one linearisation per step can follow.
 DEFAULT_DAMPING = {"arm": (0.5, 0.5, 0.5, 0.3), "leg": (1.0, 1.0, 1.0, 0.5, 1.0, 1.0)}
+MAX_DT = 0.01  # s: the longest step a LimbSimulator takes (simulate.dt's range)
 NEUTRAL_MARGIN = 0.05  # C the default pose must clear
 PRESS_TORQUE = 30.0  # N m on the elbow/knee: drives a limb into its learned limit and its box within PRESS_STEPS
 PRESS_STEPS = 300
@@ -84,8 +85,8 @@ class LimbSimulator:
     ) -> None:
         self.spec = spec = get_limb(limb)
         n = spec.n_dof
-        if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
-            raise ValueError(f"{spec.name}: dt must lie in (0, 0.01] s, got {dt}")
+        if not (np.isfinite(dt) and 0.0 < dt <= MAX_DT):
+            raise ValueError(f"{spec.name}: dt must lie in (0, {MAX_DT:g}] s, got {dt}")
         self.model = load_limb_model(spec.name) if model is None else model
         if self.model.spec.name != spec.name:
             raise ValueError(f"model is for {self.model.spec.name}, not {spec.name}")

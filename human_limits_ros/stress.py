@@ -32,12 +32,13 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from .cli import LimitsClient, NodeUnavailable, refused_as_busy
 from .limbs import LIMBS
 from .messages import float_array
+from .parameters import PARAMETERS_BY_NAME
 from .testing import Recorder, copy_networks, process_tree, reserved_domain, running_node
 
 TIMEOUT = 5.0  # s a client waits for an answer; none by then = lost
-NOMINAL_RATE = 100.0  # Hz, simulate.publish_rate of the default configuration
+NOMINAL_RATE = PARAMETERS_BY_NAME["simulate.publish_rate"].default  # Hz, of the default configuration
 BATCH = 500  # poses of the clients' CheckBatch requests
-MAX_BATCH = 100_000  # max_batch_size of the default configuration
+MAX_BATCH = PARAMETERS_BY_NAME["max_batch_size"].default  # of the default configuration
 RSS_PERIOD = 30.0  # s between the node's RSS samples
 MAX_GROWTH = 5.0  # % the node's RSS may grow from the end of the warm-up to the end
 OUTCOMES = ("answered", "refused", "busy", "lost")  # busy: refused because the node had no turn for it in time

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .features import BIN_CHANNELS, PLANES, _angle_layout, canonical_limb, oracle_fixed_vector
+from .features import BIN_CHANNELS, PLANES, angle_layout, canonical_limb, oracle_fixed_vector
 from .limbs import LimbSpec
 
 
@@ -75,7 +75,7 @@ class TorchFeatures(torch.nn.Module):
         super().__init__()
         self.spec, self.parts = spec, tuple(feature_set.split("+"))
         self.canonical = canonical_limb(spec)
-        dofs, phases = _angle_layout(self.canonical)
+        dofs, phases = angle_layout(self.canonical)
         n_directions = 3 * len(spec.segment_directions)
         self.register_buffer("dofs", torch.tensor(dofs))
         self.register_buffer("phases", torch.tensor(phases, dtype=torch.float64))

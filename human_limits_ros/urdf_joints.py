@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .joint_map import JointMap, _repeated
+from .joint_map import JointMap, repeated_names
 from .kinematics import check_poses
 from .limbs import LimbSpec, get_limb
 from .model import LimbModel
@@ -30,6 +30,7 @@ ROS4HRI_LINKS = "ros4hri_links.yaml"
 PACKAGE = "human_limits_ros"
 # ROS4HRI (REP-155): a tracked body's joint state, and what this package publishes beside it.
 BODY_TOPIC = re.compile(r"^/humans/bodies/([A-Za-z0-9_]+)/joint_states$")
+JOINT_STATE = "sensor_msgs/msg/JointState"  # their type, as the ROS graph and rosbag2 name it
 
 
 def body_topic(body_id: str, leaf: str = "joint_states") -> str:
@@ -100,7 +101,7 @@ class UrdfJointMap(JointMap):
     def from_maps(cls, maps: Mapping[str, UrdfLimb], body_id: str = "") -> UrdfJointMap:
         if not maps:
             raise ValueError("no limbs to serve")
-        repeated = _repeated([name for limb_map in maps.values() for name in limb_map.joint_names])
+        repeated = repeated_names([name for limb_map in maps.values() for name in limb_map.joint_names])
         if repeated:
             users = {name: [limb for limb, m in maps.items() if name in m.joint_names] for name in repeated}
             raise ValueError("URDF joints read by two limbs: " + ", ".join(

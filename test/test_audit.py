@@ -24,12 +24,11 @@ from human_limits_ros.joint_map import JointMap
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.testing import console_script
-from human_limits_ros.urdf_joints import urdf_joint_map
+from human_limits_ros.urdf_joints import JOINT_STATE, urdf_joint_map
 
 pytestmark = pytest.mark.timeout(300)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-JOINT_STATE = "sensor_msgs/msg/JointState"
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 DATA = Path(__file__).resolve().parent / "data"
 PERIOD = 1 / 30  # s: a tracker at 30 Hz

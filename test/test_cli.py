@@ -55,7 +55,7 @@ def test_check_prints_each_limb_and_its_c(node, arm):
     assert done.returncode == 0, done.stderr
     value = arm.value(np.array([list(POSE.values())]))[0]
     margin = arm.safety_margin
-    verdict = ("safe" if value >= margin else "valid, within the safety margin") if value > 0 else "INVALID"
+    verdict = ("safe" if value >= margin else "valid, within the safety margin") if value > 0 else "invalid"
     assert done.stdout.splitlines()[0] == (
         f"left_arm: {verdict} (C = {value:+.4f} rad ({np.degrees(value):+.2f}°), "
         f"safety margin {margin:+.4f} rad ({np.degrees(margin):+.2f}°))"
