@@ -9,6 +9,7 @@ baseline, in the same run with the same node running: the same messages through 
 child process (subscribe, publish the message unchanged; a multi-threaded executor as the node's), i.e. the
 two DDS hops and the Python callbacks without any check. Figures: p50/p99 beside the target (p99 <= 10 ms),
 the ratio to the baseline, and the share of messages answered.
+The tracked bodies and their maps: docs/urdf.md; the figures: docs/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -16,6 +16,7 @@ its target:
   the first answer of an empty service.
 Node and client share this machine's cores, so DDS figures include contention.
 ``--bodies`` runs the tracked bodies' benchmark instead (``bench_bodies``).
+The figures measured so far and what moved them: docs/benchmarks.md.
 """
 
 from __future__ import annotations

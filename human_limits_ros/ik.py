@@ -7,6 +7,7 @@ the margin, every iterate keeps it, so an unreachable target ends at the closest
 at an impossible one. Several starts (the given pose projected to the margin, plus poses beyond it whose
 end points lie nearest the target) run side by side, vectorised; the best is kept. The margin is in C's
 units: radians of distance for the shipped networks, by default the limb's safety margin.
+Why and how well: docs/distance.md ("Using the distance").
 """
 
 from __future__ import annotations

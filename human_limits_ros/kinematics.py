@@ -4,6 +4,7 @@ The chain is read from the limb table: each DOF rotates the current frame about
 one of its axes, and each segment hangs from a joint along a fixed direction
 of its parent frame. Points are in the limb frame (root at the origin); add
 ``spec.root`` for the body frame.
+The coordinates and axes: docs/conventions.md.
 """
 
 from __future__ import annotations

@@ -4,6 +4,7 @@
 with parameters, collects its log lines as they come and stops it with Ctrl-C. The helpers give each
 run a ROS_DOMAIN_ID reserved on the machine (``reserved_domain``), loopback discovery and a child
 environment in which the ROS wheels' bootstrap runs again; ``Recorder`` keeps a topic's messages as they arrive.
+Why the node runs in a child process on a domain of its own: docs/reliability.md.
 """
 
 from __future__ import annotations

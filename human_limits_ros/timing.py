@@ -1,4 +1,7 @@
-"""Wall-clock timing of a call, for the benchmark command and the evaluation report."""
+"""Wall-clock timing of a call, for the benchmark command and the evaluation report.
+
+How the figures are read on a machine whose speed swings: docs/benchmarks.md.
+"""
 
 from __future__ import annotations
 

@@ -5,6 +5,7 @@ Sections live in their own modules (accuracy, distance, gradients, verdicts, mot
 the report's many small matrix products (IK steps, one-pose queries) are fastest so, and many times slower
 with threaded BLAS on a machine whose cores are busy with other work. This only takes effect before numpy
 is first imported.
+What the report measures and why: docs/distance.md ("How well"); the report: docs/report/report.md.
 """
 
 import os

@@ -1,4 +1,7 @@
-"""``python -m human_limits_ros.evaluation``: the same as ``human-limits-eval``."""
+"""``python -m human_limits_ros.evaluation``: the same as ``human-limits-eval``.
+
+The report: docs/report/report.md.
+"""
 
 from . import main
 

@@ -1,5 +1,7 @@
 """How well the networks reproduce the oracle: confusion matrices, learning curves, where the errors lie,
-and whether a right limb needs its own network or can use the mirrored left one."""
+and whether a right limb needs its own network or can use the mirrored left one.
+Where the networks err and why: docs/distance.md.
+"""
 
 from __future__ import annotations
 

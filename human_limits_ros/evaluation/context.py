@@ -2,6 +2,7 @@
 
 Each (section, limb) pair draws from its own random stream, derived from the run's seed and the pair's
 names, so one section gives the same numbers whether it runs alone or within the whole report.
+The report's sizes and seeds: docs/report/report.md.
 """
 
 from __future__ import annotations

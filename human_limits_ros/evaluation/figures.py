@@ -1,4 +1,7 @@
-"""Figures of the report: matplotlib on the Agg backend (headless), one PNG per figure, captions in Markdown."""
+"""Figures of the report: matplotlib on the Agg backend (headless), one PNG per figure, captions in Markdown.
+
+The figures: docs/report/report.md.
+"""
 
 from __future__ import annotations
 

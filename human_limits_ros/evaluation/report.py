@@ -3,6 +3,7 @@
 Runs every section for every limb it applies to (a tqdm bar counts them), then writes ``report.md``, one
 PNG per figure, and ``report.json`` with every number the page prints. Nothing is typed by hand: the
 Markdown is rendered from the same rounded numbers the JSON holds.
+What it measures and why: docs/distance.md ("How well").
 """
 
 from __future__ import annotations

@@ -1,5 +1,7 @@
 """Speed: the network's query rate against the oracle's, one pose at a time and batched; the simulator's
-step rate. Wall-clock figures: they vary between runs and machines, so they live in this section alone."""
+step rate. Wall-clock figures: they vary between runs and machines, so they live in this section alone.
+The benchmark's figures beside them: docs/benchmarks.md.
+"""
 
 from __future__ import annotations
 
