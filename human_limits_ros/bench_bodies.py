@@ -31,10 +31,10 @@ from sensor_msgs.msg import JointState
 
 from human_limits_ros.msg import BodyLimits
 
-from .benchmark import Figure, print_section, progress
+from .bench_figures import Figure, print_section, progress
 from .cli import LimitsClient
 from .limbs import LIMBS
-from .testing import NodeProcess, child_environment
+from .testing import NodeProcess, child_environment, models_dir
 from .urdf_joints import UrdfJointMap, body_topic, urdf_joint_map
 
 BODIES, RATE = 10, 30.0
@@ -45,8 +45,7 @@ RELAY_IN, RELAY_OUT = "/human_limits_bench/relay/stream{}/in", "/human_limits_be
 
 def expanded_ros4hri(directory: Path) -> Path:
     """ROS4HRI's human-tpl.xacro expanded for body URDF_ID by the xacro script (a test dependency)."""
-    models = Path(os.environ.get("HUMAN_LIMITS_MODELS") or Path(__file__).resolve().parents[2] / "shared" / "models")
-    source = models / "ros4hri_human_description" / "human-tpl.xacro"
+    source = models_dir() / "ros4hri_human_description" / "human-tpl.xacro"
     xacro = Path(sys.executable).with_name("xacro")
     if not source.is_file() or not xacro.is_file():
         raise SystemExit(f"human-limits-bench --bodies: needs --urdf FILE, or {source} and {xacro} to expand it")

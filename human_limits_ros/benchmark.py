@@ -29,7 +29,6 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,8 @@ from std_srvs.srv import Trigger
 
 from human_limits_ros.srv import CheckBatch, CheckPose
 
+from . import bench_bodies
+from .bench_figures import Figure, print_section, progress
 from .cli import LimitsClient
 from .limbs import LIMBS, LimbSpec, get_limb
 from .messages import float_array
@@ -74,30 +75,6 @@ finally:
 
 # ---------------------------------------------------------------------------------------------------------
 # Measurements.
-
-
-@dataclass(frozen=True)
-class Figure:
-    what: str
-    value: float
-    unit: str
-    target: float | None = None
-    at_least: bool = False  # the target is a floor (throughput), not a ceiling
-
-    @property
-    def met(self) -> bool:
-        return self.target is None or (self.value >= self.target if self.at_least else self.value <= self.target)
-
-    def line(self) -> str:
-        text = f"  {self.what:<54} {self.value:>10.4g} {self.unit:<8}"
-        if self.target is not None:
-            relation = ">=" if self.at_least else "<="
-            text += f" target {relation} {self.target:<8g} {'ok' if self.met else 'MISSED'}"
-        return text
-
-
-def progress(text: str) -> None:
-    print(f"... {text}", file=sys.stderr, flush=True)
 
 
 def random_poses(spec: LimbSpec, count: int, seed: int = 0) -> np.ndarray:
@@ -253,14 +230,6 @@ def bench_joint_states(client: LimitsClient, seconds: float, publish_rate: float
             Figure("stamp to arrival, max", late.max(), "ms")]  # fmt: skip
 
 
-def print_section(title: str, rows: Sequence[Figure | str]) -> list[Figure]:
-    """Print a titled group of figures and notes; the figures that missed their targets."""
-    print(title)
-    for row in rows:
-        print(row.line() if isinstance(row, Figure) else f"  {row}")
-    return [row for row in rows if isinstance(row, Figure) and not row.met]
-
-
 def bench_over_dds(domain_id: int, network_directory: str, quick: bool) -> tuple[list, dict, list]:
     """The node's start, its services and its joint_states, the node on ``domain_id`` and this process its client."""
     os.environ.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")  # before init
@@ -290,8 +259,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "expand human-tpl.xacro from ../shared/models with xacro)")  # fmt: skip
     args = parser.parse_args(argv)
     if args.bodies:
-        from . import bench_bodies  # it uses this module's figures
-
         with reserved_domain() as domain_id, tempfile.TemporaryDirectory() as scratch:
             return bench_bodies.main(args.urdf, args.network_directory, args.quick, domain_id, Path(scratch))
     in_process = bench_in_process(args.network_directory or None, args.quick)

@@ -48,6 +48,7 @@ STAMP_GUARD = 0.02
 # where they hold them.
 PRIVATE_DOMAINS = range(100, 201)
 LOCK_DIRECTORY = Path(tempfile.gettempdir()) / "human_limits_ros_domains"
+MODELS_ENV = "HUMAN_LIMITS_MODELS"  # the folder of third-party human models (ROS4HRI's) the URDF tests read
 
 
 def default_params_file() -> Path:
@@ -55,6 +56,11 @@ def default_params_file() -> Path:
     from ament_index_python.packages import get_package_share_directory
 
     return Path(get_package_share_directory("human_limits_ros")) / "config" / "human_limits.yaml"
+
+
+def models_dir() -> Path:
+    """The human models' folder: $HUMAN_LIMITS_MODELS, else ``../shared/models`` beside the repository."""
+    return Path(os.environ.get(MODELS_ENV) or Path(__file__).resolve().parents[2] / "shared" / "models")
 
 
 def console_script(name: str) -> str:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -15,7 +14,7 @@ import xacro
 from human_limits_ros.model import LimbModel, load_limb_model
 from human_limits_ros.oracle import POSEPRIOR_ENV, PosePrior, default_poseprior_dir, poseprior_available
 from human_limits_ros.precompile import remove_stale_caches
-from human_limits_ros.testing import copy_networks, reserved_domain
+from human_limits_ros.testing import MODELS_ENV, copy_networks, models_dir, reserved_domain
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
@@ -32,14 +31,6 @@ def oracle() -> PosePrior:
     if not poseprior_available():
         pytest.skip(f"pose prior tables not found at {default_poseprior_dir()} (set {POSEPRIOR_ENV})")
     return PosePrior()
-
-
-MODELS_ENV = "HUMAN_LIMITS_MODELS"  # the folder of third-party human models the URDF tests read
-
-
-def models_dir() -> Path:
-    """The environment variable, else ``../shared/models`` beside the repository."""
-    return Path(os.environ.get(MODELS_ENV) or Path(__file__).resolve().parents[2] / "shared" / "models")
 
 
 @pytest.fixture(scope="session")
