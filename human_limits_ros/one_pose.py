@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 from .compiled_math import tanh32
-from .features import FeatureLayout, feature_kernel, pullback_kernel
+from .feature_kernels import FeatureLayout, feature_kernel, pullback_kernel
 
 # Slots of the packed arrays: where each array lies in its buffer and its shape, in the header at the start of
 # the int64 array. float64: the mirror signs, then the layout's float arrays (FeatureLayout's order) and the

@@ -99,7 +99,7 @@ class TorchFeatures(torch.nn.Module):
         self.table2 = table("bins2", channels + 4 * self.planes2)
 
     def _second_bone(self, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The second bone in the oracle's exact frame (features._second_bone) and s^2 = |reference x u|^2."""
+        """The second bone in the oracle's exact frame (feature_kernels._second_bone) and s^2 = |reference x u|^2."""
         u, b = -directions[:, 0:3], -directions[:, 3:6]
         c = torch.cross(self.reference.expand_as(u), u, dim=1)
         s2 = (c * c).sum(1)
@@ -108,7 +108,7 @@ class TorchFeatures(torch.nn.Module):
         return torch.stack([(u * b).sum(1), (v * b).sum(1), (w * b).sum(1)], 1), s2
 
     def _third_bone(self, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The third bone in the oracle's frame built from the second, and its weight (features._third_bone)."""
+        """The third bone in the oracle's frame built from the second, and its weight (feature_kernels._third_bone)."""
         u1, u, b = -directions[:, 0:3], -directions[:, 3:6], -directions[:, 6:9]
         c1 = torch.cross(self.reference.expand_as(u1), u1, dim=1)
         s1 = (c1 * c1).sum(1)

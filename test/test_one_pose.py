@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from human_limits_ros.features import FeatureLayout
+from human_limits_ros.feature_kernels import FeatureLayout
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import SHIPPED_NETWORKS, load_limb_model
 from human_limits_ros.one_pose import FIRST_LAYER, MIRROR, _layout, _matrix, _vector
