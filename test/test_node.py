@@ -40,6 +40,7 @@ from human_limits_ros.parameters import PARAMETERS, PARAMETERS_BY_NAME
 from human_limits_ros.projection import project_to_valid
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.testing import (
+    READY_LINE,
     NodeProcess,
     Recorder,
     call_service,
@@ -145,10 +146,17 @@ def test_a_start_compiles_nothing_answers_and_ticks_on_time(ros, domain, network
         time.sleep(2.0)  # the exploration presses the limbs against their limits within these seconds
         _, status = arm_diagnostics(diagnostics, node="/first_start/human_limits")
         values = {value.key: value.value for value in status.values}
-        assert values["skipped_ticks"] == "0", values
+        # If ticks were skipped: the kernels loaded after the node began serving (one its start missed?), or none.
+        late = [line for line in process.lines[first_serving_line(process):] if "[cache] data loaded from" in line]
+        assert values["skipped_ticks"] == "0", (values, late)
     finally:
         client.close()
         assert process.stop() == 0, process.output()
+
+
+def first_serving_line(process: NodeProcess) -> int:
+    """The index of the node's first "serving" log line in its output."""
+    return next(index for index, line in enumerate(process.lines) if READY_LINE.search(line))
 
 
 # ---------------------------------------------------------------------------------------------------------
