@@ -1,22 +1,20 @@
 """Train a limb network C(q), the signed distance to the oracle's limit, and write it with its model card.
 
-``human-limits-train --limb left_arm`` draws balanced poses (Algorithm 1), estimates the oracle's signed
-distance at each (distance_labels), and fits an MLP in torch to it (Huber), with a classification term on
-C/tau for the sign and an eikonal term that keeps |dC/dq| near 1 on training and box-uniform poses. It then
-measures the network on fresh draws (classification, |dC/dq|, the margin survey whose safety margin goes
-into the card) and writes ``<limb>.npz``, ``<limb>.json`` and ``<limb>.curve.csv``. ``--paper`` trains the
-paper's formulation instead (3x128 tanh on its angle encoding, sigmoid output, 400k samples, binary cross
--entropy). ``human-limits-refine`` fine-tunes trained networks on the poses they hand back
-(simulated_refinement.py). The loss and the measured reasons for it: docs/distance.md and
+``human-limits-train --limb left_arm`` (training_cli.py) draws balanced poses (Algorithm 1), estimates the
+oracle's signed distance at each (distance_labels), and fits an MLP in torch to it (Huber), with a
+classification term on C/tau for the sign and an eikonal term that keeps |dC/dq| near 1 on training and
+box-uniform poses. It then measures the network on fresh draws (classification, |dC/dq|, the margin survey
+whose safety margin goes into the card) and writes ``<limb>.npz``, ``<limb>.json`` and ``<limb>.curve.csv``.
+``--paper`` trains the paper's formulation instead (3x128 tanh on its angle encoding, sigmoid output, 400k
+samples, binary cross-entropy). ``human-limits-refine`` fine-tunes trained networks on the poses they hand
+back (simulated_refinement.py). The loss and the measured reasons for it: docs/distance.md and
 networks/RATIONALE.md.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
-import json
 import shutil
 import sys
 import time
@@ -28,7 +26,7 @@ import numpy as np
 from .distance_labels import MAX_DISTANCE, RaySearch, signed_distance
 from .features import BIN_CHANNELS, FEATURE_SETS, FRAME_SOFTENING, fourier_projection, uses_frame_reference
 from .handed_back import handed_back_poses
-from .limbs import LIMBS, LimbSpec, get_limb
+from .limbs import LimbSpec
 from .margins import (
     SURVEY_IK_TARGETS,
     SURVEY_INTERIOR,
@@ -44,11 +42,10 @@ from .model import (
     SHIPPED_NETWORKS,
     SIGMOID,
     LimbModel,
-    ModelError,
     load_limb_model,
     save_limb_model,
 )
-from .oracle import PosePrior, PosePriorError, poseprior_hashes
+from .oracle import PosePrior, poseprior_hashes
 from .sampling import LabelledPoses, balanced_poses, uniform_labelled
 
 DEFAULT_FEATURES = {"arm": "angles+directions+fourier+bins+planes",
@@ -412,107 +409,3 @@ def distance_survey(model: LimbModel, oracle: PosePrior, config: TrainConfig) ->
                             config.survey_uniform, config.survey_perturbed, config.survey_interior,
                             handed_back=handed_back)  # fmt: skip
     return {"gradient": measures, "safety_margin": survey.as_dict()}
-
-
-SURVEY_SIZES = ("survey_uniform", "survey_perturbed", "survey_interior")  # --survey-sizes
-SURVEY_SETTINGS = ("seed", *SURVEY_SIZES, "survey_projections", "survey_ik_targets")
-
-
-def resurvey(name: str, directory: Path, oracle: PosePrior, sizes: dict[str, int] | None = None) -> LimbModel:
-    """Measure a trained network's card again (``--survey``), in place: the gradient and the margin survey with
-    the seed and sizes its training used, so that unchanged code reproduces the card; ``sizes`` (TrainConfig's
-    survey_* fields) replace the card's sizes, and the card records them."""
-    model = load_limb_model(name, directory)
-    if model.output != DISTANCE:
-        raise ValueError(f"{name}: the network in {directory} is no distance; its margins mean nothing in degrees")
-    path = directory / f"{name}.json"
-    card = json.loads(path.read_text())
-    settings = card.get("training", {})
-    config = TrainConfig(**{key: settings[key] for key in SURVEY_SETTINGS if key in settings} | (sizes or {}))
-    card |= distance_survey(model, oracle, config)
-    if sizes:
-        card["training"] = settings | sizes
-    path.write_text(json.dumps(card, indent=2) + "\n")
-    return load_limb_model(name, directory)
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Train the learned joint-limit network C(q) of one or all limbs.")
-    parser.add_argument("--limb", default="all", help=f"limb name or 'all' ({', '.join(LIMBS)})")
-    parser.add_argument("--output", type=Path, default=SHIPPED_NETWORKS, help="directory for networks and cards")
-    parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--mirror-from", type=Path, help="where the left networks are, to measure them mirrored (default: --output)"
-    )
-    modes = parser.add_mutually_exclusive_group()
-    modes.add_argument("--quick", action="store_true", help="a small run: a few thousand samples, two epochs")
-    modes.add_argument("--paper", action="store_true", help="the paper's formulation (sigmoid classifier, 400k)")
-    modes.add_argument("--survey", action="store_true",
-                       help="train nothing: measure the networks in --output again (gradient, margin survey, "
-                            "safety margin) and rewrite their cards")  # fmt: skip
-    parser.add_argument("--per-category", type=int, help="balanced samples per category (K)")
-    parser.add_argument("--epochs", type=int)
-    parser.add_argument("--features", choices=FEATURE_SETS)
-    parser.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths")
-    parser.add_argument("--fourier-features", type=int, help="number of random Fourier features")
-    parser.add_argument("--fourier-scale", type=float, help="standard deviation of the Fourier projection")
-    parser.add_argument("--eikonal-weight", type=float, help="weight of the (|dC/dq| - 1)^2 term")
-    parser.add_argument("--random-rays", type=int, help="random directions of the distance search")
-    parser.add_argument("--bin-subdivision", type=int, help="bin-table knots per oracle bin and axis")
-    parser.add_argument("--overshoot-weight", type=float,
-                        help="weight of the squared penalty on C above the oracle's distance")  # fmt: skip
-    parser.add_argument("--survey-sizes", type=int, nargs=3, metavar=("UNIFORM", "PERTURBED", "INTERIOR"),
-                        help="the margin survey's poses (margins.survey_margins); with --survey they replace "
-                             "the card's")  # fmt: skip
-    parser.add_argument("--no-progress", action="store_true")
-    args = parser.parse_args(argv)
-    try:
-        oracle = PosePrior(args.poseprior)
-        names = list(LIMBS) if args.limb == "all" else [get_limb(args.limb).name]
-    except (PosePriorError, ValueError) as error:
-        print(f"human-limits-train: {error}", file=sys.stderr)
-        return 2
-    overrides = {
-        "per_category": args.per_category,
-        "epochs": args.epochs,
-        "features": args.features,
-        "hidden": tuple(args.hidden) if args.hidden else None,
-        "fourier_features": args.fourier_features,
-        "fourier_scale": args.fourier_scale,
-        "eikonal_weight": args.eikonal_weight,
-        "random_rays": args.random_rays,
-        "overshoot_weight": args.overshoot_weight,
-        "bin_subdivision": args.bin_subdivision,
-    }
-    sizes = {} if args.survey_sizes is None else dict(zip(SURVEY_SIZES, args.survey_sizes, strict=True))
-    overrides |= sizes
-    if args.survey:
-        for name in names:
-            try:
-                margin = resurvey(name, args.output, oracle, sizes).safety_margin
-            except (ModelError, ValueError) as error:
-                print(f"human-limits-train: {error}", file=sys.stderr)
-                return 2
-            print(f"{name}: safety margin {'none' if margin is None else f'{np.degrees(margin):.1f}°'}")
-        return 0
-    left_networks = args.mirror_from or args.output
-    for name in sorted(names, key=lambda n: not n.startswith("left")):  # left first, for the mirror check
-        spec = get_limb(name)
-        base = TrainConfig.quick(args.seed) if args.quick else TrainConfig.paper(spec, args.seed) if args.paper \
-            else TrainConfig(seed=args.seed)  # fmt: skip
-        config = dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
-        model = train_limb(spec, oracle, config, args.output, left_networks, not args.no_progress)
-        test = model.card["metrics"]["balanced_test"]
-        margin = model.safety_margin
-        print(
-            f"{name}: balanced accuracy {test['accuracy']:.4f} (recall valid {test['recall_valid']:.4f}, "
-            f"invalid {test['recall_invalid']:.4f}), safety margin "
-            f"{'none' if margin is None else f'{margin:.4f} rad ({np.degrees(margin):.1f}°)'} "
-            f"-> {args.output / (name + '.npz')}"
-        )
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -35,6 +35,7 @@ LAYERS = {
     "human_limits_ros.handed_back": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.urdf": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.training": ("dartpy", "rclpy"),
+    "human_limits_ros.training_cli": ("dartpy", "rclpy"),
     "human_limits_ros.refinement": ("dartpy", "rclpy"),
     "human_limits_ros.sim_step": ("torch", "dartpy", "rclpy"),  # the step's kernels need no DART
     "human_limits_ros.sim": ("torch", "rclpy"),

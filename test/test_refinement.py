@@ -11,7 +11,7 @@ import torch
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model, sha256_file
 from human_limits_ros.refinement import RefineConfig, hard_poses, mined_margins, refine_limb, torch_modules
-from human_limits_ros.training import main
+from human_limits_ros.training_cli import main
 
 
 @pytest.fixture(scope="module")

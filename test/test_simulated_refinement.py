@@ -10,7 +10,7 @@ import pytest
 from human_limits_ros.model import SHIPPED_NETWORKS
 from human_limits_ros.refinement import RefineConfig
 from human_limits_ros.simulated_refinement import PRESSED_BAND_DEG, main, pressed_configurations, refine_with_simulator
-from human_limits_ros.training import main as train
+from human_limits_ros.training_cli import main as train
 
 
 def test_pressed_configurations_lie_against_the_level_set_inside_the_box(models):

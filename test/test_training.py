@@ -18,9 +18,9 @@ from human_limits_ros.training import (
     PAPER_SAMPLES,
     TrainConfig,
     calibrated_shift,
-    main,
     train_limb,
 )
+from human_limits_ros.training_cli import main
 
 
 @pytest.fixture(scope="module")
