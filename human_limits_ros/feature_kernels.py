@@ -360,14 +360,22 @@ def feature_kernel(qc, layout, pull):
     return values, (angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac, bin2_jac, plane_jac)
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _pull_block(grad_q, grad, i, column, jac):
+    """grad_q[i] += dC/dF of one block of features (from ``column``) times their Jacobian jac[i] (k, n_dof);
+    the column after the block."""
+    for k in range(jac.shape[1]):
+        for dof in range(grad_q.shape[1]):
+            grad_q[i, dof] += grad[i, column + k] * jac[i, k, dof]
+    return column + jac.shape[1]
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def pullback_kernel(grad, layout, stored):
     """dC/dq_canonical from dC/dF (N, k), through the feature derivatives ``stored`` by feature_kernel."""
     angle_sin, fourier_cos, fourier_sin, direction_jac, frame_jac, bin_jac, bin2_jac, plane_jac = stored
     dofs, use_directions, projection = layout.dofs, layout.use_directions, layout.projection
     n, n_dir, n_dof = direction_jac.shape
-    n_frames, n_bins, n_bins2 = frame_jac.shape[1], bin_jac.shape[1], bin2_jac.shape[1]
-    n_planes = plane_jac.shape[1]
     n_angles, n_fourier = angle_sin.shape[1], projection.shape[1]
     grad_q = np.zeros((n, n_dof))
     grad_direction = np.empty(n_dir)
@@ -379,26 +387,14 @@ def pullback_kernel(grad, layout, stored):
             grad_direction[k] = grad[i, column + k] if use_directions else 0.0
         if use_directions:
             column += n_dir
-        for k in range(n_frames):
-            for dof in range(n_dof):
-                grad_q[i, dof] += grad[i, column + k] * frame_jac[i, k, dof]
-        column += n_frames
+        column = _pull_block(grad_q, grad, i, column, frame_jac)
         for f in range(n_fourier):
             through = grad[i, column + n_fourier + f] * fourier_cos[i, f] - grad[i, column + f] * fourier_sin[i, f]
             for k in range(n_dir):
                 grad_direction[k] += through * projection[k, f]
         column += 2 * n_fourier
-        for k in range(n_bins):
-            for dof in range(n_dof):
-                grad_q[i, dof] += grad[i, column + k] * bin_jac[i, k, dof]
-        column += n_bins
-        for k in range(n_bins2):
-            for dof in range(n_dof):
-                grad_q[i, dof] += grad[i, column + k] * bin2_jac[i, k, dof]
-        column += n_bins2
-        for k in range(n_planes):
-            for dof in range(n_dof):
-                grad_q[i, dof] += grad[i, column + k] * plane_jac[i, k, dof]
+        for block in (bin_jac, bin2_jac, plane_jac):
+            column = _pull_block(grad_q, grad, i, column, block)
         for k in range(n_dir):
             for dof in range(n_dof):
                 grad_q[i, dof] += grad_direction[k] * direction_jac[i, k, dof]
