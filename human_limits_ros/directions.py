@@ -25,6 +25,7 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
 
 
 def normalised(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors along the last axis (a zero vector stays zero), and the norms."""
     norm = np.linalg.norm(v, axis=-1)
     return v / np.where(norm > 0, norm, 1.0)[..., None], norm
 
