@@ -310,14 +310,10 @@ class Recorder:
 
     def wait_for(self, predicate: Any, timeout: float = 10.0) -> Any:
         """The first message recorded (earlier ones too) for which ``predicate`` holds, or None after ``timeout`` s."""
-        deadline = time.monotonic() + timeout
         with self._arrived:
-            while True:
-                match = next((message for _, message in self.messages if predicate(message)), None)
-                remaining = deadline - time.monotonic()
-                if match is not None or remaining <= 0:
-                    return match
-                self._arrived.wait(remaining)
+            return self._arrived.wait_for(
+                lambda: next((message for _, message in self.messages if predicate(message)), None), timeout
+            )
 
     def wait_until(self, holds: Any, timeout: float = 10.0) -> bool:
         """Whether ``holds(messages)`` (the (arrival time, message) pairs so far) became true within ``timeout`` s,
