@@ -2,20 +2,19 @@
 
 ``UrdfLimb.from_urdf`` reads a URDF with pinocchio and takes the revolute joints between a limb's torso link
 and its end link (a leg's toe link, where there is one). ``to_limb`` runs the URDF's own forward kinematics
-(pinocchio, one pose at a time), takes the directions of the upper segment, the lower one and, for a leg,
-the foot, in this package's body frame, and inverts kinematics.forward_kinematics on them
-(``coordinates``); dq/dq_urdf comes by the chain rule. ``from_limb`` goes back by damped Gauss-Newton on
-the directions within the URDF's limits. A DOF the URDF lacks is held at ``spec.neutral``. The straight
-elbow or knee, the Euler singularity and the costs: docs/urdf.md.
+(the chain's placements and axes as pinocchio reads them, all poses at once: chain.py), takes the directions
+of the upper segment, the lower one and, for a leg, the foot, in this package's body frame, and inverts
+kinematics.forward_kinematics on them (``coordinates``); dq/dq_urdf comes by the chain rule. ``from_limb``
+goes back by damped Gauss-Newton on the directions within the URDF's limits. A DOF the URDF lacks is held at
+``spec.neutral``. The straight elbow or knee, the Euler singularity and the costs: docs/urdf.md.
 """
 
 from __future__ import annotations
 
 import os
 import re
-import threading
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from itertools import pairwise
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
+from .chain import RevoluteChain
 from .directions import coordinates, normalised, segment_directions
 from .kinematics import check_poses
 from .limbs import DOWN, FORWARD, LimbSpec, get_limb
@@ -34,7 +34,6 @@ REP103 = {"forward": "x", "left": "y", "up": "z"}
 BODY_AXES = np.stack([FORWARD, np.cross(np.negative(DOWN), FORWARD), np.negative(DOWN)], axis=1)
 RANK_TOLERANCE = 1e-6  # singular values of the directions' Jacobian that count as motion
 REVOLUTE = re.compile(r"JointModel(R[XYZ]|RevoluteUnaligned|RUB[XYZ]|RevoluteUnboundedUnaligned)")
-LOCAL_WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 PROBES = 16  # configurations spread over the URDF's limits that the construction checks look at
 SOLVER_ITERATIONS = 100
 TRACKING_ITERATIONS = 10  # from_limb following a motion from its previous answer
@@ -113,23 +112,7 @@ class UrdfLimb:
     held: tuple[str, ...]  # this limb's DOFs the URDF lacks, held at spec.neutral (a leg without a toe link)
     inert: tuple[str, ...]  # URDF joints that move no segment direction: zero gradient, from_limb keeps them
     torso_to_body: np.ndarray  # (3, 3): torso-frame coordinates to the body frame's
-    _model: pin.Model  # the chain alone, rooted at the torso link, one frame per link after the torso
-    _frames: tuple[int, ...]
-    _unbounded: np.ndarray  # continuous joints: two configuration entries (cos, sin) each
-    _q_index: np.ndarray
-    _data: pin.Data = field(init=False, repr=False)
-    _lock: threading.Lock = field(init=False, repr=False, default_factory=threading.Lock)  # one pin.Data
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "_data", self._model.createData())
-
-    def __getstate__(self) -> dict:
-        """Pickled (the simulation process gets the joint map) without its pin.Data and lock: made anew."""
-        return {name: value for name, value in self.__dict__.items() if name not in ("_data", "_lock")}
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state, _lock=threading.Lock())
-        self.__post_init__()
+    _chain: RevoluteChain  # joint_names rooted at the torso link, one frame per link after the torso
 
     @classmethod
     def from_urdf(
@@ -195,7 +178,6 @@ class UrdfLimb:
             pose = placement(frame.parentJoint, frame.placement)
             ids.append(model.addFrame(pin.Frame(role, index[frame.parentJoint], pose, pin.FrameType.OP_FRAME)))
         unbounded = np.array([full.joints[j].nq == 2 for j in chain], dtype=bool)
-        q_index = np.array([model.joints[index[j]].idx_q for j in chain], dtype=np.intp)
         lower = np.where(unbounded, -np.inf, full.lowerPositionLimit[[full.joints[j].idx_q for j in chain]])
         upper = np.where(unbounded, np.inf, full.upperPositionLimit[[full.joints[j].idx_q for j in chain]])
         foot_dofs = tuple(spec.dof_names[k] for k, axis in enumerate(spec.joint_axes) if axis.point == 2)
@@ -208,10 +190,7 @@ class UrdfLimb:
             held=foot_dofs if spec.kind == "leg" and TOE not in links else (),
             inert=(),
             torso_to_body=torso_to_body,
-            _model=model,
-            _frames=tuple(ids),
-            _unbounded=unbounded,
-            _q_index=q_index,
+            _chain=RevoluteChain.from_model(model, ids),
         )
         return mapped._checked()
 
@@ -276,31 +255,10 @@ class UrdfLimb:
 
     def _segments(self, q_urdf: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """Segment vectors (N, n_segments, 3) in the body frame and their derivative (N, n_segments, 3, n_joints),
-        from pinocchio's forward kinematics and frame Jacobians, one pose at a time."""
-        model, data = self._model, self._data
-        configuration = np.zeros((len(q_urdf), model.nq))
-        bounded = self._q_index[~self._unbounded]
-        configuration[:, bounded] = q_urdf[:, ~self._unbounded]
-        turning = self._q_index[self._unbounded]
-        configuration[:, turning] = np.cos(q_urdf[:, self._unbounded])
-        configuration[:, turning + 1] = np.sin(q_urdf[:, self._unbounded])
-        points = np.empty((len(q_urdf), len(self._frames), 3))
-        jac = np.empty((len(q_urdf), len(self._frames), 3, self.n_joints)) if jacobian else None
-        with self._lock:
-            for pose, config in enumerate(configuration):
-                if jacobian:
-                    pin.computeJointJacobians(model, data, config)
-                    pin.updateFramePlacements(model, data)
-                    for k, frame in enumerate(self._frames):
-                        points[pose, k] = data.oMf[frame].translation
-                        jacobian_6 = pin.getFrameJacobian(model, data, frame, LOCAL_WORLD_ALIGNED)
-                        jac[pose, k] = jacobian_6.reshape(6, -1)[:3]  # (6,) where there is one joint
-                else:
-                    pin.framesForwardKinematics(model, data, config)
-                    for k, frame in enumerate(self._frames):
-                        points[pose, k] = data.oMf[frame].translation
+        by the chain's forward kinematics, all poses at once."""
+        points, derivative = self._chain.points(q_urdf, jacobian)
         vectors = np.diff(points, axis=1) @ self.torso_to_body.T
-        return vectors, (self.torso_to_body @ np.diff(jac, axis=1) if jacobian else None)
+        return vectors, (self.torso_to_body @ np.diff(derivative, axis=1) if jacobian else None)
 
     def directions(self, q_urdf: np.ndarray, jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
         """The URDF's unit segment directions (N, n_segments, 3) in the body frame: upper, lower and, with a toe
@@ -370,7 +328,7 @@ class UrdfLimb:
         q = np.asarray(q, dtype=float)
         poses = check_poses(self.spec, np.atleast_2d(q))
         target, _ = segment_directions(self.spec, poses)
-        target = target[:, : len(self._frames) - 1]
+        target = target[:, : len(self._chain.frame_joints) - 1]
         start = np.zeros(self.n_joints) if seed is None else self._joint_values(seed)
         lower, upper = (self.lower, self.upper) if within_limits else (-np.inf, np.inf)
         start = np.clip(np.broadcast_to(start, (len(poses), self.n_joints)), lower, upper)

@@ -34,6 +34,7 @@ LAYERS = {
     "human_limits_ros.ik": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.handed_back": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.directions": ("torch", "dartpy", "rclpy", "pinocchio"),
+    "human_limits_ros.chain": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.urdf": ("torch", "dartpy", "rclpy"),
     "human_limits_ros.training": ("dartpy", "rclpy"),
     "human_limits_ros.training_cli": ("dartpy", "rclpy"),
