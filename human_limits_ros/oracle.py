@@ -11,6 +11,7 @@ chosen by the parent's bin (the others).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from dataclasses import dataclass
@@ -218,7 +219,6 @@ class PosePrior:
         tables = ("jmp", "chlds", "prnts", "edges", "angleSprd", "sepPlane", "E2", "bounds")
         model = self._load("jointAngleModel_v2.mat", tables)
         static = self._load("staticPose.mat", ("di", "a"))
-        test = self._load("testPose.mat", ("S1",))
         name = "jointAngleModel_v2.mat"
         try:
             self.bin_deg = float(np.asarray(model["jmp"]).item())
@@ -228,7 +228,6 @@ class PosePrior:
             self._edges = np.asarray(model["edges"], dtype=np.intp).reshape(N_BONES, 2) - 1
             self.reference_dirs = np.asarray(static["di"], dtype=float).reshape(3, N_BONES).T
             self.fixed_vector = np.asarray(static["a"], dtype=float).reshape(3)
-            self.test_pose = np.asarray(test["S1"], dtype=float).reshape(3, N_JOINTS).T
             self._tables = {
                 child: self._child_table(model, i, child, parent)
                 for i, (child, parent) in enumerate(zip(children, parents, strict=True))
@@ -238,6 +237,16 @@ class PosePrior:
         if len(children) != 11:
             raise PosePriorError(f"{self.path / name}: expected 11 judged bones, found {len(children)}")
         self._limb_tables: dict[str, LimbTables] = {}
+
+    @functools.cached_property
+    def test_pose(self) -> np.ndarray:
+        """(17, 3) joint positions valid on every bone, testPose.mat's S1: the tables' own check of a port
+        (docs/oracle.md), read on first use; judging needs only the other two tables."""
+        test = self._load("testPose.mat", ("S1",))
+        try:
+            return np.asarray(test["S1"], dtype=float).reshape(3, N_JOINTS).T
+        except ValueError as error:
+            raise PosePriorError(f"{self.path / 'testPose.mat'}: malformed oracle table ({error})") from None
 
     def _load(self, name: str, keys: tuple[str, ...]) -> dict:
         from scipy.io import loadmat

@@ -72,6 +72,16 @@ def test_missing_table_names_the_file(table_copy):
         PosePrior(table_copy)
 
 
+def test_the_check_pose_is_read_only_when_asked_for(oracle, table_copy):
+    (table_copy / "testPose.mat").unlink()
+    without = PosePrior(table_copy)  # judging needs the other two tables alone
+    spec = LIMBS["left_arm"]
+    q = spec.sample_box(1_000, np.random.default_rng(0))
+    np.testing.assert_array_equal(without.limb_validity(spec, q), oracle.limb_validity(spec, q))
+    with pytest.raises(PosePriorError, match=r"testPose\.mat not found"):
+        without.test_pose  # noqa: B018  (read on request)
+
+
 def test_damaged_table_names_the_file(table_copy):
     (table_copy / "jointAngleModel_v2.mat").write_bytes(b"not a MATLAB file at all")
     with pytest.raises(PosePriorError, match=r"jointAngleModel_v2\.mat: not a readable MATLAB table"):
