@@ -3,7 +3,9 @@
 # Types are strict: write 1.0, not 1, for a floating-point value. ROS parameter
 # files cannot hold an empty list ([] leaves a parameter unset and the node refuses it).
 # Parameters marked (start only) are read once; the others may be changed at run time
-# (set_parameters), and a bad value is refused with the reason.
+# (set_parameters), and a bad value is refused with the reason. Each parameter's range and
+# description are declared once, in human_limits_ros/parameters.py; a parameter client reads
+# them from its descriptor (describe_parameters), and docs/parameters.md explains them.
 # "/**/human_limits" matches the node in any namespace (-r __ns:=/robot).
 /**/human_limits:
   ros__parameters:
@@ -50,11 +52,11 @@
     simulate:
       enabled: true                 # (start only)
       limbs: [left_arm]             # each must be among limbs (start only)
-      dt: 0.001                     # s, in (0, 0.01] (start only)
+      dt: 0.001                     # s (start only)
       publish_rate: 100.0           # Hz, joint_states; markers at up to 30 Hz, diagnostics at 1 Hz
       gravity: [0.0, -9.81, 0.0]    # m/s^2, body frame, +y up (start only)
       enforce_learned_limits: true  # false = box limits only; ~/set_enforcement sets this too
-      margin: 0.0                   # rad: the simulated limbs are held at C >= margin, in [-0.0873, 0.5236]
+      margin: 0.0                   # rad: the simulated limbs are held at C >= margin
       max_effort: 200.0             # N m: ~/effort_command values beyond it are rejected
       frame_id: human_limits_body   # frame of ~/markers
       initial_positions:            # rad, q order, inside the training box: start and ~/reset
