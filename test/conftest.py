@@ -1,4 +1,5 @@
-"""Shared fixtures: real objects only (the oracle's tables, the shipped networks, a private ROS domain)."""
+"""Shared fixtures: real objects only (the oracle's tables, the shipped networks, a private ROS domain, quick
+networks trained once, feature maps)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import pytest
 import rclpy
 import xacro
 
+from human_limits_ros.features import BIN_CHANNELS, PLANES, FeatureMap, fourier_projection, uses_frame_reference
+from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import LimbModel, load_limb_model
 from human_limits_ros.oracle import POSEPRIOR_ENV, PosePrior, default_poseprior_dir, poseprior_available
 from human_limits_ros.precompile import remove_stale_caches
@@ -57,6 +60,41 @@ def models() -> Callable[[str], LimbModel]:
 def networks(tmp_path_factory) -> Path:
     """A private copy of the shipped networks for the nodes the tests start (testing.copy_networks)."""
     return copy_networks(tmp_path_factory.mktemp("node") / "networks")
+
+
+@pytest.fixture(scope="session")
+def trained(oracle, tmp_path_factory) -> Path:
+    """Quick networks of three limbs (seed 7) as human-limits-train writes them, trained once for test_training
+    and test_training_cli; tests copy them before changing them."""
+    from human_limits_ros.training_cli import main as train  # torch: imported by the sessions that train only
+
+    output = tmp_path_factory.mktemp("networks")
+    for limb in ("left_arm", "right_arm", "left_leg"):
+        assert train(["--limb", limb, "--quick", "--seed", "7", "--output", str(output), "--no-progress"]) == 0
+    return output
+
+
+def random_feature_map(name: str, feature_set: str, rng: np.random.Generator) -> FeatureMap:
+    """The feature map of ``feature_set`` for limb ``name`` with random projection, reference, frame and tables."""
+    spec = LIMBS[name]
+    projection = fourier_projection(spec, 16, 3.0, rng) if "fourier" in feature_set else None
+    parts = feature_set.split("+")
+    reference = rng.normal(size=3) if uses_frame_reference(feature_set) else None
+    bins = "bins" in parts
+    bin_frame = np.linalg.qr(rng.normal(size=(3, 3)))[0] if bins else None
+    channels = BIN_CHANNELS + 4 * PLANES * ("planes" in parts)
+    bin_table = rng.normal(size=(60, 120, channels)) if bins else None
+    channels2 = BIN_CHANNELS + 4 * PLANES * ("planes2" in parts)
+    bin_table2 = rng.normal(size=(60, 120, channels2)) if "bins2" in parts else None
+    return FeatureMap(spec, feature_set, projection, reference, bin_frame=bin_frame, bin_table=bin_table,
+                      bin_table2=bin_table2)  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def feature_map() -> Callable[[str, str, np.random.Generator], FeatureMap]:
+    """(limb, feature set, rng) -> a random FeatureMap (random_feature_map), for test_features and
+    test_torch_features."""
+    return random_feature_map
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ from human_limits_ros.features import (
     PLANES,
     FeatureMap,
     fourier_projection,
-    uses_frame_reference,
 )
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.oracle import _spherical_bins
@@ -17,23 +16,8 @@ LIMB_FEATURE_SETS = [(name, feature_set) for name in LIMBS for feature_set in FE
                      if "planes2" not in feature_set or len(LIMBS[name].segment_directions) >= 3]  # fmt: skip
 
 
-def feature_map(name: str, feature_set: str, rng) -> FeatureMap:
-    spec = LIMBS[name]
-    projection = fourier_projection(spec, 16, 3.0, rng) if "fourier" in feature_set else None
-    parts = feature_set.split("+")
-    reference = rng.normal(size=3) if uses_frame_reference(feature_set) else None
-    bins = "bins" in parts
-    bin_frame = np.linalg.qr(rng.normal(size=(3, 3)))[0] if bins else None
-    channels = BIN_CHANNELS + 4 * PLANES * ("planes" in parts)
-    bin_table = rng.normal(size=(60, 120, channels)) if bins else None
-    channels2 = BIN_CHANNELS + 4 * PLANES * ("planes2" in parts)
-    bin_table2 = rng.normal(size=(60, 120, channels2)) if "bins2" in parts else None
-    return FeatureMap(spec, feature_set, projection, reference, bin_frame=bin_frame, bin_table=bin_table,
-                      bin_table2=bin_table2)
-
-
 @pytest.mark.parametrize(("name", "feature_set"), LIMB_FEATURE_SETS)
-def test_pullback_matches_finite_differences(name, feature_set, rng):
+def test_pullback_matches_finite_differences(name, feature_set, rng, feature_map):
     """The pullback of a random dC/dF equals the finite-difference gradient of dC/dF . F(q)."""
     features = feature_map(name, feature_set, rng)
     spec = features.spec
@@ -156,30 +140,6 @@ def test_a_bin_table_of_a_wrong_shape_is_refused():
     with pytest.raises(ValueError, match=r"a bin table must have shape \(rows, 2 \* rows, channels\)"):
         FeatureMap(LIMBS["left_arm"], "angles+directions+fourier+bins", np.zeros((6, 4)), bin_frame=np.eye(3),
                    bin_table=np.zeros((60, 60, 8)))  # fmt: skip
-
-
-@pytest.mark.parametrize(("name", "feature_set"), LIMB_FEATURE_SETS)
-def test_training_computes_the_features_the_model_ships(name, feature_set, rng):
-    """Training fits through torch_features, the model evaluates features.py: the same values and pullbacks."""
-    import torch
-
-    from human_limits_ros.torch_features import TorchFeatures
-
-    shipped = feature_map(name, feature_set, rng)
-    trained = TorchFeatures(shipped.spec, feature_set, shipped.projection if "fourier" in feature_set else None,
-                            shipped.reference, shipped.softening, shipped.bin_frame).double()  # fmt: skip
-    with torch.no_grad():
-        for table, values in ((trained.table, shipped.bin_table), (trained.table2, shipped.bin_table2)):
-            if table is not None:
-                table.copy_(torch.from_numpy(values))
-    q = shipped.spec.sample_box(500, rng)
-    values, pullback = shipped(q, pullback=True)
-    poses = torch.tensor(q, requires_grad=True)
-    torch_values = trained(poses)
-    weights = rng.normal(size=values.shape)
-    (torch_pullback,) = torch.autograd.grad((torch_values * torch.from_numpy(weights)).sum(), poses)
-    np.testing.assert_allclose(torch_values.detach().numpy(), values, atol=1e-9)
-    np.testing.assert_allclose(torch_pullback.numpy(), pullback(weights), atol=1e-7 * (1 + np.abs(values).max()))
 
 
 @pytest.mark.parametrize("name", ["left_leg", "right_leg"])

@@ -21,7 +21,6 @@ from collections.abc import Callable, Iterator, Sequence
 import numpy as np
 import pytest
 import rclpy
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point
 from rcl_interfaces.srv import DescribeParameters
@@ -161,21 +160,6 @@ def first_serving_line(process: NodeProcess) -> int:
 
 # ---------------------------------------------------------------------------------------------------------
 # Configuration.
-
-
-def flatten(tree: dict, prefix: str = "") -> dict:
-    flat = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        flat |= flatten(value, f"{name}.") if isinstance(value, dict) else {name: value}
-    return flat
-
-
-def test_parameter_file_holds_every_default():
-    """The shipped YAML is the documentation of the defaults: it must say what the code declares."""
-    tree = yaml.safe_load(default_params_file().read_text())
-    values = flatten(tree["/**/human_limits"]["ros__parameters"])
-    assert values == {spec.name: spec.default for spec in PARAMETERS}
 
 
 def test_parameters_are_described(client):

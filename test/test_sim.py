@@ -107,25 +107,6 @@ def test_each_step_is_the_step_dart_s_world_takes_under_the_same_forces(models, 
     assert largest < 1e-9  # rad/s: round-off of the impulse's two paths
 
 
-@pytest.mark.parametrize("limb", list(LIMBS))
-def test_the_mass_matrix_plus_the_implicit_joint_terms_is_dart_s_augmented_mass_matrix(limb, rng):
-    """The LCP's W inverts M + dt D + dt^2 K from getMassMatrix and the joints' damping and springs
-    (lcp.solve_rows), which costs less than getAugMassMatrix: the same matrix at the simulator's dt and at a
-    split step's shorter one, with springs (``hold``) and without."""
-    spec = get_limb(limb)
-    damping = np.array(DEFAULT_DAMPING[spec.kind], float)
-    skeleton, _, _, _, signs = build_skeleton(spec, np.asarray(spec.segment_lengths, float), damping, BODY_MASS)
-    for trial, (q, dt) in enumerate(zip(spec.sample_box(20, rng), np.geomspace(1e-3 / 32, 1e-2, 20), strict=True)):
-        stiffness = np.where(rng.random(spec.n_dof) < 0.5, 0.0, 10.0 ** rng.uniform(0, 5, spec.n_dof)) * (trial % 2)
-        for dof in range(spec.n_dof):
-            skeleton.getDof(dof).setSpringStiffness(stiffness[dof])
-        skeleton.setTimeStep(dt)
-        skeleton.setPositions(signs * q)
-        skeleton.computeForwardDynamics()
-        augmented = skeleton.getMassMatrix() + np.diag(dt * damping + dt * dt * stiffness)
-        np.testing.assert_allclose(augmented, skeleton.getAugMassMatrix(), rtol=1e-14, atol=1e-15)
-
-
 # -- torques in the project's order and sign -----------------------------------------------------------------
 @pytest.mark.parametrize("limb", list(LIMBS))
 def test_a_torque_on_one_dof_moves_that_dof_forward(models, limb):

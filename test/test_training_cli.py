@@ -1,0 +1,48 @@
+"""``human-limits-train``'s command line: ``--survey`` measuring trained networks again, and its refusals (real
+oracle labels, real torch, the quick networks of conftest's ``trained``)."""
+
+import json
+import shutil
+
+from human_limits_ros.model import SHIPPED_NETWORKS
+from human_limits_ros.training import TrainConfig
+from human_limits_ros.training_cli import main
+
+
+def test_survey_measures_a_trained_network_again(trained, tmp_path, capsys):
+    """--survey with unchanged code reproduces the card's survey; a changed one is rewritten, weights untouched."""
+    for path in trained.glob("left_arm.*"):
+        shutil.copy2(path, tmp_path / path.name)
+    card_path = tmp_path / "left_arm.json"
+    original = json.loads(card_path.read_text())
+    changed = original | {"safety_margin": {"safety_margin_rad": 1.0}, "gradient": {}}
+    card_path.write_text(json.dumps(changed))
+    assert main(["--limb", "left_arm", "--survey", "--output", str(tmp_path)]) == 0
+    again = json.loads(card_path.read_text())
+    assert again["safety_margin"] == original["safety_margin"] and again["gradient"] == original["gradient"]
+    assert again["weights_sha256"] == original["weights_sha256"]
+    assert "left_arm: safety margin" in capsys.readouterr().out
+
+
+def test_survey_sizes_replace_the_cards_and_are_recorded(trained, tmp_path):
+    for path in trained.glob("left_arm.*"):
+        shutil.copy2(path, tmp_path / path.name)
+    sizes = ["--survey-sizes", "3000", "800", "200"]
+    assert main(["--limb", "left_arm", "--survey", *sizes, "--output", str(tmp_path)]) == 0
+    card = json.loads((tmp_path / "left_arm.json").read_text())
+    samples, settings = card["safety_margin"]["samples"], card["training"]
+    assert (samples["uniform"], samples["perturbed"]) == (3000, 800) and samples["interior_base"] <= 200
+    assert (settings["survey_uniform"], settings["survey_perturbed"], settings["survey_interior"]) == (3000, 800, 200)
+    assert settings["per_category"] == TrainConfig.quick().per_category  # the rest of the record is kept
+
+
+def test_survey_refuses_a_classifier(oracle, tmp_path, capsys):  # the tables load first: skipped without them
+    for path in (SHIPPED_NETWORKS / "paper").glob("left_arm.*"):
+        shutil.copy2(path, tmp_path / path.name)
+    assert main(["--limb", "left_arm", "--survey", "--output", str(tmp_path)]) == 2
+    assert "no distance" in capsys.readouterr().err
+
+
+def test_missing_tables_are_one_clear_error(tmp_path, capsys):
+    assert main(["--limb", "left_arm", "--quick", "--poseprior", str(tmp_path), "--output", str(tmp_path)]) == 2
+    assert "jointAngleModel_v2.mat not found" in capsys.readouterr().err
