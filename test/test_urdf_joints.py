@@ -1,0 +1,129 @@
+"""URDF-named limbs (human_limits_ros.urdf_joints) in-process: the judgement in the URDF's joints by the chain
+rule, the held DOFs of a URDF that lacks them, joint motion and torques both ways, renaming per body and the
+refusals. Real URDFs (test/data/isb_human.urdf, ROS4HRI's where present) and shipped networks; over DDS in the
+node: test_node_urdf, test_bodies."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from human_limits_ros.limbs import LIMBS
+from human_limits_ros.urdf_joints import UrdfJointMap, urdf_joint_map
+
+DATA = Path(__file__).resolve().parent / "data"
+ISB, ISB_LINKS = DATA / "isb_human.urdf", DATA / "isb_human_links.yaml"
+
+
+@pytest.fixture(scope="module")
+def isb_map() -> UrdfJointMap:
+    return urdf_joint_map(ISB, ISB_LINKS, list(LIMBS))
+
+
+def inside_limits(joint_map: UrdfJointMap, limb: str, count: int, rng: np.random.Generator) -> np.ndarray:
+    limb_map = joint_map.maps[limb]
+    low = np.where(np.isfinite(limb_map.lower), limb_map.lower, -np.pi)
+    high = np.where(np.isfinite(limb_map.upper), limb_map.upper, np.pi)
+    return rng.uniform(low, high, size=(count, limb_map.n_joints))
+
+
+@pytest.mark.parametrize("limb", ["left_arm", "right_leg"])
+def test_the_judgement_in_urdf_joints_is_the_networks_at_the_mapped_pose_with_its_chain_rule_gradient(
+    isb_map, models, limb, rng
+):
+    model = models(limb)
+    values = inside_limits(isb_map, limb, 40, rng)
+    judgement = isb_map.judge(model, values, with_gradient=True)
+    q, _ = isb_map.to_limb(limb, values, jacobian=False)
+    np.testing.assert_array_equal(judgement.value, model.value(q))
+    np.testing.assert_array_equal(judgement.in_box, model.spec.in_box(q))
+    # dC/dq_urdf = dC/dq . dq/dq_urdf, with dq/dq_urdf by central differences of the map itself (float64; the
+    # network's own gradient is test_model's, against finite differences of its float64 weights)
+    step, periodic = 1e-6, model.spec.periodic
+    _, gradient_q = model.evaluate(q)
+    for joint in range(values.shape[1]):
+        offset = np.zeros(values.shape[1])
+        offset[joint] = step
+        ahead, behind = (isb_map.to_limb(limb, values + sign * offset, jacobian=False)[0] for sign in (1.0, -1.0))
+        moved = np.where(periodic, (ahead - behind + np.pi) % (2.0 * np.pi) - np.pi, ahead - behind) / (2 * step)
+        smooth = np.linalg.norm(moved, axis=1) < 1e2  # away from the map's degenerate poses
+        assert smooth.mean() > 0.9
+        np.testing.assert_allclose(judgement.gradient[smooth, joint], np.sum(gradient_q * moved, axis=1)[smooth],
+                                   rtol=1e-4, atol=1e-6)  # fmt: skip
+
+
+def test_a_leg_without_ankle_joints_is_judged_with_its_ankle_at_neutral(ros4hri_urdf, models, rng):
+    body_map = urdf_joint_map(ros4hri_urdf, None, list(LIMBS), "b1")
+    model = models("left_leg")
+    spec = model.spec
+    held = [spec.dof_names.index(name) for name in body_map.held("left_leg")]
+    assert held == [4, 5]
+    searched = body_map.limb_model(model)
+    q = spec.sample_box(200, rng)
+    value, gradient = searched.evaluate(q)
+    at_neutral = q.copy()
+    at_neutral[:, held] = spec.neutral[held]
+    expected, expected_gradient = model.evaluate(at_neutral)
+    np.testing.assert_array_equal(value, expected)
+    np.testing.assert_array_equal(gradient[:, held], 0.0)
+    np.testing.assert_array_equal(np.delete(gradient, held, axis=1), np.delete(expected_gradient, held, axis=1))
+    assert body_map.limb_model(models("left_arm")) is models("left_arm")  # nothing held: the model itself
+
+
+def test_joint_motion_keeps_the_pose_its_velocity_and_the_torques_work(isb_map, models, rng):
+    """Velocities: J v = q dot (J of full row rank on the ISB arm); efforts: the torque's power at every velocity
+    of the joints (efforts . v = tau . J v); limb_torque turns such efforts back into the torque."""
+    model = models("left_arm")
+    spec = model.spec
+    values = inside_limits(isb_map, "left_arm", 1, rng)[0]
+    q, _ = isb_map.to_limb("left_arm", values, jacobian=False)
+    q = q[0]
+    velocity, torque = rng.normal(size=spec.n_dof), rng.normal(size=spec.n_dof)
+    joints, joint_velocity, efforts = isb_map.joint_motion("left_arm", q, velocity, torque)
+    mapped, jac = isb_map.to_limb("left_arm", joints)
+    np.testing.assert_allclose(mapped[0], q, atol=1e-7)
+    np.testing.assert_allclose(jac[0] @ joint_velocity, velocity, atol=1e-9)
+    for other in rng.normal(size=(5, len(joints))):
+        assert efforts @ other == pytest.approx(torque @ (jac[0] @ other), abs=1e-9)
+    np.testing.assert_allclose(isb_map.limb_torque("left_arm", joints, efforts), torque, atol=1e-9)
+
+
+def test_continuous_joints_are_on_the_circle_in_the_distance(ros4hri_urdf, models):
+    body_map = urdf_joint_map(ros4hri_urdf, None, ["left_arm"], "b1")
+    limb_map = body_map.maps["left_arm"]
+    circular = np.isinf(limb_map.lower) & np.isinf(limb_map.upper)
+    a, b = np.zeros(limb_map.n_joints), np.zeros(limb_map.n_joints)
+    if circular.any():
+        joint = int(np.flatnonzero(circular)[0])
+        a[joint], b[joint] = np.pi - 0.1, -np.pi + 0.1
+        assert body_map.distance(models("left_arm"), a, b)[0] == pytest.approx(0.2)
+    bounded = int(np.flatnonzero(~circular)[0])
+    a[:], b[:] = 0.0, 0.0
+    a[bounded] = 0.3
+    assert body_map.distance(models("left_arm"), a, b)[0] == pytest.approx(0.3)
+
+
+def test_a_body_map_renames_every_joint_for_another_body(ros4hri_urdf, isb_map):
+    body_map = urdf_joint_map(ros4hri_urdf, None, ["left_arm", "left_leg"], "b1")
+    renamed = body_map.for_body("alice")
+    for limb in ("left_arm", "left_leg"):
+        assert renamed.names(limb) == tuple(name[: -len("b1")] + "alice" for name in body_map.names(limb))
+        assert renamed.maps[limb] is body_map.maps[limb]  # the same geometry: bodies differ in size only
+    with pytest.raises(ValueError, match="body id the URDF was expanded with is not given"):
+        isb_map.for_body("alice")
+
+
+def test_maps_that_would_read_a_joint_twice_or_lack_a_limb_are_refused(isb_map, tmp_path):
+    with pytest.raises(ValueError, match=r"URDF joints read by two limbs: .*left_arm, right_arm"):
+        UrdfJointMap.from_maps({"left_arm": isb_map.maps["left_arm"], "right_arm": isb_map.maps["left_arm"]})
+    with pytest.raises(ValueError, match="no limbs to serve"):
+        UrdfJointMap.from_maps({})
+    only_arm = tmp_path / "links.yaml"
+    only_arm.write_text("body_axes: {forward: x, left: -z, up: y}\n"
+                        "limbs:\n  left_arm: {torso: thorax, upper: humerus_l, lower: ulna_l, end: hand_l}\n")
+    with pytest.raises(ValueError, match="has no left_leg"):
+        urdf_joint_map(ISB, only_arm, ["left_arm", "left_leg"])
+    with pytest.raises(ValueError, match="names links by body id"):
+        urdf_joint_map(ISB, None, ["left_arm"])
