@@ -20,8 +20,9 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -34,7 +35,7 @@ from human_limits_ros.msg import BodyLimits
 from .bench_figures import Figure, print_section, progress
 from .cli import LimitsClient
 from .limbs import LIMBS
-from .testing import NodeProcess, child_environment, models_dir
+from .testing import NodeProcess, child_environment, models_dir, poll
 from .urdf_joints import UrdfJointMap, body_topic, urdf_joint_map
 
 BODIES, RATE = 10, 30.0
@@ -110,12 +111,10 @@ class Streams:
             self.client.node.destroy_subscription(subscription)
 
 
-def wait_until(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"{what} within {timeout:g} s")
-        time.sleep(0.1)
+def wait_until(condition: Callable[[], Any], timeout: float, what: str) -> None:
+    """Raise RuntimeError "``what`` within ``timeout`` s" unless ``condition()`` becomes true by then."""
+    if not poll(condition, timeout, period=0.1):
+        raise RuntimeError(f"{what} within {timeout:g} s")
 
 
 def latency_figures(what: str, latencies: np.ndarray, target: float | None) -> list[Figure]:

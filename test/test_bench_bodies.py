@@ -6,7 +6,6 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -15,7 +14,7 @@ from sensor_msgs.msg import JointState
 
 from human_limits_ros.bench_bodies import RELAY_IN, RELAY_OUT, latency_figures
 from human_limits_ros.cli import LimitsClient
-from human_limits_ros.testing import Recorder, child_environment
+from human_limits_ros.testing import Recorder, child_environment, poll
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -43,10 +42,8 @@ def test_the_relay_publishes_each_streams_messages_unchanged(domain, client):
     try:
         outputs = [Recorder(client.node, JointState, RELAY_OUT.format(index)) for index in range(2)]
         inputs = [client.node.create_publisher(JointState, RELAY_IN.format(index), 10) for index in range(2)]
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and not all(publisher.get_subscription_count() for publisher in inputs):
-            time.sleep(0.1)
-        assert all(publisher.get_subscription_count() for publisher in inputs), "the relay does not subscribe"
+        subscribed = poll(lambda: all(publisher.get_subscription_count() for publisher in inputs), 30.0, period=0.1)
+        assert subscribed, "the relay does not subscribe"
         for index, publisher in enumerate(inputs):
             message = JointState(name=[f"joint_{index}"], position=[0.25 * (index + 1)])
             message.header.stamp = client.node.get_clock().now().to_msg()

@@ -24,7 +24,7 @@ from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.msg import BodyLimits
 from human_limits_ros.srv import CheckPose
-from human_limits_ros.testing import NodeProcess, Recorder, connected_client, running_node, set_parameters
+from human_limits_ros.testing import NodeProcess, Recorder, connected_client, poll, running_node, set_parameters
 from human_limits_ros.urdf_joints import UrdfJointMap, body_topic, urdf_joint_map
 
 pytestmark = pytest.mark.timeout(120)
@@ -225,10 +225,8 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
         start = len(node.lines)
         trackers.pop("bob").close()
         assert node.wait_for_line(r"body bob: dropped", 15.0, start), node.output()
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and (client.node.count_subscribers(body_topic("bob")) or
-                                               client.node.count_publishers(body_topic("bob", "joint_limits"))):
-            time.sleep(0.1)
+        poll(lambda: not (client.node.count_subscribers(body_topic("bob")) or
+                          client.node.count_publishers(body_topic("bob", "joint_limits"))), 10.0)  # fmt: skip
         assert client.node.count_subscribers(body_topic("bob")) == 0
         assert client.node.count_publishers(body_topic("bob", "joint_limits")) == 0
         assert client.node.count_publishers(body_topic("bob", "joint_states_valid")) == 0

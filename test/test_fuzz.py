@@ -25,7 +25,7 @@ from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
-from human_limits_ros.testing import NodeProcess, Recorder, connected_client, running_node
+from human_limits_ros.testing import NodeProcess, Recorder, connected_client, poll, running_node
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -163,9 +163,7 @@ def test_solve_ik(client, library, limb, target, initial, enforce, margin):
 @pytest.fixture(scope="module")
 def efforts(client):
     publisher = client.node.create_publisher(JointState, f"{client.target}/effort_command", 10)
-    deadline = time.monotonic() + 5.0
-    while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
-        time.sleep(0.05)
+    poll(publisher.get_subscription_count, 5.0)
     yield publisher
     client.node.destroy_publisher(publisher)
 

@@ -51,6 +51,7 @@ from human_limits_ros.testing import (
     first_answer,
     get_parameter,
     grid_ticks,
+    poll,
     reserved_domain,
     ros_argument,
     running_node,
@@ -659,10 +660,7 @@ def command(publisher, names, efforts) -> None:
 @pytest.fixture
 def effort_publisher(client):
     publisher = client.node.create_publisher(JointState, "/human_limits/effort_command", 10)
-    deadline = time.monotonic() + 5.0
-    while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert publisher.get_subscription_count() > 0, "the node does not subscribe to ~/effort_command"
+    assert poll(publisher.get_subscription_count, 5.0), "the node does not subscribe to ~/effort_command"
     yield publisher
     client.node.destroy_publisher(publisher)
 

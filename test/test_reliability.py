@@ -44,6 +44,7 @@ from human_limits_ros.testing import (
     default_params_file,
     get_parameter,
     grid_ticks,
+    poll,
     process_tree,
     reserved_domain,
     ros_argument,
@@ -158,9 +159,7 @@ def test_requests_queued_while_the_node_is_stopped_are_all_answered(client, node
             time.sleep(0.3)
         finally:
             node.process.send_signal(signal.SIGCONT)
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and not all(future.done() for future in futures):
-            time.sleep(0.05)
+        poll(lambda: all(future.done() for future in futures), 10.0)
         answered = [future for future in futures if future.done()]
         assert len(answered) == count
         assert all(future.result().success for future in answered)
@@ -401,14 +400,9 @@ def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, ne
         first.process.kill()
         first.process.wait(10.0)
         killed_at, killed_ns = len(outcomes), time.time_ns()
-        deadline = time.monotonic() + 5.0
-        while running(orphan) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not running(orphan), "the killed node's simulation process lives on"
+        assert poll(lambda: not running(orphan), 5.0), "the killed node's simulation process lives on"
         second.start()
-        deadline = time.monotonic() + 20.0
-        while time.monotonic() < deadline and outcomes[-3:] != ["answered"] * 3:
-            time.sleep(0.1)
+        poll(lambda: outcomes[-3:] == ["answered"] * 3, 20.0, period=0.1)
         stop.set()
         worker.join(5.0)
         assert outcomes[:killed_at].count("answered") > 10
@@ -468,10 +462,8 @@ def test_ctrl_c_during_the_start_ends_it_quietly(domain, networks, delay):
     output, _ = process.communicate(timeout=30.0)
     assert process.returncode == 0, output
     assert "Traceback" not in output and "Error" not in output, output
-    deadline = time.monotonic() + 5.0
-    while (left := [pid for pid in started if running(pid)]) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not left, (started, output)
+    poll(lambda: not any(running(pid) for pid in started), 5.0, period=0.1)
+    assert not [pid for pid in started if running(pid)], (started, output)
 
 
 def test_a_ctrl_c_held_by_the_launcher_stops_the_node_as_it_starts(domain, networks):

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import threading
-import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -20,7 +19,7 @@ from sensor_msgs.msg import JointState
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.parameters import PARAMETERS, Settings
 from human_limits_ros.simulation import SimulationLoop, SimulationNames
-from human_limits_ros.testing import Recorder
+from human_limits_ros.testing import Recorder, poll
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -72,14 +71,9 @@ def test_the_loop_publishes_the_limbs_state_and_diagnostics_under_the_names_give
 def test_an_effort_command_moves_the_limb_until_reset_puts_it_back(node, loop):
     simulator, initial = loop.limbs["left_arm"].simulator, loop.settings.initial_positions["left_arm"]
     publisher = node.create_publisher(JointState, NAMES.effort_command, 10)
-    deadline = time.monotonic() + 5.0
-    while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
-        time.sleep(0.05)
+    assert poll(publisher.get_subscription_count, 5.0), "the loop does not subscribe to its effort command"
     publisher.publish(JointState(name=list(ARM.dof_names), effort=[0.0, 0.0, 0.0, 6.0]))  # flex the elbow
-    deadline = time.monotonic() + 5.0
-    while simulator.positions[3] < initial[3] + 0.3 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert simulator.positions[3] >= initial[3] + 0.3, simulator.positions
+    assert poll(lambda: simulator.positions[3] >= initial[3] + 0.3, 5.0), simulator.positions
     loop.stop()  # no tick moves the arm between the reset and the reading below
     assert loop.reset() == f"reset left_arm to {np.round(initial, 3).tolist()}"
     np.testing.assert_allclose(simulator.positions, initial, rtol=0, atol=1e-12)

@@ -31,6 +31,7 @@ from human_limits_ros.testing import (
     Recorder,
     call_service,
     connected_client,
+    poll,
     running_node,
     set_parameters,
     stamp_ns,
@@ -71,10 +72,7 @@ def joint_states(client) -> Recorder:
 @pytest.fixture(scope="module")
 def effort(client):
     publisher = client.node.create_publisher(JointState, "/two/human_limits/effort_command", 10)
-    deadline = time.monotonic() + 5.0
-    while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert publisher.get_subscription_count() > 0, "the simulation process does not subscribe to ~/effort_command"
+    assert poll(publisher.get_subscription_count, 5.0), "the simulation process does not subscribe to ~/effort_command"
 
     def command(torque) -> None:
         publisher.publish(JointState(name=list(ARM.dof_names), effort=[float(x) for x in torque]))
