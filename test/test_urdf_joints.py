@@ -1,7 +1,7 @@
 """URDF-named limbs (human_limits_ros.urdf_joints) in-process: the judgement in the URDF's joints by the chain
-rule, the held DOFs of a URDF that lacks them, joint motion and torques both ways, renaming per body and the
-refusals. Real URDFs (test/data/isb_human.urdf, ROS4HRI's where present) and shipped networks; over DDS in the
-node: test_node_urdf, test_bodies."""
+rule, the held DOFs of a URDF that lacks them, joint motion and torques both ways, the distance with a
+continuous joint, renaming per body and the refusals. Real URDFs (test/data/isb_human.urdf, ROS4HRI's where
+present) and shipped networks; over DDS in the node: test_node_urdf, test_bodies."""
 
 from __future__ import annotations
 
@@ -90,19 +90,18 @@ def test_joint_motion_keeps_the_pose_its_velocity_and_the_torques_work(isb_map, 
     np.testing.assert_allclose(isb_map.limb_torque("left_arm", joints, efforts), torque, atol=1e-9)
 
 
-def test_continuous_joints_are_on_the_circle_in_the_distance(ros4hri_urdf, models):
-    body_map = urdf_joint_map(ros4hri_urdf, None, ["left_arm"], "b1")
-    limb_map = body_map.maps["left_arm"]
+def test_continuous_joints_are_on_the_circle_in_the_distance(isb_map, models):
+    """The ISB right arm's shoulder plane is a continuous joint: pi - 0.1 and -pi + 0.1 are 0.2 apart; a bounded
+    joint's difference is its plain one."""
+    limb_map, model = isb_map.maps["right_arm"], models("right_arm")
     circular = np.isinf(limb_map.lower) & np.isinf(limb_map.upper)
+    assert [name for name, c in zip(limb_map.joint_names, circular, strict=True) if c] == ["shoulder_r_plane"]
+    turning, bounded = int(np.flatnonzero(circular)[0]), int(np.flatnonzero(~circular)[0])
     a, b = np.zeros(limb_map.n_joints), np.zeros(limb_map.n_joints)
-    if circular.any():
-        joint = int(np.flatnonzero(circular)[0])
-        a[joint], b[joint] = np.pi - 0.1, -np.pi + 0.1
-        assert body_map.distance(models("left_arm"), a, b)[0] == pytest.approx(0.2)
-    bounded = int(np.flatnonzero(~circular)[0])
-    a[:], b[:] = 0.0, 0.0
-    a[bounded] = 0.3
-    assert body_map.distance(models("left_arm"), a, b)[0] == pytest.approx(0.3)
+    a[turning], b[turning] = np.pi - 0.1, -np.pi + 0.1
+    assert isb_map.distance(model, a, b)[0] == pytest.approx(0.2)
+    a[bounded], b[bounded] = 0.3, -0.2
+    assert isb_map.distance(model, a, b)[0] == pytest.approx(np.hypot(0.2, 0.5))
 
 
 def test_a_body_map_renames_every_joint_for_another_body(ros4hri_urdf, isb_map):
