@@ -136,6 +136,15 @@ class LimbModel:
         network = pack_network(self.spec.mirror_signs, self.features.layout, layers, self.output == SIGMOID)
         object.__setattr__(self, "network", network)
 
+    def load_kernels(self) -> None:
+        """Evaluate once along every compiled path (one pose and a batch, with and without gradient): numba
+        loads a kernel's machine code from its cache on its first call, 20-90 ms each, which a node's first
+        requests would otherwise pay (docs/reliability.md, "The start")."""
+        poses = np.stack([self.spec.neutral, self.spec.neutral])
+        for q in (poses[:1], poses):
+            for gradient in (True, False):
+                self.evaluate(q, gradient=gradient)
+
     def evaluate_one(self, q: np.ndarray) -> tuple[float, np.ndarray]:
         """C and dC/dq (n_dof,) of one pose (n_dof,), unchecked: the simulator's per-step call.
 

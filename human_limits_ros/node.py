@@ -118,6 +118,8 @@ class HumanLimitsNode(Node):
             if self.simulation:
                 self.simulation.stop()
             raise StartupError(str(error)) from None
+        for model in self.models.values():  # now, not in the first requests, while the simulation ticks
+            model.load_kernels()
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 

@@ -30,9 +30,7 @@ def exercise(limb: str) -> None:
     model = load_limb_model(limb)
     spec = model.spec
     poses = spec.sample_box(64, np.random.default_rng(0))
-    for q in (poses[:1], poses):
-        for gradient in (True, False):
-            model.evaluate(q, gradient=gradient)
+    model.load_kernels()
     project_to_valid(model, poses[:2])
     solve_ik(model, np.array([[0.0, -0.3, -0.2]]), restarts=1, iterations=5)
     press_into_limits(model)

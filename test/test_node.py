@@ -146,9 +146,11 @@ def test_a_start_compiles_nothing_answers_and_ticks_on_time(ros, domain, network
         time.sleep(2.0)  # the exploration presses the limbs against their limits within these seconds
         _, status = arm_diagnostics(diagnostics, node="/first_start/human_limits")
         values = {value.key: value.value for value in status.values}
-        # If ticks were skipped: the kernels loaded after the node began serving (one its start missed?), or none.
+        # The first answer loads no kernel: the start loaded them (LimbModel.load_kernels); loaded in the first
+        # requests, their CPU burst once starved the first ticks of the simulation process (23 ticks skipped).
         late = [line for line in process.lines[first_serving_line(process):] if "[cache] data loaded from" in line]
-        assert values["skipped_ticks"] == "0", (values, late)
+        assert late == [], late
+        assert values["skipped_ticks"] == "0", values
     finally:
         client.close()
         assert process.stop() == 0, process.output()
