@@ -139,7 +139,7 @@ class LimbModel:
     def load_kernels(self) -> None:
         """Evaluate once along every compiled path (one pose and a batch, with and without gradient): numba
         loads a kernel's machine code from its cache on its first call, 20-90 ms each, which a node's first
-        requests would otherwise pay (docs/reliability.md, "The start")."""
+        requests would otherwise pay (docs/reliability.md, "Every kernel loaded before the first tick")."""
         poses = np.stack([self.spec.neutral, self.spec.neutral])
         for q in (poses[:1], poses):
             for gradient in (True, False):
