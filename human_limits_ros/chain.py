@@ -56,21 +56,22 @@ class RevoluteChain:
         derivatives (N, F, 3, J): axis_j x (point - origin_j) for the joints the frame hangs from, else 0."""
         count, n_joints = angles.shape
         rotation, origin = np.broadcast_to(np.eye(3), (count, 3, 3)), np.zeros((count, 3))
-        frames = np.empty((count, n_joints + 1, 3, 3))  # the root's frame, then each joint's
-        origins = np.empty((count, n_joints + 1, 3))
-        frames[:, 0], origins[:, 0] = rotation, origin
+        frame_rotations = np.empty((count, len(self.frame_joints), 3, 3))  # of the joints the frames are fixed to
+        frame_rotations[:, self.frame_joints < 0] = np.eye(3)
+        origins = np.empty((count, n_joints, 3))  # each joint's origin: the levers of the Jacobian
         world_axes = np.empty((count, n_joints, 3))
         for joint in range(n_joints):
             origin = origin + rotation @ self.offsets[joint]
             rotation = rotation @ self.rotations[joint]
             world_axes[:, joint] = rotation @ self.axes[joint]
             rotation = rotation @ _rotations(self.axes[joint], angles[:, joint])
-            frames[:, joint + 1], origins[:, joint + 1] = rotation, origin
-        slot = self.frame_joints + 1
-        points = origins[:, slot] + np.einsum("nfij,fj->nfi", frames[:, slot], self.frame_offsets)
+            origins[:, joint] = origin
+            frame_rotations[:, self.frame_joints == joint] = rotation[:, None]
+        base = np.where(self.frame_joints[None, :, None] < 0, 0.0, origins[:, np.maximum(self.frame_joints, 0)])
+        points = base + np.einsum("nfij,fj->nfi", frame_rotations, self.frame_offsets)
         if not jacobian:
             return points, None
-        lever = points[:, :, None, :] - origins[:, None, 1:, :]  # (N, F, J, 3)
+        lever = points[:, :, None, :] - origins[:, None, :, :]  # (N, F, J, 3)
         derivative = np.cross(world_axes[:, None], lever)  # (N, F, J, 3)
         derivative *= (np.arange(n_joints)[None, :] <= self.frame_joints[:, None])[None, :, :, None]
         return points, np.swapaxes(derivative, 2, 3)
