@@ -81,14 +81,31 @@ def _free_motion(v, acceleration, positions, signs, dt, v_free, end_pose):  # pr
 
 
 @njit(cache=True, nogil=True)
+def _difference(pose, base, periodic, j):  # pragma: no cover - compiled
+    """pose[j] - base[j], on the circle (within [-pi, pi)) for a full-circle DOF."""
+    difference = pose[j] - base[j]
+    if periodic[j]:
+        difference = (difference + np.pi) % (2.0 * np.pi) - np.pi
+    return difference
+
+
+@njit(cache=True, nogil=True)
+def _distance(base, pose, periodic):  # pragma: no cover - compiled
+    """The joint-space distance from ``base`` to ``pose`` (full circles on the circle)."""
+    square = 0.0
+    for j in range(pose.shape[0]):
+        difference = _difference(pose, base, periodic, j)
+        square += difference * difference
+    return np.sqrt(square)
+
+
+@njit(cache=True, nogil=True)
 def _carried(value, gradient, base, pose, periodic):  # pragma: no cover - compiled
     """C at ``pose`` to first order from C = value and dC/dq = gradient at ``base``, and the distance it is
     carried over (full circles on the circle)."""
     total, square = value, 0.0
     for j in range(pose.shape[0]):
-        difference = pose[j] - base[j]
-        if periodic[j]:
-            difference = (difference + np.pi) % (2.0 * np.pi) - np.pi
+        difference = _difference(pose, base, periodic, j)
         total += gradient[j] * difference
         square += difference * difference
     return total, np.sqrt(square)
@@ -165,8 +182,8 @@ def plan_step(q, v, acceleration, positions, dt, margin, lipschitz, periodic, ne
     v_free, _, end_pose, gradient, anchor, rows, targets, _ = work
     _free_motion(v, acceleration, positions, box.signs, dt, v_free, end_pose)
     if lipschitz < np.inf:
-        _, reach = _carried(0.0, gradient, anchor, end_pose, periodic)
-        if scalars[ANCHOR_VALUE] - lipschitz * reach >= margin + SKIP_CLEARANCE:
+        lowest = scalars[ANCHOR_VALUE] - lipschitz * _distance(anchor, end_pose, periodic)  # C's bound at q_f
+        if lowest >= margin + SKIP_CLEARANCE:
             return _box_rows_left(q, box, v_free, dt, targets)
     # C where the step begins, to first order from the nearer of the last evaluation and the free motion's
     # end: at tens of rad/s the free motion moves degrees, and across a turn of the gradient C(q_f) carried
