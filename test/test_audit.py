@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from isb_human import ISB_LINKS, ISB_URDF
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -30,7 +31,6 @@ pytestmark = pytest.mark.timeout(300)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
-DATA = Path(__file__).resolve().parent / "data"
 PERIOD = 1 / 30  # s: a tracker at 30 Hz
 PATTERN = [(True, 10), (False, 5), (True, 10), (False, 20), (True, 14), (False, 1)]  # (valid, frames) runs
 LONGEST = 20 * PERIOD  # the 20 invalid frames, to the valid frame after them
@@ -128,7 +128,7 @@ def test_native_joint_names_are_audited_per_limb(tmp_path, storage, networks, mo
 
 
 def test_a_second_urdf_human_is_audited_by_its_own_joint_names(tmp_path, networks, models, capsys):
-    isb, links = DATA / "isb_human.urdf", DATA / "isb_human_links.yaml"
+    isb, links = ISB_URDF, ISB_LINKS
     joint_map = urdf_joint_map(isb, links, list(LIMBS))
     limb_map = joint_map.maps["left_leg"]
     rng = np.random.default_rng(2)

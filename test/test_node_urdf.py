@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import yaml
 from geometry_msgs.msg import Point
+from isb_human import ISB_LINKS, ISB_URDF
 from sensor_msgs.msg import JointState
 
 from human_limits_ros.cli import LimitsClient
@@ -42,16 +43,13 @@ from human_limits_ros.urdf_joints import UrdfJointMap, urdf_joint_map
 
 pytestmark = pytest.mark.timeout(120)
 
-DATA = Path(__file__).resolve().parent / "data"
-ISB = DATA / "isb_human.urdf"
-ISB_LINKS = DATA / "isb_human_links.yaml"
-URDF_PARAMETERS = {"urdf.file": str(ISB), "urdf.links_file": str(ISB_LINKS), "simulate.exploration.enabled": True}
+URDF_PARAMETERS = {"urdf.file": str(ISB_URDF), "urdf.links_file": str(ISB_LINKS), "simulate.exploration.enabled": True}
 EXTRA = {"lumbar_flexion": 0.1, "neck": 2.0}  # joints of no limb (neck is not even in the URDF): passed over
 
 
 @pytest.fixture(scope="module")
 def joint_map() -> UrdfJointMap:
-    return urdf_joint_map(ISB, ISB_LINKS, list(LIMBS))
+    return urdf_joint_map(ISB_URDF, ISB_LINKS, list(LIMBS))
 
 
 @pytest.fixture(scope="module")
@@ -103,8 +101,8 @@ def settings_with(**changes) -> Settings:
 
 
 def test_a_urdf_file_or_its_text_gives_the_urdfs_joints(joint_map):
-    by_file = settings_with(urdf__file=str(ISB), urdf__links_file=str(ISB_LINKS))
-    by_text = settings_with(urdf__robot_description=ISB.read_text(), urdf__links_file=str(ISB_LINKS))
+    by_file = settings_with(urdf__file=str(ISB_URDF), urdf__links_file=str(ISB_LINKS))
+    by_text = settings_with(urdf__robot_description=ISB_URDF.read_text(), urdf__links_file=str(ISB_LINKS))
     for settings in (by_file, by_text):
         assert {limb: settings.joint_map.names(limb) for limb in LIMBS} == joint_map.joints
     assert by_file.simulation.joint_map.names("left_arm") == joint_map.names("left_arm")
@@ -114,15 +112,15 @@ def test_a_urdf_file_or_its_text_gives_the_urdfs_joints(joint_map):
 @pytest.mark.parametrize(
     ("changes", "message"),
     [
-        ({"urdf__file": str(ISB), "urdf__robot_description": "<robot/>"}, "give one URDF, not both"),
+        ({"urdf__file": str(ISB_URDF), "urdf__robot_description": "<robot/>"}, "give one URDF, not both"),
         ({"urdf__links_file": str(ISB_LINKS)}, "parameter urdf.links_file: set without a URDF"),
-        ({"urdf__file": str(ISB), "urdf__links_file": str(ISB_LINKS), "joints__left_arm": ["a", "b", "c", "d"]},
+        ({"urdf__file": str(ISB_URDF), "urdf__links_file": str(ISB_LINKS), "joints__left_arm": ["a", "b", "c", "d"]},
          "parameter joints.left_arm: with a URDF the joint names are the URDF's"),
-        ({"urdf__file": str(ISB)}, "names links by body id ({id}): give the id"),  # ROS4HRI's links by default
+        ({"urdf__file": str(ISB_URDF)}, "names links by body id ({id}): give the id"),  # ROS4HRI's links by default
         ({"bodies__enabled": True}, "parameter bodies.enabled: needs the URDF of one body"),
-        ({"urdf__file": str(ISB), "urdf__links_file": str(ISB_LINKS), "bodies__enabled": True},
+        ({"urdf__file": str(ISB_URDF), "urdf__links_file": str(ISB_LINKS), "bodies__enabled": True},
          "parameter bodies.enabled: the body id the URDF was expanded with is not given"),
-        ({"urdf__file": str(ISB), "urdf__links_file": str(ISB_LINKS), "urdf__id": "r", "bodies__enabled": True},
+        ({"urdf__file": str(ISB_URDF), "urdf__links_file": str(ISB_LINKS), "urdf__id": "r", "bodies__enabled": True},
          "joint names that do not end in the body id 'r': shoulder_l_plane"),
     ],
 )  # fmt: skip
@@ -266,7 +264,7 @@ def broken_links(tmp_path: Path, limb: str, **links: str) -> Path:
 
 def rigid_shoulder(tmp_path: Path) -> Path:
     path = tmp_path / "rigid.urdf"
-    path.write_text(ISB.read_text().replace('<joint name="shoulder_l_rotation" type="revolute">',
+    path.write_text(ISB_URDF.read_text().replace('<joint name="shoulder_l_rotation" type="revolute">',
                                             '<joint name="shoulder_l_rotation" type="fixed">'))  # fmt: skip
     return path
 

@@ -5,28 +5,17 @@ present) and shipped networks; over DDS in the node: test_node_urdf, test_bodies
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from isb_human import ISB_LINKS, ISB_URDF, within_joint_limits
 
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.urdf_joints import UrdfJointMap, urdf_joint_map
 
-DATA = Path(__file__).resolve().parent / "data"
-ISB, ISB_LINKS = DATA / "isb_human.urdf", DATA / "isb_human_links.yaml"
-
 
 @pytest.fixture(scope="module")
 def isb_map() -> UrdfJointMap:
-    return urdf_joint_map(ISB, ISB_LINKS, list(LIMBS))
-
-
-def inside_limits(joint_map: UrdfJointMap, limb: str, count: int, rng: np.random.Generator) -> np.ndarray:
-    limb_map = joint_map.maps[limb]
-    low = np.where(np.isfinite(limb_map.lower), limb_map.lower, -np.pi)
-    high = np.where(np.isfinite(limb_map.upper), limb_map.upper, np.pi)
-    return rng.uniform(low, high, size=(count, limb_map.n_joints))
+    return urdf_joint_map(ISB_URDF, ISB_LINKS, list(LIMBS))
 
 
 @pytest.mark.parametrize("limb", ["left_arm", "right_leg"])
@@ -34,7 +23,7 @@ def test_the_judgement_in_urdf_joints_is_the_networks_at_the_mapped_pose_with_it
     isb_map, models, limb, rng
 ):
     model = models(limb)
-    values = inside_limits(isb_map, limb, 40, rng)
+    values = within_joint_limits(isb_map.maps[limb], 40, rng)
     judgement = isb_map.judge(model, values, with_gradient=True)
     q, _ = isb_map.to_limb(limb, values, jacobian=False)
     np.testing.assert_array_equal(judgement.value, model.value(q))
@@ -77,7 +66,7 @@ def test_joint_motion_keeps_the_pose_its_velocity_and_the_torques_work(isb_map, 
     of the joints (efforts . v = tau . J v); limb_torque turns such efforts back into the torque."""
     model = models("left_arm")
     spec = model.spec
-    values = inside_limits(isb_map, "left_arm", 1, rng)[0]
+    values = within_joint_limits(isb_map.maps["left_arm"], 1, rng)[0]
     q, _ = isb_map.to_limb("left_arm", values, jacobian=False)
     q = q[0]
     velocity, torque = rng.normal(size=spec.n_dof), rng.normal(size=spec.n_dof)
@@ -123,6 +112,6 @@ def test_maps_that_would_read_a_joint_twice_or_lack_a_limb_are_refused(isb_map, 
     only_arm.write_text("body_axes: {forward: x, left: -z, up: y}\n"
                         "limbs:\n  left_arm: {torso: thorax, upper: humerus_l, lower: ulna_l, end: hand_l}\n")
     with pytest.raises(ValueError, match="has no left_leg"):
-        urdf_joint_map(ISB, only_arm, ["left_arm", "left_leg"])
+        urdf_joint_map(ISB_URDF, only_arm, ["left_arm", "left_leg"])
     with pytest.raises(ValueError, match="names links by body id"):
-        urdf_joint_map(ISB, None, ["left_arm"])
+        urdf_joint_map(ISB_URDF, None, ["left_arm"])
