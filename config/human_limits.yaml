@@ -42,7 +42,7 @@
 
     ik:
       tolerance: 0.01   # m: success when the wrist/heel is this close to the target
-      restarts: 8       # starts: the given pose plus restarts-1 valid poses spread over the box
+      restarts: 8       # starts: the given pose plus the restarts-1 valid anchor poses whose end points lie nearest the target
       bone_lengths:     # m, root to tip: upper arm, forearm / thigh, shank, foot
         left_arm: [0.30, 0.27]
         right_arm: [0.30, 0.27]

@@ -52,8 +52,8 @@ from .testing import NodeProcess, call_service, child_environment, first_answer,
 from .timing import timings
 
 BENCH_LIMB = PARAMETERS_BY_NAME["simulate.limbs"].default[0]  # the limb the default configuration simulates
-ENFORCED_RATIO_TARGET = 2.0  # issue 11: the enforced step at most twice the box-only step of the same run
-PROJECTION_RATIO_TARGET = 10.0  # issue 11: projecting N poses costs at most 10 batched evaluations of them
+ENFORCED_RATIO_TARGET = 2.0  # the target: the enforced step at most twice the box-only step of the same run
+PROJECTION_RATIO_TARGET = 10.0  # the target: projecting N poses costs at most 10 batched evaluations of them
 PUBLISH_RATE = PARAMETERS_BY_NAME["simulate.publish_rate"].default
 START_TARGET = 5.0  # s from launch to the first answer: numba's kernels are loaded from the install's cache
 EMPTY_NODE = "human_limits_bench_empty"

@@ -147,7 +147,8 @@ def _parameter_table() -> tuple[ParameterSpec, ...]:
                       Interval(1, integer=True)),
         ParameterSpec("ik.tolerance", 0.01, "solve_ik succeeds when its end point is this close to the target (m).",
                       POSITIVE),
-        ParameterSpec("ik.restarts", 8, "solve_ik starts from the given pose plus restarts-1 valid poses of the box.",
+        ParameterSpec("ik.restarts", 8, "solve_ik starts from the given pose and the restarts-1 valid anchor "
+                      "poses whose end points lie nearest the target.",
                       Interval(1, 64, integer=True)),
         ParameterSpec("urdf.file", "",
                       "A URDF file of the human model (expanded, not xacro); with it every message uses the URDF's "

@@ -14,7 +14,7 @@ from human_limits_ros.projection import (
 )
 from human_limits_ros.sampling import oracle_valid
 
-ORACLE_VALID = 0.99  # issue 11: projections at the safety margin are oracle-valid at least this often
+ORACLE_VALID = 0.99  # the target: projections at the safety margin are oracle-valid at least this often
 
 
 @pytest.fixture(scope="module", params=["left_arm", "right_leg"])
@@ -32,7 +32,7 @@ def test_invalid_poses_move_to_the_margin(model, rng):
     ok = result.success
     assert np.all(model.value(result.positions[ok]) >= margin) and spec.in_box(result.positions).all()
     np.testing.assert_allclose(result.distance, joint_distance(model, result.positions, invalid))
-    assert result.evaluations <= 10  # issue 11: at most 10 batched evaluations of the N poses
+    assert result.evaluations <= 10  # the target: at most 10 batched evaluations of the N poses
 
 
 def test_a_distance_is_the_way_there(model, rng):

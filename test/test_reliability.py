@@ -86,7 +86,7 @@ def client(ros, node) -> Iterator[LimitsClient]:
 def test_a_stalled_client_keeps_its_answer_only_with_a_deep_response_queue(client, depth, kept):
     """rmw_fastrtps hands every response of a service to every client of it: while one client takes nothing,
     another's answers fill its queue. With rclpy's default depth of 10 its own answer is pushed out and lost
-    (the loss of issue 13, made deterministic); with the library's SERVICE_QOS it waits there."""
+    (the loss once seen under `make stress`, made deterministic); with the library's SERVICE_QOS it waits there."""
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)  # fmt: skip
     stalled = rclpy.create_node(f"test_reliability_stalled_{depth}")

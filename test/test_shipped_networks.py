@@ -10,8 +10,9 @@ from human_limits_ros.sampling import balanced_poses, uniform_labelled
 from human_limits_ros.training import classification_metrics
 
 PAPER_ACCURACY = 0.95  # Jiang & Liu's three tanh layers of 128
-SHIPPED_ACCURACY = 0.965  # the distance networks' cards (balanced test sets of 150k+ poses): 96.6-96.8 %;
-# issue 11's 97 % is not reached by them (the sigmoid classifiers before them reached 97.2-97.8 %; README)
+# The target: balanced accuracy at least 97 % on the cards' balanced test sets (150k-200k poses; the shipped
+# networks' 97.0-97.3 %); a fresh sample of 20,000 a category is held to the card's figure within its noise.
+SHIPPED_ACCURACY = 0.97
 
 
 @pytest.mark.parametrize("name", list(LIMBS))

@@ -22,7 +22,7 @@ from human_limits_ros.sim import (
 from human_limits_ros.sim_experiments import random_valid_poses
 from human_limits_ros.skeleton import BODY_MASS, build_skeleton
 
-TOLERANCE = -np.radians(0.5)  # issue 11: no step ends below the margin by more (C is radians)
+TOLERANCE = -np.radians(0.5)  # the target: no step ends below the margin by more (C is radians)
 NO_GRAVITY = (0.0, 0.0, 0.0)
 LCP_LIMIT_SLACK = 1e-8  # rad: the simulator's box rows (learned limit on or off), exact up to their 1e-9 compliance
 

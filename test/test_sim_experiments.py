@@ -18,7 +18,7 @@ from human_limits_ros.sim_experiments import (
     stability,
 )
 
-TOLERANCE = -np.radians(0.5)  # issue 11: the lowest C (radians) the learned constraint may leave
+TOLERANCE = -np.radians(0.5)  # the target: the lowest C (radians, below the margin) the learned constraint may leave
 
 
 def test_satisfaction_learned_limits_hold_where_box_limits_fail(models):

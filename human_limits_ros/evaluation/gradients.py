@@ -27,7 +27,7 @@ from .figures import FigureWriter, limb_panels, number, percent, table
 
 FD_STEP = 1e-3  # rad: the network runs in float32, so C carries ~1e-7 of round-off; smaller steps measure noise
 GRADIENT_FLOOR = 1e-2  # relative mismatch is taken where |dC/dq| is at least this
-FLOOR = 0.3  # |dC/dq| at least this over the box (issue 11's target: 99 % of box poses)
+FLOOR = 0.3  # |dC/dq| at least this over the box (the target: 99 % of box poses)
 CONSISTENCY_DIRECTIONS = 16
 # Log-spaced bins of |dC/dq| (1/rad), six a decade, with the band's ends and the floor among the edges, so that
 # the shares of gradient_measures can be read off the histograms exactly (the figure plots shares per decade).
