@@ -59,8 +59,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "Settings: refinement.RefineConfig; the seed: the card's."
     )
     parser.add_argument("--limb", default="all", help=f"limb name or 'all' ({', '.join(LIMBS)})")
-    parser.add_argument("--output", type=Path, default=SHIPPED_NETWORKS,
-                        help="directory of the networks, refined in place")  # fmt: skip
+    parser.add_argument("--output", type=Path, required=True,
+                        help=f"directory of the networks, refined in place (required, so that no run refines the "
+                             f"shipped networks, {SHIPPED_NETWORKS}, unless named)")  # fmt: skip
     parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)

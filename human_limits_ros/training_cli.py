@@ -44,7 +44,9 @@ def resurvey(name: str, directory: Path, oracle: PosePrior, sizes: dict[str, int
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Train the learned joint-limit network C(q) of one or all limbs.")
     parser.add_argument("--limb", default="all", help=f"limb name or 'all' ({', '.join(LIMBS)})")
-    parser.add_argument("--output", type=Path, default=SHIPPED_NETWORKS, help="directory for networks and cards")
+    parser.add_argument("--output", type=Path, required=True,
+                        help=f"directory for networks and cards (required, so that no run overwrites the shipped "
+                             f"networks, {SHIPPED_NETWORKS}, unless named)")  # fmt: skip
     parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(

@@ -44,3 +44,10 @@ def test_the_command_takes_no_training_options(tmp_path, capsys):
         with pytest.raises(SystemExit) as refused:
             main(["--limb", "left_leg", "--output", str(tmp_path), *options])
         assert refused.value.code == 2 and "unrecognized arguments" in capsys.readouterr().err
+
+
+def test_the_directory_to_refine_must_be_named(capsys):
+    """No run refines the shipped networks by default: without --output it stops at parsing."""
+    with pytest.raises(SystemExit) as stopped:
+        main(["--limb", "left_arm"])
+    assert stopped.value.code == 2 and "--output" in capsys.readouterr().err

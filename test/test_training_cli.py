@@ -4,6 +4,8 @@ oracle labels, real torch, the quick networks of conftest's ``trained``)."""
 import json
 import shutil
 
+import pytest
+
 from human_limits_ros.model import SHIPPED_NETWORKS
 from human_limits_ros.training import TrainConfig
 from human_limits_ros.training_cli import main
@@ -46,3 +48,10 @@ def test_survey_refuses_a_classifier(oracle, tmp_path, capsys):  # the tables lo
 def test_missing_tables_are_one_clear_error(tmp_path, capsys):
     assert main(["--limb", "left_arm", "--quick", "--poseprior", str(tmp_path), "--output", str(tmp_path)]) == 2
     assert "jointAngleModel_v2.mat not found" in capsys.readouterr().err
+
+
+def test_the_output_directory_must_be_named(capsys):
+    """No run writes into the shipped networks by default: without --output it stops at parsing."""
+    with pytest.raises(SystemExit) as stopped:
+        main(["--limb", "left_arm", "--quick"])
+    assert stopped.value.code == 2 and "--output" in capsys.readouterr().err
