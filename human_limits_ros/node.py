@@ -50,7 +50,7 @@ from .limbs import get_limb
 from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
 from .model import LimbModel, ModelError, load_limb_model
 from .parameters import PARAMETERS, PARAMETERS_BY_NAME, Settings
-from .projection import check_margin
+from .projection import check_margin, valid_anchors
 from .simulation_process import Simulation
 
 NODE_NAME = "human_limits"
@@ -114,7 +114,8 @@ class HumanLimitsNode(Node):
         try:
             self.models = {limb: load_limb_model(limb, self.settings.network_directory)
                            for limb in self.settings.joint_map.limbs}  # fmt: skip
-        except ModelError as error:
+            self._check_simulated_margin(self.settings)
+        except (ModelError, ValueError) as error:
             if self.simulation:
                 self.simulation.stop()
             raise StartupError(str(error)) from None
@@ -157,9 +158,22 @@ class HumanLimitsNode(Node):
         values.update({change.name: change.value for change in changes if change.name in PARAMETERS_BY_NAME})
         return values
 
+    def _check_simulated_margin(self, settings: Settings) -> None:
+        """ValueError if simulate.margin is beyond what a simulated limb's network reaches (as ProjectPose and
+        SolveIK refuse such a margin): the limb would be pushed towards a level set that does not exist. A margin
+        up to the limb's safety margin is reached by the card's survey, and costs no check."""
+        simulation = settings.simulation
+        for limb in simulation.limbs if simulation else ():
+            model = self.models[limb]
+            if simulation.margin > (model.safety_margin or 0.0):
+                try:
+                    valid_anchors(model, simulation.margin)
+                except ValueError as error:
+                    raise ValueError(f"parameter simulate.margin: {error}") from None
+
     def _validate_parameters(self, changes: list[Parameter]) -> SetParametersResult:
         try:
-            Settings.from_parameters(self._parameter_values(changes))
+            self._check_simulated_margin(Settings.from_parameters(self._parameter_values(changes)))
         except ValueError as error:
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)

@@ -197,7 +197,7 @@ def _parameter_table() -> tuple[ParameterSpec, ...]:
         ParameterSpec("simulate.exploration.correlation_time", CORRELATION_TIME,
                       "Correlation time of the random torques (s).", POSITIVE),
         ParameterSpec("simulate.exploration.seed", 0, "Seed of the random torques (limb i uses seed + i).",
-                      read_only=True),
+                      Interval(0, integer=True), read_only=True),
     ]  # fmt: skip
     for spec in LIMBS.values():
         dofs = ", ".join(spec.dof_names)

@@ -37,6 +37,7 @@ def test_parameter_file_holds_every_default():
         ("simulate.margin", 0.7, "parameter simulate.margin: must be in [-0.0872665, 0.523599] rad, got 0.7"),
         ("simulate.margin", math.nan, "must be in [-0.0872665, 0.523599] rad, got nan"),
         ("ik.restarts", 0, "parameter ik.restarts: must be an integer in [1, 64], got 0"),
+        ("simulate.exploration.seed", -1, "parameter simulate.exploration.seed: must be an integer >= 0, got -1"),
         ("simulate.max_effort", math.inf, "parameter simulate.max_effort: must be > 0 and finite, got inf"),
         ("simulate.gravity", [0.0, -9.81], "parameter simulate.gravity: must be 3 numbers, each finite"),
         ("limbs", ["left_arm", "left_arm"], "must be a non-empty list of distinct limbs from ['left_arm'"),

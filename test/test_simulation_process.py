@@ -150,6 +150,20 @@ def test_max_effort_and_frame_id_take_effect_at_run_time(client, node, joint_sta
         assert all(result.successful for result in set_parameters(client, defaults))
 
 
+def test_a_margin_the_simulated_leg_cannot_reach_is_refused_and_one_it_can_is_taken(client):
+    """The leg's C reaches about 0.47 rad (the arm's 0.68): held at 0.45 rad it would chase a level set that
+    does not exist, so set_parameters refuses it with the reason, as ProjectPose would; 0.2 rad is taken."""
+    (refused,) = set_parameters(client, {"simulate.margin": 0.45})
+    assert not refused.successful
+    assert "parameter simulate.margin: left_leg: margin 0.4500 rad (25.8°) is beyond what the network reaches" in (
+        refused.reason
+    )
+    try:
+        assert set_parameters(client, {"simulate.margin": 0.2})[0].successful
+    finally:
+        assert set_parameters(client, {"simulate.margin": 0.0})[0].successful
+
+
 def test_a_simulate_parameter_is_in_effect_when_set_parameters_answers(client, joint_states, effort):
     """Each new simulate.max_effort judges the effort_command sent the moment set_parameters answers: the node
     waits for the simulation process to confirm (a race once rejected the diverging test's 10^5 N m under load)."""
