@@ -103,6 +103,13 @@ LEG_JOINT_AXES = (
 DOWN, FORWARD = (0.0, -1.0, 0.0), (0.0, 0.0, -1.0)  # the agent faces -z, +y is up
 
 
+def wrapped_difference(a: np.ndarray, b: np.ndarray, periodic: np.ndarray | bool = True) -> np.ndarray:
+    """a - b, where ``periodic`` (a mask over the last axis, or True for all) the short way round the circle, in
+    [-pi, pi): full-circle DOFs and continuous joints (docs/distance.md, "The metric")."""
+    difference = np.asarray(a) - np.asarray(b)
+    return np.where(periodic, (difference + np.pi) % TWO_PI - np.pi, difference)
+
+
 def _frozen(array: np.ndarray) -> np.ndarray:
     array = np.array(array)
     array.setflags(write=False)

@@ -17,6 +17,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .kinematics import check_poses
+from .limbs import wrapped_difference
 from .model import LimbModel
 
 MAX_ITERATIONS = 6  # batched evaluations of the poses still short, per pass
@@ -78,8 +79,7 @@ def valid_anchors(model: LimbModel, margin: float) -> np.ndarray:
 
 def joint_difference(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a - b, the full-circle DOFs' parts the short way round the circle (in [-pi, pi))."""
-    difference = a - b
-    return np.where(model.spec.periodic, (difference + np.pi) % (2.0 * np.pi) - np.pi, difference)
+    return wrapped_difference(a, b, model.spec.periodic)
 
 
 def joint_distance(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .lcp import Box
-from .limbs import LimbSpec, get_limb
+from .limbs import LimbSpec, get_limb, wrapped_difference
 from .model import LimbModel, load_limb_model
 from .sim_step import (
     ACTIVATIONS,
@@ -362,9 +362,7 @@ class LimbSimulator:
         target = self.positions if at is None else self._checked(at, "hold pose")
         with self._lock:
             # DART keeps periodic angles unwrapped: rest at its own coordinate plus the shortest way there.
-            offset = target - self._positions
-            offset = np.where(self._periodic, (offset + np.pi) % (2.0 * np.pi) - np.pi, offset)
-            rest = self._q + self._signs * offset
+            rest = self._q + self._signs * wrapped_difference(target, self._positions, self._periodic)
             for dof in dofs:
                 handle = self._skeleton.getDof(int(dof))
                 handle.setSpringStiffness(float(stiffness))

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kinematics import axis_rotation
-from .limbs import FLEXION_DOF, LIMBS
+from .limbs import FLEXION_DOF, LIMBS, wrapped_difference
 from .model import LimbModel, load_limb_model
 from .sampling import rejection_sample
 from .sim import (
@@ -210,16 +210,11 @@ def pose_dependent_range(model: LimbModel, scan_points: int = 1801, duration: fl
             q = sim.state.positions
             if q[FLEXION_DOF] > reached:
                 reached, at_max = q[FLEXION_DOF], q
-            drift = max(drift, float(np.max(np.abs(_angle_difference(q[held], start[held])))))
+            drift = max(drift, float(np.max(np.abs(wrapped_difference(q[held], start[held])))))
             lowest = min(lowest, sim.value)
         results.append(JointRange(label, float(start[FLEXION_DOF]), float(reached), (low, high), drift,
                                   float(lowest), valid_interval(model, at_max, FLEXION_DOF, scan_points)))  # fmt: skip
     return results
-
-
-def _angle_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a - b wrapped into [-pi, pi)."""
-    return (a - b + np.pi) % (2.0 * np.pi) - np.pi
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ import numpy as np
 
 from .joint_map import JointMap, repeated_names
 from .kinematics import check_poses
-from .limbs import LimbSpec, get_limb
+from .limbs import LimbSpec, get_limb, wrapped_difference
 from .model import LimbModel
 from .urdf import UrdfLimb, load_links
 
@@ -144,9 +144,7 @@ class UrdfJointMap(JointMap):
         """(N,) Euclidean distance of joint values, continuous joints on the circle."""
         limb_map = self._map(model.name)
         circular = np.isinf(limb_map.lower) & np.isinf(limb_map.upper)
-        difference = np.atleast_2d(a) - np.atleast_2d(b)
-        difference = np.where(circular, (difference + np.pi) % (2.0 * np.pi) - np.pi, difference)
-        return np.linalg.norm(difference, axis=-1)
+        return np.linalg.norm(wrapped_difference(np.atleast_2d(a), np.atleast_2d(b), circular), axis=-1)
 
     def limb_model(self, model: LimbModel) -> LimbModel | HeldModel:
         held = self.held(model.name)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from human_limits_ros.limbs import LIMBS, get_limb
+from human_limits_ros.limbs import LIMBS, get_limb, wrapped_difference
 
 
 def test_four_limbs_with_axis_names():
@@ -35,3 +35,12 @@ def test_unknown_limb_names_the_choices():
 def test_table_is_read_only():
     with pytest.raises(ValueError):
         LIMBS["left_arm"].lower[0] = 1.0
+
+
+def test_a_wrapped_difference_goes_the_short_way_round_only_where_periodic():
+    a, b = np.array([[np.pi - 0.1, 0.1, 3.0]]), np.array([[-np.pi + 0.1, 2 * np.pi, -3.0]])
+    periodic = np.array([True, True, False])
+    assert wrapped_difference(a, b, periodic) == pytest.approx(np.array([[-0.2, 0.1, 6.0]]))
+    assert wrapped_difference(a, b) == pytest.approx(np.array([[-0.2, 0.1, 6.0 - 2 * np.pi]]))
+    difference = wrapped_difference(np.linspace(-20, 20, 401), 0.0)
+    assert difference.min() >= -np.pi and difference.max() < np.pi
