@@ -292,8 +292,20 @@ class SimulationLoop:
             return
         joint_map = self.settings.joint_map
         with self._lock:
+            torques = {}
             for limb, effort in efforts.items():
                 values = self._published.get(limb)
                 if values is None:
                     values = joint_map.from_limb(limb, self.limbs[limb].simulator.state.positions)[0]
-                self.limbs[limb].command = joint_map.limb_torque(limb, values, effort)
+                torques[limb] = joint_map.limb_torque(limb, values, effort)
+            # A URDF's efforts map to the limb's DOFs through (J^T)^+, which grows without bound where J is near
+            # singular (the shoulder's Euler singularity, a straight elbow): the limit holds there too.
+            too_large = [f"{limb} {np.abs(torque).max():g}" for limb, torque in torques.items()
+                         if np.abs(torque).max() > limit]  # fmt: skip
+            if not too_large:
+                for limb, torque in torques.items():
+                    self.limbs[limb].command = torque
+        if too_large:
+            self._node.get_logger().warning(
+                f"effort_command rejected: at the limb's pose the efforts are torques beyond simulate.max_effort = "
+                f"{limit:g} N m in its DOFs: {', '.join(too_large)}", throttle_duration_sec=1.0)  # fmt: skip

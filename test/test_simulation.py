@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from isb_human import ISB_LINKS, ISB_URDF
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -20,6 +21,7 @@ from human_limits_ros.limbs import LIMBS
 from human_limits_ros.parameters import PARAMETERS, Settings
 from human_limits_ros.simulation import SimulationLoop, SimulationNames
 from human_limits_ros.testing import Recorder, poll
+from human_limits_ros.urdf_joints import urdf_joint_map
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -43,12 +45,18 @@ def node(ros) -> Iterator[Node]:
     node.destroy_node()
 
 
+def started_loop(node: Node, models, **parameters) -> SimulationLoop:
+    """The loop of the simulation settings with these parameters (name -> value) over the defaults."""
+    values = {spec.name: spec.default for spec in PARAMETERS} | parameters
+    settings = Settings.from_parameters(values).simulation
+    return SimulationLoop(node, dataclasses.replace(settings, exploration=False), {"left_arm": models("left_arm")},
+                          NAMES)  # fmt: skip
+
+
 @pytest.fixture
 def loop(node, models) -> Iterator[SimulationLoop]:
     """The default simulation settings (the left arm), without exploration: gravity and commands move it."""
-    settings = Settings.from_parameters({spec.name: spec.default for spec in PARAMETERS}).simulation
-    loop = SimulationLoop(node, dataclasses.replace(settings, exploration=False), {"left_arm": models("left_arm")},
-                          NAMES)  # fmt: skip
+    loop = started_loop(node, models)
     yield loop
     loop.stop()
 
@@ -79,3 +87,30 @@ def test_an_effort_command_moves_the_limb_until_reset_puts_it_back(node, loop):
     np.testing.assert_allclose(simulator.positions, initial, rtol=0, atol=1e-12)
     assert simulator.steps == 0 and np.all(simulator.velocities == 0.0)
     np.testing.assert_array_equal(loop.limbs["left_arm"].command, 0.0)  # the command ended with the reset
+
+
+def test_urdf_efforts_that_are_torques_beyond_the_limit_in_the_limbs_dofs_are_rejected(node, models):
+    """The ISB arm's efforts reach the limb's DOFs through (J^T)^+, which grows as 1/(the elbow's flexion) near a
+    straight elbow: there 1 N m a joint is about 240 N m in q, beyond simulate.max_effort (200 N m), and is
+    rejected as efforts beyond it are; the same efforts with the elbow bent are applied."""
+    singular = [0.2985, 0.5268, 0.6465, 0.005, -1.3656, -0.8967]  # URDF joint values, C = 15° there
+    regular = [0.2985, 0.5268, 0.6465, 1.2, -1.3656, -0.8967]  # the elbow bent by 69°
+    efforts = [1.0] * len(singular)
+    arm = urdf_joint_map(ISB_URDF, ISB_LINKS, ["left_arm"])
+    for values, applied in ((singular, False), (regular, True)):
+        initial = arm.to_limb("left_arm", np.array(values), jacobian=False)[0][0]  # the limb's q
+        loop = started_loop(node, models, **{"urdf.file": str(ISB_URDF), "urdf.links_file": str(ISB_LINKS),
+                                             "simulate.gravity": [0.0, 0.0, 0.0],
+                                             "simulate.initial_positions.left_arm": initial.tolist()})  # fmt: skip
+        try:
+            names = loop.settings.joint_map.names("left_arm")
+            publisher = node.create_publisher(JointState, NAMES.effort_command, 10)
+            assert poll(publisher.get_subscription_count, 5.0)
+            publisher.publish(JointState(name=list(names), effort=efforts))
+            command = loop.limbs["left_arm"]
+            assert poll(lambda command=command: np.any(command.command != 0.0), 2.0) == applied, initial
+            if applied:
+                assert np.abs(command.command).max() <= loop.settings.max_effort
+        finally:
+            loop.stop()
+            node.destroy_publisher(publisher)
