@@ -25,7 +25,8 @@ from .projection import check_margin, project_to_valid, valid_anchors
 TOLERANCE = 1e-4  # metres: converged
 # A step is accepted only this far beyond the margin (radians): float32 evaluations of one pose differ with the
 # batch they are in and the path (batched or one-pose) by up to 2.4e-7 rad (measured), so that an answer at the
-# margin by one evaluation could be a hair below it by the next (the report once counted 8-15 % so).
+# margin by one evaluation could be a hair below it by the next (the report once counted 8-15 % so). The descent
+# judges a step among the rows still descending, solve_ik judges the answers among all rows: different batches.
 ROUND_OFF = 1e-6
 TARGET_BALL = 0.9  # random IK targets fill a ball of this share of the limb's reach
 
@@ -69,36 +70,41 @@ def _nearest_starts(model: LimbModel, targets: np.ndarray, count: int, margin: f
 
 
 def _descend(model, targets, q, enforce, goal, lengths, iterations):
-    """Damped Gauss-Newton with the linearised constraint; vectorised over (targets, starts)."""
+    """Damped Gauss-Newton with the linearised constraint; vectorised over (targets, starts).
+
+    Each iteration evaluates the network and the kinematics for the rows still descending only: a row within
+    TOLERANCE of its target never moves again (a step is kept only if it reaches closer), so it keeps the pose it
+    converged to at no further cost."""
     spec = model.spec
     n = spec.n_dof
+    q = np.array(q, dtype=float)  # updated in place, row by row
     damping = np.full(len(q), 1e-3)
     point, jac = end_point(model, q, lengths)
     error = np.linalg.norm(targets - point, axis=1)
     for _ in range(iterations):
-        active = error > TOLERANCE
-        if not active.any():
+        rows = np.flatnonzero(error > TOLERANCE)
+        if not len(rows):
             break
-        residual = targets - point
-        hessian = np.einsum("nki,nkj->nij", jac, jac) + damping[:, None, None] * np.eye(n)
-        step = np.linalg.solve(hessian, np.einsum("nki,nk->ni", jac, residual)[..., None])[..., 0]
+        at, at_jac, at_damping, at_target = q[rows], jac[rows], damping[rows], targets[rows]
+        residual = at_target - point[rows]
+        hessian = np.einsum("nki,nkj->nij", at_jac, at_jac) + at_damping[:, None, None] * np.eye(n)
+        step = np.linalg.solve(hessian, np.einsum("nki,nk->ni", at_jac, residual)[..., None])[..., 0]
         if enforce:
-            value, grad = model.evaluate(q)
+            value, grad = model.evaluate(at)
             slack = value + np.sum(grad * step, axis=1) - goal
             h_grad = np.linalg.solve(hessian, grad[..., None])[..., 0]
             lam = np.maximum(0.0, -slack) / np.maximum(np.sum(grad * h_grad, axis=1), 1e-12)
             step += lam[:, None] * h_grad
-        candidate = spec.clip_to_box(q + step)
+        candidate = spec.clip_to_box(at + step)
         new_point, new_jac = end_point(model, candidate, lengths)
-        new_error = np.linalg.norm(targets - new_point, axis=1)
-        accept = active & (new_error < error)
+        new_error = np.linalg.norm(at_target - new_point, axis=1)
+        accept = new_error < error[rows]
         if enforce:
             accept &= model.value(candidate) >= goal + ROUND_OFF
-        q = np.where(accept[:, None], candidate, q)
-        point = np.where(accept[:, None], new_point, point)
-        jac = np.where(accept[:, None, None], new_jac, jac)
-        error = np.where(accept, new_error, error)
-        damping = np.where(accept, np.maximum(damping / 3.0, 1e-6), np.minimum(damping * 4.0, 1e6))
+        taken = rows[accept]
+        q[taken], point[taken], jac[taken] = candidate[accept], new_point[accept], new_jac[accept]
+        error[taken] = new_error[accept]
+        damping[rows] = np.where(accept, np.maximum(at_damping / 3.0, 1e-6), np.minimum(at_damping * 4.0, 1e6))
     return q, error
 
 

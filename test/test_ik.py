@@ -3,13 +3,14 @@
 import numpy as np
 import pytest
 
-from human_limits_ros.ik import end_point, random_targets, solve_ik
+from human_limits_ros import ik
+from human_limits_ros.ik import TOLERANCE, end_point, random_targets, solve_ik
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.sampling import oracle_valid
 
-# IK solutions at the safety margin are oracle-valid at least this often: issue 11's 99 % on the arms (measured
-# 100 % on the left arm); the legs reach 97.7 % (left leg: 7 of 300 solutions in one region of hip extension with
-# a bent knee where the network is wrong by more than its 8° margin), short of the target.
+# IK solutions at the safety margin are oracle-valid at least this often: the target's 99 % on the arms (the
+# report: 99.6-100 % of 3,000 targets); the refined legs give 99.5-99.6 % on 3,000 targets at their 6°, but 300
+# targets at that rate fall below 99 % one time in fifteen, so the legs are held to 97 % here.
 ORACLE_VALID = {"arm": 0.99, "leg": 0.97}
 
 
@@ -88,6 +89,48 @@ def test_initial_positions_are_used(model):
     target = end_point(model, start, None, jacobian=False)[0]
     solution = solve_ik(model, target, initial=start, restarts=1, margin=min(0.0, model.value(start)[0]))
     assert solution.reach_error[0] < 1e-4
+
+
+class PoseByPose:
+    """The network evaluated one pose at a time (its compiled one-pose path): a pose's C and dC/dq then do not depend
+    on the batch it is in, as the float32 matrix products' last bits do. Records the batch sizes asked for."""
+
+    def __init__(self, model):
+        self.spec, self._model, self.sizes = model.spec, model, []
+
+    def evaluate(self, q):
+        self.sizes.append(len(q))
+        pairs = [self._model.evaluate_one(row) for row in q]
+        return np.array([c for c, _ in pairs]), np.array([g for _, g in pairs]).reshape(len(q), -1)
+
+    def value(self, q):
+        return np.array([self._model.evaluate_one(row)[0] for row in q])
+
+
+def descent_problem(model, count=12):
+    """(targets, starts) of _descend: starts beyond the margin; half the targets a millimetre from their start's end
+    point (reached in a step or two), half anywhere in the reach ball (most take many steps or are never reached)."""
+    rng = np.random.default_rng(7)
+    q = model.spec.sample_box(2000 * count, rng)
+    q = q[model.value(q) > model.safety_margin + np.radians(2.0)][: 2 * count]
+    assert len(q) == 2 * count
+    near = end_point(model, q[:count], None, jacobian=False)[0] + 1e-3 * rng.standard_normal((count, 3)) / np.sqrt(3)
+    return np.concatenate([near, random_targets(model.spec, count, rng)]), q
+
+
+def test_a_row_descends_alone_whatever_the_others_do(model):
+    """With C's evaluation batch-invariant, every row's answer is bit for bit the same solved with all the others, with
+    half of them or a few iterations fewer once it has converged: a converged row keeps the pose it converged to."""
+    targets, starts = descent_problem(model)
+    margin = model.safety_margin
+    q, error = ik._descend(PoseByPose(model), targets, starts, True, margin, None, 200)
+    for part in (np.arange(0, len(starts), 2), np.arange(1, len(starts), 2)):
+        q_part, error_part = ik._descend(PoseByPose(model), targets[part], starts[part], True, margin, None, 200)
+        assert np.array_equal(q_part, q[part]) and np.array_equal(error_part, error[part])
+    early_q, early_error = ik._descend(PoseByPose(model), targets, starts, True, margin, None, 3)
+    converged = early_error <= TOLERANCE
+    assert converged.sum() >= len(starts) // 4
+    assert np.array_equal(q[converged], early_q[converged]) and np.array_equal(error[converged], early_error[converged])
 
 
 @pytest.mark.parametrize("targets", [np.zeros((2, 2)), np.array([[np.nan, 0.0, 0.0]])])
