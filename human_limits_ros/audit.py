@@ -6,8 +6,10 @@ negative C, degrees) and the longest invalid stretch (seconds of the recording's
 invalid frame to the next valid one). ROS4HRI body topics (/humans/bodies/<id>/joint_states) are read with
 the URDF's map renamed for <id>, other topics with the URDF's own names (--urdf) or the limbs' own names.
 Vectorised: one deserialisation per message, then per topic and limb one map and one network evaluation of
-all its frames. No node, no ROS graph. A recording that cannot be read, holds no JointState, or a named
-topic that is missing or of another type ends the audit with one line and exit status 2.
+all its frames. No node, no ROS graph. A recording that cannot be read, holds no JointState, or none with as
+many positions as names, a named topic that is missing or of another type, a URDF, links file or network
+directory that cannot be read and a --plot file that cannot be written end the audit with one line and exit
+status 2.
 """
 
 from __future__ import annotations
@@ -37,6 +39,10 @@ PROGRESS_FROM = 20_000  # messages: a progress bar (on a terminal) for recording
 
 class AuditError(RuntimeError):
     """The audit cannot go on: one line for people."""
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())
 
 
 @dataclass
@@ -115,11 +121,14 @@ def read_joint_states(path: Path, topics: Sequence[str]) -> tuple[dict[str, Fram
                     rows = groups[connection.topic].setdefault(tuple(message.name), ([], []))
                     rows[0].append(index)
                     rows[1].append(np.asarray(message.position, dtype=float))
+            if not any(times.values()):
+                raise AuditError(f"{path}: none of its {count} {JOINT_STATE} messages has as many positions as "
+                                 f"names")  # fmt: skip
     except AuditError:
         raise
     except Exception as error:  # rosbags raises many kinds on a broken file (ReaderError, sqlite, mcap, KeyError)
         raise AuditError(f"{path}: not a readable rosbag2 recording ({type(error).__name__}: "
-                         f"{' '.join(str(error).split())})") from None  # fmt: skip
+                         f"{_one_line(error)})") from None  # fmt: skip
     frames = {topic: Frames(np.asarray(times[topic], dtype=np.int64), groups[topic], malformed[topic])
               for topic in chosen}  # fmt: skip
     return frames, storage_of(recording_folder(path))
@@ -221,8 +230,11 @@ def audit(path: Path, topics: Sequence[str] = (), urdf: str | None = None, links
     if urdf:
         try:
             urdf_map = urdf_joint_map(urdf, links, list(LIMBS), body_id)
+        except (OSError, UnicodeDecodeError) as error:  # a file there but unreadable (permission, I/O, not text)
+            files = f"--urdf {urdf} --links {links}" if links else f"--urdf {urdf} (ROS4HRI's links)"
+            raise AuditError(f"{files}: not readable ({type(error).__name__}: {_one_line(error)})") from None
         except ValueError as error:
-            raise AuditError(f"--urdf/--links: {error}") from None
+            raise AuditError(f"--urdf/--links: {_one_line(error)}") from None
     elif links:
         raise AuditError("--links needs --urdf (the URDF whose links it names)")
     frames, storage = read_joint_states(path, topics)
@@ -231,6 +243,9 @@ def audit(path: Path, topics: Sequence[str] = (), urdf: str | None = None, links
         models = {limb: load_limb_model(limb, network_directory) for limb in LIMBS}
     except ModelError as error:
         raise AuditError(str(error)) from None
+    except (OSError, UnicodeDecodeError) as error:  # load_limb_model lets these through: a file, a card not text
+        where = f"--network-directory {network_directory}" if network_directory else "the shipped networks"
+        raise AuditError(f"{where}: not readable networks ({type(error).__name__}: {_one_line(error)})") from None
     start = min(int(f.times[0]) for f in frames.values() if len(f.times))
     return [audit_topic(topic, frames[topic], maps[topic], models, start) for topic in frames], storage
 
@@ -267,6 +282,21 @@ def as_text(path: Path, storage: str, reports: Sequence[TopicReport]) -> str:
     return "\n".join(lines)
 
 
+def check_plot_file(output: Path) -> None:
+    """AuditError unless --plot names a file matplotlib can write, in a folder that exists: said before the
+    audit's work rather than after it (matplotlib would write a folder's name + .png beside it)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    formats = sorted(FigureCanvasAgg.get_supported_filetypes())
+    if output.is_dir():
+        raise AuditError(f"--plot {output}: a folder, not a file to draw into")
+    if not output.parent.is_dir():
+        raise AuditError(f"--plot {output}: no folder {output.parent}")
+    if output.suffix[1:].lower() not in formats:
+        raise AuditError(f"--plot {output}: name a file of an image format matplotlib writes "
+                         f"({', '.join('.' + kind for kind in formats)})")  # fmt: skip
+
+
 def plot(reports: Sequence[TopicReport], output: Path) -> None:
     """C (degrees) over the recording's time, one panel per limb, one line per topic."""
     import matplotlib
@@ -298,11 +328,18 @@ def plot(reports: Sequence[TopicReport], output: Path) -> None:
 
 def run_audit(args: argparse.Namespace) -> int:
     try:
+        if args.plot:
+            check_plot_file(args.plot)
         reports, storage = audit(args.recording, args.topic, args.urdf, args.links, args.id, args.network_directory)
     except AuditError as error:
         print(f"human-limits audit: {error}", file=sys.stderr)
         return EXIT_AUDIT_FAILED
     print(as_json(args.recording, storage, reports) if args.json else as_text(args.recording, storage, reports))
+    sys.stdout.flush()  # here, where the CLI stops quietly if the reader left (a pipe), not at exit
     if args.plot:
-        plot(reports, args.plot)
+        try:
+            plot(reports, args.plot)
+        except OSError as error:  # checked before, but a file can still fail to be written
+            print(f"human-limits audit: --plot {args.plot}: not written ({_one_line(error)})", file=sys.stderr)
+            return EXIT_AUDIT_FAILED
     return 0

@@ -35,11 +35,13 @@ from typing import Any
 
 import rclpy
 from geometry_msgs.msg import Point
-from rclpy.exceptions import InvalidHandle
+from rclpy.exceptions import InvalidHandle, NameValidationException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.expand_topic_name import expand_topic_name
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.validate_full_topic_name import validate_full_topic_name
 from sensor_msgs.msg import JointState
 
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
@@ -62,6 +64,19 @@ SPIN_PERIOD = 0.1  # s: the slices executors spin in (spin_until): a close or Ct
 RACE_WINDOW = 5.0
 FIRST_ANSWER_WAIT = 1.0  # s: a first request unanswered this long is sent again; also how often call checks
 BUSY = "node busy: "  # how the node's refusal of a heavy request without a turn begins
+DISCOVERY_POLL = 0.05  # s: how often ``wait`` looks whether a service is discovered
+# s (32 years): the longest wait a --timeout or watch's 1/--rate may ask for. threading's waits overflow beyond
+# threading.TIMEOUT_MAX (9.2e9 s), time.sleep sooner: its deadline (the monotonic clock + the wait) must fit too
+LONGEST_WAIT = 1e9
+
+
+def checked_timeout(timeout: float) -> float:
+    """``timeout`` if it is a finite number of seconds > 0 (at most LONGEST_WAIT), else ValueError: a NaN
+    deadline never passes (``call`` would send requests forever) and an infinite one overflows a wait."""
+    if not 0.0 < timeout <= LONGEST_WAIT:  # NaN fails both
+        raise ValueError(f"a timeout must be a finite number of seconds > 0 (at most {LONGEST_WAIT:.3g}), "
+                         f"got {timeout!r}")  # fmt: skip
+    return timeout
 
 
 def spin_until(executor: Executor, done: Callable[[], bool]) -> None:
@@ -133,14 +148,24 @@ class LimitsClient:
             spin_until(self._executor, self._closing.is_set)
 
     def wait(self, timeout: float, services: Sequence[str] = tuple(SERVICES)) -> None:
-        """Block until the services are discovered, or raise NodeUnavailable."""
-        deadline = time.monotonic() + timeout
+        """Block until the services are discovered, or raise NodeUnavailable after ``timeout`` s."""
+        self._wait_until(time.monotonic() + checked_timeout(timeout), timeout, services)
+
+    def _wait_until(self, deadline: float, timeout: float, services: Sequence[str]) -> None:
+        """``wait`` up to ``deadline`` (monotonic), every DISCOVERY_POLL s: rclpy's wait_for_service sleeps in
+        quarters of a second and so overruns a deadline by up to one."""
         for name in services:
-            if not self._clients[name].wait_for_service(timeout_sec=max(0.0, deadline - time.monotonic())):
-                raise NodeUnavailable(self._unavailable(f"{self.target}/{name} is not offered", timeout))
+            client = self._clients[name]
+            while not client.service_is_ready():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self.node.context.ok():
+                    raise NodeUnavailable(self._unavailable(f"{self.target}/{name} is not offered", timeout))
+                time.sleep(min(DISCOVERY_POLL, remaining))
 
     def call(self, service: str, request: Any, timeout: float = 5.0) -> Any:
-        """The node's response, or NodeUnavailable if the service is absent or silent for ``timeout`` s.
+        """The node's response, or NodeUnavailable if the service is absent or silent for ``timeout`` s: one
+        deadline for the service's discovery and its answer together. ValueError for a timeout that is not a
+        finite number > 0 (``checked_timeout``).
 
         The request is sent again (within ``timeout``) when it cannot be answered any more: until a service
         has answered this client once, after FIRST_ANSWER_WAIT s (discovery reports a service once its
@@ -150,10 +175,11 @@ class LimitsClient:
         FIRST_ANSWER_WAIT s; docs/reliability.md. Every request of the node is a query, so a repeat changes
         nothing but the load; the copies still with a live server stay pending, and the first answer that
         is not a busy refusal is the result (``settled``)."""
+        deadline = time.monotonic() + checked_timeout(timeout)
         client, name = self._clients[service], f"{self.target}/{service}"
         if not client.service_is_ready():
-            self.wait(timeout, (service,))
-        deadline, answered = time.monotonic() + timeout, threading.Event()
+            self._wait_until(deadline, timeout, (service,))
+        answered = threading.Event()
 
         def send() -> Any:
             sent = client.call_async(request)
@@ -317,12 +343,75 @@ def run_watch(client: LimitsClient, args: argparse.Namespace) -> int:
     return 0
 
 
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def timeout_value(text: str) -> float:
+    """--timeout: seconds, a finite number > 0 (checked_timeout)."""
+    try:
+        return checked_timeout(_number(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, a finite number > 0 (at most {LONGEST_WAIT:.3g}), "
+                                         f"got {text!r}") from None  # fmt: skip
+
+
+def rate_value(text: str) -> float:
+    """watch's --rate: prints per second whose period a sleep can take, or 0 (as inf: every message)."""
+    value = _number(text)
+    if not (value == 0.0 or value >= 1.0 / LONGEST_WAIT):  # NaN and negative rates fail
+        raise argparse.ArgumentTypeError(f"expected prints per second, a number > 0 (at least {1.0 / LONGEST_WAIT:.3g})"
+                                         f", or 0 for every message, got {text!r}")  # fmt: skip
+    return value
+
+
+def count_value(text: str) -> int:
+    """watch's --count: 0 (never stop) or a number of prints."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number of prints >= 0 (0: never stop), got {text!r}")
+    return value
+
+
+def _name_problem(error: Exception) -> str:
+    """rclpy's complaint about a name, on one line: the reason, without its caret drawing or C source."""
+    reason = str(error).splitlines()[0].split(", at /")[0].rstrip(":")
+    return reason.split(": ", 1)[1] if reason.startswith("Invalid ") and ": " in reason else reason
+
+
+def node_value(text: str) -> str:
+    """--node: a name whose services' names rclpy accepts (an invalid one raises when the client is made)."""
+    try:
+        validate_full_topic_name(expand_topic_name(f"{qualified_name(text)}/check_pose", "human_limits_cli", "/"),
+                                 is_service=True)  # fmt: skip
+    except (NameValidationException, ValueError) as error:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a node name ({_name_problem(error)})") from None
+    return text
+
+
+def topic_value(text: str) -> str:
+    """watch's --topic: a topic name rclpy accepts (relative names are the node's namespace's, the root)."""
+    try:
+        validate_full_topic_name(expand_topic_name(text, "human_limits_cli", "/"))
+    except (NameValidationException, ValueError) as error:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a topic name ({_name_problem(error)})") from None
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="human-limits", description=__doc__.replace("``", ""),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--node", default=DEFAULT_NODE, help=f"the node's name with namespace (default {DEFAULT_NODE})")
-    common.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the node (default 5)")
+    common.add_argument("--node", type=node_value, default=DEFAULT_NODE,
+                        help=f"the node's name with namespace (default {DEFAULT_NODE})")  # fmt: skip
+    common.add_argument("--timeout", type=timeout_value, default=5.0,
+                        help="seconds to wait for the node, a finite number > 0 (default 5)")  # fmt: skip
     common.add_argument("--json", action="store_true", help="print JSON instead of text")
     commands = parser.add_subparsers(dest="command", required=True)
 
@@ -349,9 +438,10 @@ def build_parser() -> argparse.ArgumentParser:
     ik.set_defaults(run=run_ik)
 
     watch = commands.add_parser("watch", parents=[common], help="echo the simulated joint_states with C per limb")
-    watch.add_argument("--topic", help="JointState topic (default: joint_states in the node's namespace)")
-    watch.add_argument("--rate", type=float, default=10.0, help="prints per second at most; 0 = every message")
-    watch.add_argument("--count", type=int, default=0, help="stop after this many prints (default: never)")
+    watch.add_argument("--topic", type=topic_value,
+                       help="JointState topic (default: joint_states in the node's namespace)")  # fmt: skip
+    watch.add_argument("--rate", type=rate_value, default=10.0, help="prints per second at most; 0 = every message")
+    watch.add_argument("--count", type=count_value, default=0, help="stop after this many prints (default: never)")
     watch.set_defaults(run=run_watch)
 
     audit = commands.add_parser("audit", help="judge the JointState topics of a rosbag2 recording, offline (no node)")
@@ -367,13 +457,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null once its reader has left, so that no exit-time flush complains."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "audit":  # offline: no rclpy, and numba and the models only now
         from .audit import run_audit
 
-        return run_audit(args)
+        try:
+            return run_audit(args)
+        except BrokenPipeError:  # the reader left (``human-limits audit REC | head``): stop quietly
+            _silence_stdout()
+            return 0
     if args.command in ("check", "project"):
         try:
             joint_values(args.joints)
@@ -390,7 +489,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 0
     except BrokenPipeError:  # the reader left (``human-limits watch | head``): stop quietly
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that no exit-time flush complains
+        _silence_stdout()
         return 0
     finally:
         if client is not None:

@@ -389,7 +389,7 @@ class LinksConfig:
     """A links configuration file: the links per limb and the torso frame's axes."""
 
     limbs: dict[str, dict[str, str]]
-    body_axes: dict[str, str] | None
+    body_axes: dict[str, str | tuple[float, ...]] | None  # as body_rotation takes them
 
     def limb_map(self, urdf: str | os.PathLike, limb: str) -> UrdfLimb:
         if limb not in self.limbs:
@@ -398,11 +398,14 @@ class LinksConfig:
 
 
 def load_links(path: str | os.PathLike, **substitutions: str) -> LinksConfig:
-    """Read a links configuration (config/ros4hri_links.yaml), each ``{name}`` replaced by its substitution."""
+    """Read a links configuration (config/ros4hri_links.yaml), each ``{name}`` replaced by its substitution.
+
+    ``body_axes`` maps forward, left and up each to an axis name ('x', '-z') or a 3-vector of numbers, kept as
+    a string or a tuple of floats for ``body_rotation``, which checks them here: ValueError naming the file."""
     path = Path(path)
     try:
         tree = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as error:
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
         raise ValueError(f"{path}: not a readable links configuration ({_one_line(error)})") from None
     if not isinstance(tree, dict) or not isinstance(tree.get("limbs"), dict):
         raise ValueError(f"{path}: a links configuration needs a mapping 'limbs: {{<limb>: {{torso: ..., ...}}}}'")
@@ -422,4 +425,25 @@ def load_links(path: str | os.PathLike, **substitutions: str) -> LinksConfig:
             raise ValueError(f"{path}: limbs.{limb} must map torso, upper, lower, end[, toe] to link names")
         limbs[limb] = {role: substituted(name) for role, name in links.items()}
     axes = tree.get("body_axes")
-    return LinksConfig(limbs=limbs, body_axes=None if axes is None else {k: str(v) for k, v in axes.items()})
+    if axes is None:
+        return LinksConfig(limbs=limbs, body_axes=None)
+    form = "an axis like 'x' or '-z' or 3 numbers like [1, 0, 0]"
+    if not isinstance(axes, dict):
+        raise ValueError(f"{path}: body_axes must map forward, left and up each to {form}, got {axes!r}")
+
+    def axis(key: object, value: object) -> str | tuple[float, ...]:
+        if isinstance(value, str):
+            return value
+        if isinstance(value, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+            try:
+                return tuple(float(v) for v in value)
+            except OverflowError:  # an integer beyond floats
+                pass
+        raise ValueError(f"{path}: body_axes: {key} must be {form}, got {value!r}")
+
+    body_axes = {str(key): axis(key, value) for key, value in axes.items()}
+    try:
+        body_rotation(body_axes)
+    except ValueError as error:
+        raise ValueError(f"{path}: {_one_line(error)}") from None
+    return LinksConfig(limbs=limbs, body_axes=body_axes)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -183,6 +184,11 @@ def broken(tmp_path: Path, storage: str, how: str) -> Path:
     frames = {"/joint_states": [(list(arm.dof_names), arm.neutral)] * 5}
     if how == "empty":
         return write_recording(tmp_path / how, storage, {"/joint_states": []})
+    if how == "malformed":  # every message with fewer positions than names
+        return write_recording(tmp_path / how, storage, {"/joint_states": [(list(arm.dof_names), arm.neutral[:2])] * 5})
+    if how == "text":  # a file of another kind where the recording should be
+        (tmp_path / "notes.txt").write_text("not a recording\n")
+        return tmp_path / "notes.txt"
     recording = write_recording(tmp_path / how, storage, frames, others=("/chatter",))
     if how == "corrupt":
         (data,) = [p for p in recording.iterdir() if p.suffix in (".mcap", ".db3")]
@@ -196,6 +202,8 @@ def broken(tmp_path: Path, storage: str, how: str) -> Path:
     [
         ("corrupt", (), "not a readable rosbag2 recording"),
         ("empty", (), "the recording holds no sensor_msgs/msg/JointState message"),
+        ("malformed", (), "none of its 5 sensor_msgs/msg/JointState messages has as many positions as names"),
+        ("text", (), "notes.txt: not a readable rosbag2 recording (ReaderError: Unrecognized storage format"),
         ("fine", ("--topic", "/chatter"), "/chatter is a std_msgs/msg/String, not a sensor_msgs/msg/JointState"),
         ("fine", ("--topic", "/nowhere"), "no topic /nowhere (its topics: /chatter, /joint_states)"),
         ("missing", (), "no such recording"),
@@ -207,6 +215,136 @@ def test_broken_input_ends_with_one_line_and_exit_2(tmp_path, capsys, storage, h
     status, out, err = run(capsys, recording, *arguments)
     assert status == 2 and not out
     assert err.count("\n") == 1 and err.startswith("human-limits audit: ") and message in err, err
+
+
+def test_a_topic_all_malformed_beside_a_good_one_is_reported(tmp_path, capsys):
+    """Only when no chosen topic holds a well-formed message is the audit refused; a broken topic beside a good
+    one is reported with its messages left out."""
+    arm = LIMBS["left_arm"]
+    names = list(arm.dof_names)
+    recording = write_recording(tmp_path / "r", "mcap", {"/good": [(names, arm.neutral)] * 3,
+                                                         "/broken": [(names, arm.neutral[:3])] * 4})  # fmt: skip
+    status, out, err = run(capsys, recording, "--json")
+    assert status == 0, err
+    topics = json.loads(out)["topics"]
+    assert topics["/broken"]["malformed"] == 4 and topics["/broken"]["limbs"] == {}
+    assert topics["/good"]["limbs"]["left_arm"]["frames"] == 3
+    status, out, err = run(capsys, recording, "--topic", "/broken")
+    assert status == 2 and not out and "none of its 4 sensor_msgs/msg/JointState messages" in err
+
+
+def isb_links_with(tmp_path: Path, body_axes: str) -> Path:
+    links = tmp_path / "links.yaml"
+    links.write_text(ISB_LINKS.read_text().replace("body_axes: {forward: x, left: -z, up: y}", body_axes))
+    return links
+
+
+@pytest.mark.parametrize(
+    ("links", "message"),
+    [
+        ("folder", "links file {links} not found"),
+        ("binary", "--urdf {urdf} --links {links}: not readable (UnicodeDecodeError: "),
+        ("/proc/self/mem", "--urdf {urdf} --links {links}: not readable (OSError: [Errno 5]"),  # read() fails
+        ("body_axes: x", "{links}: body_axes must map forward, left and up each to an axis like 'x'"),
+        ("body_axes: {forward: x, left: -z, up: [0, 1]}", "{links}: body_axes: up must be 3 finite numbers"),
+    ],
+)  # fmt: skip
+def test_unreadable_links_files_end_with_one_line_and_exit_2(tmp_path, capsys, links, message):
+    """A links file that is a folder, is not text, fails to read, or whose body_axes is not a mapping of axes:
+    one line, exit 2 (an AttributeError or OSError went through as a traceback)."""
+    recording = broken(tmp_path, "mcap", "fine")
+    if links == "folder":
+        path = tmp_path / "links"
+        path.mkdir()
+    elif links == "binary":
+        path = tmp_path / "links.yaml"
+        path.write_bytes(b"\xff\xfe\x00links" * 8)
+    elif links.startswith("body_axes"):
+        path = isb_links_with(tmp_path, links)
+    else:
+        path = Path(links)
+    status, out, err = run(capsys, recording, "--urdf", ISB_URDF, "--links", path)
+    assert status == 2 and not out
+    assert err.count("\n") == 1 and message.format(urdf=ISB_URDF, links=path) in err, err
+
+
+def test_the_documented_vector_body_axes_audit_as_their_axis_names(tmp_path, networks, capsys):
+    """docs/urdf.md's 3-vector form of body_axes: the same numbers as the names it spells."""
+    arm = LIMBS["left_arm"]
+    joint_map = urdf_joint_map(ISB_URDF, ISB_LINKS, list(LIMBS))
+    values = np.random.default_rng(5).uniform(joint_map.maps["left_arm"].lower, joint_map.maps["left_arm"].upper,
+                                              (20, joint_map.maps["left_arm"].n_joints))  # fmt: skip
+    recording = write_recording(tmp_path / "r", "mcap",
+                                {"/isb/joint_states": [(joint_map.names("left_arm"), v) for v in values]})
+    vectors = isb_links_with(tmp_path, "body_axes: {forward: [1, 0, 0], left: [0, 0, -1], up: [0, 1.0, 0]}")
+    reports = []
+    for links in (ISB_LINKS, vectors):
+        status, out, err = run(capsys, recording, "--urdf", ISB_URDF, "--links", links, "--json", "--network-directory",
+                               networks)  # fmt: skip
+        assert status == 0, err
+        reports.append(json.loads(out)["topics"]["/isb/joint_states"]["limbs"][arm.name])
+    assert reports[0] == reports[1] and reports[0]["frames"] == 20
+
+
+@pytest.mark.parametrize("how", ["a file", "card a folder", "card not text"])
+def test_unreadable_networks_end_with_one_line_and_exit_2(tmp_path, networks, capsys, how):
+    """load_limb_model lets an OSError or UnicodeDecodeError through for these: the audit says it in one line."""
+    recording = broken(tmp_path, "mcap", "fine")
+    directory = tmp_path / "networks"
+    if how == "a file":
+        directory.write_text("not networks\n")
+    else:
+        shutil.copytree(networks, directory)
+        card = directory / "left_arm.json"
+        card.unlink()
+        if how == "card a folder":
+            card.mkdir()
+        else:
+            card.write_bytes(b"\xff\xfe\x00" * 8)
+    status, out, err = run(capsys, recording, "--network-directory", directory)
+    assert status == 2 and not out
+    kind = {"a file": "NotADirectoryError", "card a folder": "IsADirectoryError", "card not text": "UnicodeDecodeError"}
+    assert err.count("\n") == 1 and f"--network-directory {directory}: not readable networks ({kind[how]}: " in err, err
+
+
+@pytest.mark.parametrize(
+    ("plot", "message"),
+    [
+        ("folder", "--plot {plot}: a folder, not a file to draw into"),  # matplotlib wrote {plot}.png beside it
+        ("missing/c.png", "--plot {plot}: no folder {parent}"),
+        ("c.xyz", "--plot {plot}: name a file of an image format matplotlib writes (.avif, .eps"),
+        ("c", "--plot {plot}: name a file of an image format"),  # matplotlib would write c.png instead
+    ],
+)
+def test_a_plot_file_that_cannot_be_written_is_refused_before_the_audit(tmp_path, capsys, plot, message):
+    recording = broken(tmp_path, "mcap", "fine")
+    output = tmp_path / plot
+    if plot == "folder":
+        output.mkdir()
+    status, out, err = run(capsys, recording, "--plot", output)
+    assert status == 2 and not out  # refused before the audit's work, not after it
+    assert err.count("\n") == 1 and message.format(plot=output, parent=output.parent) in err, err
+    assert not (tmp_path / "folder.png").exists() and not (tmp_path / "c.png").exists()
+
+
+def test_a_plot_that_fails_to_be_written_ends_with_one_line_and_exit_2(tmp_path, networks, capsys):
+    """A name that passes the checks but cannot be opened (a link into a folder that is not there): the report
+    is printed, then one line and exit 2 instead of the traceback of savefig's FileNotFoundError."""
+    recording = broken(tmp_path, "mcap", "fine")
+    output = tmp_path / "c.png"
+    output.symlink_to(tmp_path / "nowhere" / "c.png")
+    status, out, err = run(capsys, recording, "--plot", output, "--network-directory", networks)
+    assert status == 2 and "left_arm" in out
+    assert err.count("\n") == 1 and err.startswith(f"human-limits audit: --plot {output}: not written ("), err
+
+
+def test_a_reader_that_leaves_ends_the_audit_quietly(tmp_path, networks):
+    """``human-limits audit REC | head``: a reader gone before the report is printed is no traceback."""
+    recording = broken(tmp_path, "mcap", "fine")
+    pipeline = (f"{console_script('human-limits')} audit {recording} --network-directory {networks} | true; "
+                f"exit ${{PIPESTATUS[0]}}")  # fmt: skip
+    done = subprocess.run(["bash", "-c", pipeline], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
 
 
 def test_longest_stretch_runs_to_the_next_valid_frame():

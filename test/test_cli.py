@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import threading
 import time
@@ -18,11 +19,11 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
 from human_limits_ros import cli
-from human_limits_ros.cli import BUSY, settled, spin_until
+from human_limits_ros.cli import BUSY, LimitsClient, NodeUnavailable, settled, spin_until
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.projection import project_to_valid
-from human_limits_ros.srv import SolveIK
+from human_limits_ros.srv import CheckPose, SolveIK
 from human_limits_ros.testing import NodeProcess, child_environment, console_script, running_node
 
 pytestmark = pytest.mark.timeout(90)
@@ -163,6 +164,95 @@ def test_absent_node_times_out_with_a_clear_message(node):
     done = human_limits(node, "check", "--node", "/nobody/home", "--timeout", "1", "left_elbow=1")
     assert done.returncode == 3
     assert "/nobody/home/check_pose is not offered within 1 s: is human_limits_node running" in done.stderr
+
+
+def usage_error(capsys, *args: str) -> str:
+    """The CLI's answer to a bad command line, refused by argparse before any ROS: exit status 2, its stderr.
+    Its tests take the private ``domain``: a command line that got through would find no one else's node."""
+    with pytest.raises(SystemExit) as exited:
+        cli.main(list(args))
+    assert exited.value.code == 2
+    captured = capsys.readouterr()
+    assert not captured.out and "Traceback" not in captured.err
+    return captured.err
+
+
+COMMANDS = [("check", "left_elbow=1"), ("project", "left_elbow=1"), ("ik", "left_arm", "0.1", "-0.3", "-0.2"),
+            ("watch", "--count", "1")]  # fmt: skip
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=[command[0] for command in COMMANDS])
+@pytest.mark.parametrize("timeout", ["nan", "inf", "-inf", "0", "-1", "1e300", "five"])
+def test_a_timeout_that_is_not_a_finite_number_above_0_is_a_usage_error(domain, capsys, command, timeout):
+    """NaN made call send requests forever (its deadline never passed), inf made watch's wait overflow, 0 and
+    less asked for no wait at all: each is refused at the command line, naming --timeout."""
+    error = usage_error(capsys, *command, f"--timeout={timeout}").strip().splitlines()[-1]  # after the usage
+    expected = "a number" if timeout == "five" else "seconds, a finite number > 0"
+    assert error == f"human-limits {command[0]}: error: argument --timeout: expected {expected}" + (
+        f", got {timeout!r}" if timeout == "five" else f" (at most 1e+09), got {timeout!r}")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("watch", "--rate", "nan"), "argument --rate: expected prints per second"),
+        (("watch", "--rate", "-1"), "argument --rate: expected prints per second"),
+        (("watch", "--rate", "1e-300"), "argument --rate: expected prints per second"),  # a period no sleep takes
+        (("watch", "--count", "-1"), "argument --count: expected a number of prints >= 0"),
+        (("watch", "--topic", "bad topic"), "argument --topic: 'bad topic' is not a topic name"),
+        (("watch", "--topic", ""), "argument --topic: '' is not a topic name"),
+        (("check", "--node", "a b", "left_elbow=1"), "argument --node: 'a b' is not a node name"),
+        (("check", "--node", "", "left_elbow=1"), "argument --node: '' is not a node name (topic name must not "
+                                                  "contain repeated '/')"),
+        (("ik", "--node", "ns/1st", "left_arm", "0", "0", "0"), "argument --node: 'ns/1st' is not a node name"),
+    ],
+)  # fmt: skip
+def test_bad_watch_and_node_arguments_are_usage_errors(domain, capsys, args, message):
+    """A negative --rate or --count was taken silently as 0 (every message; never stop), a NaN rate as 0 too, a
+    tiny rate overflowed the sleep between prints, and a name rclpy refuses raised from the client's creation."""
+    err = usage_error(capsys, *args)
+    assert message in err, err
+
+
+def test_good_watch_and_node_arguments_still_parse():
+    parsed = cli.build_parser().parse_args(["watch", "--rate", "0", "--count", "0", "--topic", "~/joint_states",
+                                            "--node", "ns/human_limits", "--timeout", "0.5"])  # fmt: skip
+    assert (parsed.rate, parsed.count, parsed.topic, parsed.node, parsed.timeout) == (
+        0.0, 0, "~/joint_states", "ns/human_limits", 0.5)  # fmt: skip
+    assert cli.build_parser().parse_args(["watch", "--rate", "inf"]).rate == math.inf  # as 0: every message
+
+
+@pytest.mark.parametrize("timeout", [math.nan, math.inf, 0.0, -1.0])
+def test_call_refuses_a_timeout_that_is_not_a_finite_number_above_0(ros, timeout):
+    """The library's callers too: NaN would send requests forever to a node that is there, inf wait forever."""
+    client = LimitsClient("/nobody_at_all", client_name="bad_timeout_client")
+    try:
+        with pytest.raises(ValueError, match="a timeout must be a finite number of seconds > 0"):
+            client.call("check_pose", CheckPose.Request(), timeout)
+        with pytest.raises(ValueError, match="a timeout must be a finite number of seconds > 0"):
+            client.wait(timeout)
+    finally:
+        client.close()
+
+
+def test_call_honours_one_deadline_for_discovery_and_answer(ros):
+    """A service discovered late that never answers: the call gives up ``timeout`` s after it began, not after
+    the discovery's wait and then a fresh ``timeout`` (up to twice as long). The server's node is never spun, so
+    it is offered but answers nothing."""
+    timeout, server = 3.0, rclpy.create_node("silent_server")
+    client = LimitsClient("/silent", client_name="one_deadline_client")
+    offer = threading.Timer(1.5, lambda: server.create_service(CheckPose, "/silent/check_pose", lambda _, r: r))
+    try:
+        began = time.monotonic()
+        offer.start()
+        with pytest.raises(NodeUnavailable, match="/silent/check_pose did not answer within 3 s"):
+            client.call("check_pose", CheckPose.Request(), timeout)
+        elapsed = time.monotonic() - began
+        assert timeout - 0.01 <= elapsed < timeout + 0.4, elapsed
+    finally:
+        offer.join()
+        client.close()
+        server.destroy_node()
 
 
 def answered_with(response: SolveIK.Response | None) -> Future:

@@ -418,6 +418,63 @@ def test_links_configuration_substitutes_the_body_id(tmp_path):
         load_links(tmp_path / "bad.yaml")
 
 
+def isb_links_with(tmp_path: Path, body_axes: str) -> Path:
+    """The ISB human's links file with its body_axes line replaced."""
+    path = tmp_path / "links.yaml"
+    path.write_text(ISB_LINKS.read_text().replace("body_axes: {forward: x, left: -z, up: y}", body_axes))
+    return path
+
+
+def test_body_axes_as_3_vectors_map_as_their_axis_names(tmp_path):
+    """docs/urdf.md's 3-vector form of body_axes, mixed with names: the same map as the names alone. They were
+    turned into the strings '[1, 0, 0]' and refused."""
+    path = isb_links_with(tmp_path, "body_axes: {forward: [1, 0, 0], left: [0, 0.0, -2], up: +y}")
+    config = load_links(path)
+    assert config.body_axes == {"forward": (1.0, 0.0, 0.0), "left": (0.0, 0.0, -2.0), "up": "+y"}
+    named = load_links(ISB_LINKS)
+    for limb in ("left_arm", "right_leg"):
+        by_vectors, by_names = config.limb_map(ISB_URDF, limb), named.limb_map(ISB_URDF, limb)
+        q_urdf = within_joint_limits(by_names, 20, np.random.default_rng(6))
+        np.testing.assert_allclose(by_vectors.to_limb(q_urdf)[0], by_names.to_limb(q_urdf)[0], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("body_axes", "message"),
+    [
+        ("body_axes: x", "body_axes must map forward, left and up each to an axis like 'x' or '-z' or 3 numbers"),
+        ("body_axes: [x, -z, y]", "body_axes must map forward, left and up"),
+        ("body_axes: {forward: 1, left: -z, up: y}", "body_axes: forward must be an axis like 'x' or '-z' or 3 "
+                                                     "numbers like [1, 0, 0], got 1"),
+        ("body_axes: {forward: [1, a, 0], left: -z, up: y}", "body_axes: forward must be an axis"),
+        ("body_axes: {forward: [true, false, false], left: -z, up: y}", "body_axes: forward must be an axis"),
+        ("body_axes: {forward: {x: 1}, left: -z, up: y}", "body_axes: forward must be an axis"),
+        (f"body_axes: {{forward: [1{'0' * 400}, 0, 0], left: -z, up: y}}", "body_axes: forward must be an axis"),
+        ("body_axes: {forward: [1, 0], left: -z, up: y}", "body_axes: forward must be 3 finite numbers"),
+        ("body_axes: {forward: [.nan, 0, 0], left: -z, up: y}", "body_axes: forward must be 3 finite numbers"),
+        ("body_axes: {forward: '[1, 0, 0]', left: -z, up: y}", "body_axes: forward must be an axis of the torso"),
+        ("body_axes: {forward: w, left: -z, up: y}", "body_axes: forward must be an axis of the torso frame"),
+        ("body_axes: {forward: x, left: x, up: y}", "body_axes must be orthogonal and right-handed"),
+        ("body_axes: {forward: x, up: y}", "body_axes needs exactly the keys forward, left, up"),
+        ("body_axes: {}", "body_axes needs exactly the keys forward, left, up"),
+    ],
+)  # fmt: skip
+def test_bad_body_axes_in_a_links_file_are_refused_naming_it(tmp_path, body_axes, message):
+    """At load_links, as a ValueError of one line naming the file and body_axes: a body_axes that is no mapping
+    raised AttributeError (a traceback from the node's start and the audit), the others came later, unnamed."""
+    path = isb_links_with(tmp_path, body_axes)
+    with pytest.raises(ValueError) as error:
+        load_links(path)
+    assert one_line(error).startswith(f"{path}: ") and message in str(error.value), str(error.value)
+
+
+def test_a_links_file_that_is_no_text_or_a_folder_is_refused_naming_it(tmp_path):
+    (tmp_path / "binary.yaml").write_bytes(b"\xff\xfe\x00limbs" * 8)
+    for path in (tmp_path / "binary.yaml", tmp_path):
+        with pytest.raises(ValueError) as error:
+            load_links(path)
+        assert one_line(error).startswith(f"{path}: not a readable links configuration ("), str(error.value)
+
+
 def test_from_limb_beyond_the_limits_and_tracking_reach_every_box_pose(request, rng):
     """What the node's simulator publishes: poses beyond the URDF's limits reached exactly (within_limits=False),
     and a motion followed from its previous answer (tracking)."""
