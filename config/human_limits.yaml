@@ -43,7 +43,7 @@
     ik:
       tolerance: 0.01   # m: success when the wrist/heel is this close to the target
       restarts: 8       # starts: the given pose plus the restarts-1 valid anchor poses whose end points lie nearest the target
-      bone_lengths:     # m, root to tip: upper arm, forearm / thigh, shank, foot
+      bone_lengths:     # m, root to tip: upper arm, forearm / thigh, shank, foot; with a URDF the URDF's (leave these)
         left_arm: [0.30, 0.27]
         right_arm: [0.30, 0.27]
         left_leg: [0.44, 0.42, 0.20]

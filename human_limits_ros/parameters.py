@@ -206,7 +206,8 @@ def _parameter_table() -> tuple[ParameterSpec, ...]:
                           f"Your names of the {spec.name} joints, in q order ({dofs}); every message uses them.",
                           requirement=f"{spec.n_dof} distinct names, not used by another limb"),
             ParameterSpec(f"ik.bone_lengths.{spec.name}", list(spec.segment_lengths),
-                          f"{spec.name} segment lengths for solve_ik (m), root to tip ({', '.join(spec.point_names)}).",
+                          f"{spec.name} segment lengths for solve_ik (m), root to tip ({', '.join(spec.point_names)}); "
+                          f"with a URDF the URDF's, and this stays unset.",
                           POSITIVE, count=len(spec.segment_lengths)),
             ParameterSpec(f"simulate.initial_positions.{spec.name}", [float(x) for x in spec.neutral],
                           f"{spec.name} pose (rad, q order: {dofs}) at start and on ~/reset.",
@@ -278,7 +279,7 @@ class Settings:
             max_batch_size=value["max_batch_size"],
             ik_tolerance=value["ik.tolerance"],
             ik_restarts=value["ik.restarts"],
-            bone_lengths={limb: np.asarray(value[f"ik.bone_lengths.{limb}"], dtype=float) for limb in limbs},
+            bone_lengths=_bone_lengths(value, limbs, joint_map),
             simulation=_simulation_settings(value, joint_map) if value["simulate.enabled"] else None,
             bodies=_body_settings(value, joint_map) if value["bodies.enabled"] else None,
         )
@@ -302,6 +303,19 @@ def _urdf_settings(value: Mapping[str, Any], limbs: tuple[str, ...], joint_map: 
     except ValueError as error:
         raise ValueError(f"parameters urdf.*: {error}") from None
     return (file or "urdf.robot_description"), urdf_map
+
+
+def _bone_lengths(value: Mapping[str, Any], limbs: tuple[str, ...], joint_map: JointMap) -> dict[str, np.ndarray]:
+    """IK's bone lengths per limb: ik.bone_lengths.*, or with a URDF the URDF's own (then ik.bone_lengths.* must
+    stay unset: a target in metres is a point the URDF's limb reaches)."""
+    if not isinstance(joint_map, UrdfJointMap):
+        return {limb: np.asarray(value[f"ik.bone_lengths.{limb}"], dtype=float) for limb in limbs}
+    given = [f"ik.bone_lengths.{limb}" for limb in limbs
+             if tuple(value[f"ik.bone_lengths.{limb}"]) != get_limb(limb).segment_lengths]  # fmt: skip
+    if given:
+        raise ValueError(f"parameter {given[0]}: with a URDF the bone lengths are the URDF's; leave "
+                         f"ik.bone_lengths.* unset")  # fmt: skip
+    return {limb: joint_map.bone_lengths(limb) for limb in limbs}
 
 
 @functools.lru_cache(maxsize=4)

@@ -237,6 +237,16 @@ class UrdfLimb:
     def n_joints(self) -> int:
         return len(self.joint_names)
 
+    @property
+    def segment_lengths(self) -> tuple[float, ...]:
+        """The URDF's segment lengths (m), root to tip (upper arm, forearm / thigh, shank[, foot]): the distances
+        between the links' origins, at the URDF's zero pose clipped to its limits (docs/urdf.md; a chain whose
+        joints move a link's origin, as the ISB knee's rotation does the shank's by 2 cm, has other lengths
+        elsewhere)."""
+        zero = np.clip(np.zeros((1, self.n_joints)), self.lower, self.upper)
+        vectors, _ = self._segments(zero, jacobian=False)
+        return tuple(float(length) for length in np.linalg.norm(vectors[0], axis=-1))
+
     def _probes(self, count: int, rng: np.random.Generator) -> np.ndarray:
         low = np.where(np.isfinite(self.lower), self.lower, -np.pi)
         high = np.where(np.isfinite(self.upper), self.upper, np.pi)

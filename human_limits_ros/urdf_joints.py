@@ -160,6 +160,12 @@ class UrdfJointMap(JointMap):
         _, jac = self.to_limb(limb, values)
         return values, np.linalg.pinv(jac[0]) @ velocity, jac[0].T @ torque
 
+    def bone_lengths(self, limb: str) -> np.ndarray:
+        """The limb's bone lengths for IK (m, root to tip): the URDF's segments (UrdfLimb.segment_lengths), and
+        the package's default for one it lacks (a leg's foot without a toe link; IK's heel does not use it)."""
+        lengths = self._map(limb).segment_lengths
+        return np.array([*lengths, *get_limb(limb).segment_lengths[len(lengths) :]])
+
     def limb_torque(self, limb: str, values: np.ndarray, efforts: np.ndarray) -> np.ndarray:
         """The torque in q whose work is closest to the joint efforts' at ``values``: τ = (Jᵀ)⁺ efforts."""
         _, jac = self.to_limb(limb, values)

@@ -14,14 +14,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 import yaml
 from geometry_msgs.msg import Point
-from isb_human import ISB_LINKS, ISB_URDF
+from isb_human import ISB_LINKS, ISB_URDF, within_joint_limits
 from sensor_msgs.msg import JointState
 
 from human_limits_ros.cli import LimitsClient
-from human_limits_ros.ik import end_point
 from human_limits_ros.joint_map import project_joints
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
@@ -39,6 +39,7 @@ from human_limits_ros.testing import (
     ros_argument,
     running_node,
 )
+from human_limits_ros.urdf import body_rotation
 from human_limits_ros.urdf_joints import UrdfJointMap, urdf_joint_map
 
 pytestmark = pytest.mark.timeout(120)
@@ -69,14 +70,6 @@ def client(ros, node) -> Iterator[LimitsClient]:
         yield client
 
 
-def urdf_poses(joint_map: UrdfJointMap, limb: str, count: int, rng: np.random.Generator) -> np.ndarray:
-    """URDF joint values (count, n_joints) drawn within the URDF's limits (continuous joints over a turn)."""
-    limb_map = joint_map.maps[limb]
-    low = np.where(np.isfinite(limb_map.lower), limb_map.lower, -np.pi)
-    high = np.where(np.isfinite(limb_map.upper), limb_map.upper, np.pi)
-    return rng.uniform(low, high, size=(count, limb_map.n_joints))
-
-
 def state_of(joint_map: UrdfJointMap, values: dict[str, np.ndarray], extra: dict[str, float] | None = None):
     names = [name for limb in values for name in joint_map.names(limb)] + list(extra or {})
     positions = np.concatenate([*values.values(), list((extra or {}).values())])
@@ -105,6 +98,7 @@ def test_a_urdf_file_or_its_text_gives_the_urdfs_joints(joint_map):
     by_text = settings_with(urdf__robot_description=ISB_URDF.read_text(), urdf__links_file=str(ISB_LINKS))
     for settings in (by_file, by_text):
         assert {limb: settings.joint_map.names(limb) for limb in LIMBS} == joint_map.joints
+        assert settings.bone_lengths["left_arm"] == pytest.approx([0.29, 0.27], abs=1e-6)  # the URDF's, for IK
     assert by_file.simulation.joint_map.names("left_arm") == joint_map.names("left_arm")
     assert settings_with().joint_map.names("left_arm") == LIMBS["left_arm"].dof_names  # without: as before
 
@@ -117,6 +111,8 @@ def test_a_urdf_file_or_its_text_gives_the_urdfs_joints(joint_map):
         ({"urdf__file": str(ISB_URDF), "urdf__links_file": str(ISB_LINKS), "joints__left_arm": ["a", "b", "c", "d"]},
          "parameter joints.left_arm: with a URDF the joint names are the URDF's"),
         ({"urdf__file": str(ISB_URDF)}, "names links by body id ({id}): give the id"),  # ROS4HRI's links by default
+        ({"urdf__file": str(ISB_URDF), "urdf__links_file": str(ISB_LINKS), "ik__bone_lengths__left_arm": [0.3, 0.3]},
+         "parameter ik.bone_lengths.left_arm: with a URDF the bone lengths are the URDF's"),
         ({"bodies__enabled": True}, "parameter bodies.enabled: needs the URDF of one body"),
         ({"urdf__file": str(ISB_URDF), "urdf__links_file": str(ISB_LINKS), "bodies__enabled": True},
          "parameter bodies.enabled: the body id the URDF was expanded with is not given"),
@@ -136,7 +132,7 @@ def test_inconsistent_urdf_parameters_are_refused(changes, message):
 
 def test_check_pose_answers_in_the_urdfs_joints_with_chain_ruled_gradients(client, joint_map, models, rng):
     for _ in range(5):
-        values = {limb: urdf_poses(joint_map, limb, 1, rng)[0] for limb in LIMBS}
+        values = {limb: within_joint_limits(joint_map.maps[limb], 1, rng)[0] for limb in LIMBS}
         answer = client.call("check_pose", CheckPose.Request(state=state_of(joint_map, values, EXTRA),
                                                              with_gradient=True))  # fmt: skip
         assert answer.success, answer.message
@@ -165,7 +161,7 @@ def test_the_limbs_own_joint_names_are_not_the_urdfs(client):
 
 
 def test_check_batch_takes_and_returns_the_urdfs_columns(client, joint_map, models, rng):
-    values = urdf_poses(joint_map, "left_leg", 300, rng)
+    values = within_joint_limits(joint_map.maps["left_leg"], 300, rng)
     request = CheckBatch.Request(limb="left_leg", positions=float_array(values), with_gradient=True)
     answer = client.call("check_batch", request)
     assert answer.success, answer.message
@@ -181,7 +177,7 @@ def test_check_batch_takes_and_returns_the_urdfs_columns(client, joint_map, mode
 
 def invalid_values(joint_map, model, rng, count=1):
     """URDF poses the network judges invalid, inside the box."""
-    values = urdf_poses(joint_map, model.name, 400, rng)
+    values = within_joint_limits(joint_map.maps[model.name], 400, rng)
     q, value, _ = expected(model, joint_map, values)
     return values[(value < 0) & model.spec.in_box(q)][:count]
 
@@ -213,21 +209,37 @@ def test_project_pose_returns_urdf_values_at_the_margin(client, joint_map, model
         assert not refused.success and "that the URDF's joints reach" in refused.message
 
 
-def test_solve_ik_returns_urdf_values_that_reach_the_target(client, joint_map, models, rng):
-    model = models["left_arm"]
-    values = urdf_poses(joint_map, "left_arm", 200, rng)
+def isb_wrist(values: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """The ISB left hand's origin from the humerus' (m, body axes) at these URDF joint values, by pinocchio on
+    the whole URDF: the point a SolveIK target names."""
+    model = pin.buildModelFromUrdf(str(ISB_URDF))
+    q = pin.neutral(model)
+    for name, value in zip(names, values, strict=True):
+        q[model.joints[model.getJointId(name)].idx_q] = value
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    frame = {link: data.oMf[model.getFrameId(link, pin.FrameType.BODY)] for link in ("thorax", "humerus_l", "hand_l")}
+    in_torso = frame["thorax"].rotation.T @ (frame["hand_l"].translation - frame["humerus_l"].translation)
+    return body_rotation({"forward": "x", "left": "-z", "up": "y"}) @ in_torso  # the links file's body_axes
+
+
+def test_solve_ik_reaches_the_target_with_the_urdfs_own_arm(client, joint_map, models, rng):
+    """A target in metres is a point of the URDF's limb: the ISB arm's wrist at a pose of its joints is reached by
+    the answer's joints within ik.tolerance, by pinocchio on the whole URDF (its upper arm is 0.29 m, where the
+    default ik.bone_lengths' 0.30 m would miss by up to a centimetre)."""
+    model, names = models["left_arm"], joint_map.names("left_arm")
+    values = within_joint_limits(joint_map.maps["left_arm"], 200, rng)
     _, value, _ = expected(model, joint_map, values)
     goal = values[value > model.default_margin + 0.05][0]
-    lengths = np.asarray(PARAMETERS_BY_NAME["ik.bone_lengths.left_arm"].default)
-    target, _ = end_point(model, expected(model, joint_map, goal)[0], lengths, jacobian=False)
-    request = SolveIK.Request(limb="left_arm", target=Point(x=target[0, 0], y=target[0, 1], z=target[0, 2]),
+    target = isb_wrist(goal, names)
+    request = SolveIK.Request(limb="left_arm", target=Point(x=target[0], y=target[1], z=target[2]),
                               enforce_limits=True)  # fmt: skip
     answer = client.call("solve_ik", request, timeout=30.0)
     assert answer.success, answer.message
-    assert tuple(answer.joint_names) == joint_map.names("left_arm")
-    q_answer, value_answer, _ = expected(model, joint_map, np.asarray(answer.positions))
-    reached, _ = end_point(model, q_answer, lengths, jacobian=False)
-    assert np.linalg.norm(reached[0] - target[0]) == pytest.approx(answer.reach_error, abs=1e-9)
+    assert tuple(answer.joint_names) == names
+    _, value_answer, _ = expected(model, joint_map, np.asarray(answer.positions))
+    reached = isb_wrist(np.asarray(answer.positions), names)
+    assert np.linalg.norm(reached - target) == pytest.approx(answer.reach_error, abs=1e-9)
     assert answer.reach_error <= PARAMETERS_BY_NAME["ik.tolerance"].default
     np.testing.assert_allclose(answer.value, value_answer[0], rtol=1e-6, atol=1e-9)
     assert answer.value >= answer.margin

@@ -490,3 +490,18 @@ def test_from_limb_beyond_the_limits_and_tracking_reach_every_box_pose(request, 
     for pose in path[1:]:
         answer = arm.from_limb(pose, seed=answer, tracking=True, within_limits=False)
         assert arm.direction_error(answer, pose) < 1e-6
+
+
+@pytest.mark.parametrize("human", ["isb", "ros4hri"])
+@pytest.mark.parametrize("limb", list(LIMBS))
+def test_segment_lengths_are_the_distances_between_the_links_origins(request, human, limb):
+    """By pinocchio on the whole URDF at its neutral configuration (the ISB knee's rotation moves the shank's end
+    by 2 cm, so the ISB shank is compared at the zero pose, as the property defines)."""
+    urdf, config = human_model(request, human)
+    limb_map = mapped(request, human, limb)
+    model = pin.buildModelFromXML(urdf if human == "ros4hri" else ISB_URDF.read_text())
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, pin.neutral(model))
+    links = [config.limbs[limb][role] for role in ("upper", "lower", "end", "toe") if role in config.limbs[limb]]
+    origins = np.array([data.oMf[model.getFrameId(link, pin.FrameType.BODY)].translation for link in links])
+    np.testing.assert_allclose(limb_map.segment_lengths, np.linalg.norm(np.diff(origins, axis=0), axis=1), atol=1e-12)
