@@ -211,8 +211,10 @@ def render(
         "<!-- Written by human-limits-eval: rerun the command rather than editing this page. -->\n",
         "# Evaluation of the learned joint limits\n",
         f"Written by `{command}` ({ctx.sizes.mode} mode). Every number on this page is computed by that command "
-        "and is also in `report.json`; a rerun with the same seed gives the same numbers in every section except "
-        f"{', '.join(f'“{title}”' for title in varying) or 'none'}, which measure time. Oracle tables "
+        "and is also in `report.json`; a rerun with the same seed, code and build gives the same numbers in every "
+        f"section except {', '.join(f'“{title}”' for title in varying) or 'none'}, which measure time. The "
+        "simulated shares also move with the last bits of a step (another build of the kernels rounds "
+        "differently, and a run of 20,000 steps is chaotic): one seed's share moves by up to a point. Oracle tables "
         f"(sha256): {tables}.\n",
         network_text(ctx),
         table(NETWORK_HEADER, network_rows(ctx)),
