@@ -49,7 +49,9 @@ def check_poses(spec: LimbSpec, q: np.ndarray) -> np.ndarray:
     return q
 
 
-def _lengths(spec: LimbSpec, lengths: Sequence[float] | None) -> np.ndarray:
+def checked_lengths(spec: LimbSpec, lengths: Sequence[float] | None) -> np.ndarray:
+    """The limb's segment lengths (m; None: its defaults), or ValueError unless they are one positive number per
+    segment."""
     lengths = np.asarray(spec.segment_lengths if lengths is None else lengths, dtype=float)
     if lengths.shape != (len(spec.segment_directions),) or not np.all(lengths > 0):
         raise ValueError(f"{spec.name}: need {len(spec.segment_directions)} positive segment lengths, got {lengths}")
@@ -116,7 +118,7 @@ def forward_kinematics(
     of DOF j at point k is axis_j x (p_k - joint_j) for points beyond the joint.
     """
     chain = chain_arrays(spec)
-    offsets = chain.directions * _lengths(spec, lengths)[:, None]
+    offsets = chain.directions * checked_lengths(spec, lengths)[:, None]
     q = np.ascontiguousarray(q, dtype=float)
     points, jac = chain_kinematics(q, chain.axes, chain.signs, chain.points, offsets, jacobian)
     return points, (jac if jacobian else None)

@@ -64,6 +64,16 @@ class LimbSpec:
         inside = (q >= self.lower - BOX_TOLERANCE) & (q <= self.upper + BOX_TOLERANCE)
         return np.all(inside | self.periodic, axis=-1)
 
+    def outside_box(self, q: np.ndarray) -> str:
+        """Where the pose q (n_dof,) leaves the box, in words: "outside the training box in <dof> = <value>
+        (box [<low>, <high>]), ..."; for the refusals of a pose."""
+        outside = (~self.periodic) & ((q < self.lower) | (q > self.upper))
+        return "outside the training box in " + ", ".join(
+            f"{name} = {x:g} (box [{low:g}, {high:g}])"
+            for name, x, low, high in zip(np.array(self.dof_names)[outside], q[outside], self.lower[outside],
+                                          self.upper[outside], strict=True)
+        )  # fmt: skip
+
     def sample_box(self, count: int, rng: np.random.Generator) -> np.ndarray:
         """(count, n_dof) poses drawn uniformly from the training box (periodic DOFs over [0, 2π))."""
         return rng.uniform(self.lower, self.upper, size=(count, self.n_dof))

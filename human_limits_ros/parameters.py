@@ -21,7 +21,7 @@ import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from .joint_map import JointMap
-from .limbs import LIMBS, LimbSpec, get_limb
+from .limbs import LIMBS, get_limb
 from .projection import MARGIN_RANGE
 from .sim import CORRELATION_TIME, EXPLORATION_TORQUE, MAX_DT
 from .urdf_joints import ROS4HRI_LINKS, UrdfJointMap, urdf_joint_map
@@ -348,7 +348,7 @@ def _simulation_settings(value: Mapping[str, Any], joint_map: JointMap) -> Simul
     for limb in limbs:
         spec, q = get_limb(limb), np.asarray(value[f"simulate.initial_positions.{limb}"], dtype=float)
         if not spec.in_box(q):
-            raise ValueError(f"parameter simulate.initial_positions.{limb}: {_outside_box(spec, q)}")
+            raise ValueError(f"parameter simulate.initial_positions.{limb}: {spec.outside_box(q)}")
         initial[limb] = q
     return SimulationSettings(
         limbs=limbs,
@@ -368,10 +368,3 @@ def _simulation_settings(value: Mapping[str, Any], joint_map: JointMap) -> Simul
     )
 
 
-def _outside_box(spec: LimbSpec, q: np.ndarray) -> str:
-    outside = (~spec.periodic) & ((q < spec.lower) | (q > spec.upper))
-    return "outside the training box in " + ", ".join(
-        f"{name} = {x:g} (box [{low:g}, {high:g}])"
-        for name, x, low, high in zip(np.array(spec.dof_names)[outside], q[outside], spec.lower[outside],
-                                      spec.upper[outside], strict=True)
-    )  # fmt: skip

@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .kinematics import checked_lengths
 from .lcp import Box
 from .limbs import LimbSpec, get_limb, wrapped_difference
 from .model import LimbModel, load_limb_model
@@ -90,9 +91,7 @@ class LimbSimulator:
         self.model = load_limb_model(spec.name) if model is None else model
         if self.model.spec.name != spec.name:
             raise ValueError(f"model is for {self.model.spec.name}, not {spec.name}")
-        lengths = np.asarray(spec.segment_lengths if lengths is None else lengths, dtype=float)
-        if lengths.shape != (len(spec.segment_lengths),) or not np.all(lengths > 0):
-            raise ValueError(f"{spec.name}: need {len(spec.segment_lengths)} positive segment lengths, got {lengths}")
+        lengths = checked_lengths(spec, lengths)
         damping = np.array(np.broadcast_to(DEFAULT_DAMPING[spec.kind] if damping is None else damping, (n,)), float)
         if not np.all(np.isfinite(damping) & (damping >= 0)):
             raise ValueError(f"{spec.name}: damping must be finite and >= 0, got {damping}")
@@ -185,10 +184,7 @@ class LimbSimulator:
         spec = self.spec
         q = self.neutral_pose() if q is None else self._checked(q, "pose")
         if not spec.in_box(q):
-            bounds = zip(spec.dof_names, q, spec.lower, spec.upper, spec.periodic, strict=True)
-            outside = [f"{name} = {x:.4g} not in [{lo:.4g}, {hi:.4g}]" for name, x, lo, hi, periodic in bounds
-                       if not periodic and not lo <= x <= hi]  # fmt: skip
-            raise ValueError(f"{spec.name}: pose outside the training box: {'; '.join(outside)}")
+            raise ValueError(f"{spec.name}: pose {spec.outside_box(q)}")
         v = np.zeros(spec.n_dof) if velocities is None else self._checked(velocities, "velocities")
         with self._lock:
             self._time = 0.0

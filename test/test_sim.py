@@ -393,7 +393,7 @@ def test_bad_poses_and_torques_are_refused_with_clear_messages(models):
         sim.reset([0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="not finite in left_elbow"):
         sim.reset([0.0, 0.0, 0.0, np.nan])
-    with pytest.raises(ValueError, match="outside the training box: left_elbow"):
+    with pytest.raises(ValueError, match="pose outside the training box in left_elbow"):
         sim.reset([0.0, 0.0, 0.0, 3.5])
     with pytest.raises(ValueError, match="left_shoulder_y"):
         sim.reset([0.0, 0.0, 1.2, 0.5])
