@@ -12,14 +12,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .ik import random_targets, solve_ik
+from .ik import RESTARTS, random_targets, solve_ik
 from .margins import SURVEY_IK_TARGETS, SURVEY_PROJECTIONS, perturbed_valid_poses
 from .model import LimbModel
 from .oracle import PosePrior
 from .projection import project_to_valid
 from .sampling import oracle_invalid_poses
-
-IK_RESTARTS = 8  # solve_ik's default: what the node's SolveIK runs
 
 
 def handed_back_poses(
@@ -28,7 +26,7 @@ def handed_back_poses(
     rng: np.random.Generator,
     projections: int = SURVEY_PROJECTIONS,
     ik_targets: int = SURVEY_IK_TARGETS,
-    ik_restarts: int = IK_RESTARTS,
+    ik_restarts: int = RESTARTS,
 ) -> Callable[[float], dict[str, np.ndarray]]:
     """margin -> the poses handed back at it, by kind; the starts and targets are drawn here, once, so that
     every candidate is judged on the same ones."""

@@ -29,6 +29,7 @@ TOLERANCE = 1e-4  # metres: converged
 # judges a step among the rows still descending, solve_ik judges the answers among all rows: different batches.
 ROUND_OFF = 1e-6
 TARGET_BALL = 0.9  # random IK targets fill a ball of this share of the limb's reach
+RESTARTS = 8  # starts per target: the given pose and the valid anchors nearest the target (the node's default too)
 
 
 
@@ -115,7 +116,7 @@ def solve_ik(
     enforce_limits: bool = True,
     lengths: Sequence[float] | None = None,
     margin: float | None = None,
-    restarts: int = 8,
+    restarts: int = RESTARTS,
     iterations: int = 200,
 ) -> IKSolution:
     """Poses reaching targets (N, 3) (limb frame, metres) as closely as the limits allow.

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
+from .ik import RESTARTS
 from .joint_map import JointMap
 from .limbs import LIMBS, get_limb
 from .projection import MARGIN_RANGE
@@ -147,7 +148,7 @@ def _parameter_table() -> tuple[ParameterSpec, ...]:
                       Interval(1, integer=True)),
         ParameterSpec("ik.tolerance", 0.01, "solve_ik succeeds when its end point is this close to the target (m).",
                       POSITIVE),
-        ParameterSpec("ik.restarts", 8, "solve_ik starts from the given pose and the restarts-1 valid anchor "
+        ParameterSpec("ik.restarts", RESTARTS, "solve_ik starts from the given pose and the restarts-1 valid anchor "
                       "poses whose end points lie nearest the target.",
                       Interval(1, 64, integer=True)),
         ParameterSpec("urdf.file", "",

@@ -22,6 +22,7 @@ import numpy as np
 
 from .distance_labels import signed_distance
 from .handed_back import handed_back_poses
+from .ik import RESTARTS
 from .margins import CANDIDATES_DEG, perturbed_valid_poses
 from .model import DISTANCE, LimbModel, load_limb_model
 from .oracle import PosePrior
@@ -39,7 +40,7 @@ class RefineConfig:
 
     per_category: int = 150_000  # fresh balanced poses beside the hard ones, so that the rest is kept
     starts: int = 6_000  # projections of each kind and IK targets per margin
-    ik_restarts: int = 8  # as the node's SolveIK
+    ik_restarts: int = RESTARTS  # as the node's SolveIK
     level_poses: int = 60_000
     # The simulator's configurations pressed against the level sets of mined_margins below the safety margin:
     # random-torque runs of these seeds at each (the report judges on others), each sampled at this many
