@@ -186,8 +186,7 @@ class HumanLimitsNode(Node):
     # -- services -------------------------------------------------------------------------------------
     def _model(self, settings: Settings, limb: str) -> LimbModel:
         get_limb(limb)  # an unknown name gets the limb table's message
-        if limb not in self.models:
-            raise ValueError(f"limb {limb!r} is not served by this node; served: {', '.join(settings.joint_map.limbs)}")
+        settings.joint_map.names(limb)  # and an unserved one the map's, naming those served
         return self.models[limb]
 
     def _limb_checks(self, joint_map: JointMap, values: Mapping[str, np.ndarray], with_gradient: bool

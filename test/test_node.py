@@ -498,7 +498,7 @@ def test_remapped_names_are_used_in_and_out(remapped_client, models, rng):
 def test_unserved_limb_is_refused(remapped_client):
     answer = remapped_client.call("check_batch", CheckBatch.Request(limb="left_leg", positions=[0.0] * 6))
     assert not answer.success
-    assert "limb 'left_leg' is not served by this node; served: left_arm, right_leg" in answer.message
+    assert "limb 'left_leg' is not served; served: left_arm, right_leg" in answer.message
 
 
 def test_remapped_simulation_publishes_the_remapped_names(remapped_client):
