@@ -287,7 +287,8 @@ def check_plot_file(output: Path) -> None:
     audit's work rather than after it (matplotlib would write a folder's name + .png beside it)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    formats = sorted(FigureCanvasAgg.get_supported_filetypes())
+    # pgf is LaTeX's: matplotlib needs a TeX installation to write it
+    formats = sorted(set(FigureCanvasAgg.get_supported_filetypes()) - {"pgf"})
     if output.is_dir():
         raise AuditError(f"--plot {output}: a folder, not a file to draw into")
     if not output.parent.is_dir():
@@ -339,7 +340,7 @@ def run_audit(args: argparse.Namespace) -> int:
     if args.plot:
         try:
             plot(reports, args.plot)
-        except OSError as error:  # checked before, but a file can still fail to be written
+        except (OSError, RuntimeError) as error:  # checked before, but a file can still fail to be written
             print(f"human-limits audit: --plot {args.plot}: not written ({_one_line(error)})", file=sys.stderr)
             return EXIT_AUDIT_FAILED
     return 0

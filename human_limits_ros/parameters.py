@@ -22,6 +22,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 
 from .ik import RESTARTS
 from .joint_map import JointMap
+from .kinematics import checked_lengths
 from .limbs import LIMBS, get_limb
 from .projection import MARGIN_RANGE
 from .sim import CORRELATION_TIME, EXPLORATION_TORQUE, MAX_DT
@@ -316,7 +317,10 @@ def _bone_lengths(value: Mapping[str, Any], limbs: tuple[str, ...], joint_map: J
     if given:
         raise ValueError(f"parameter {given[0]}: with a URDF the bone lengths are the URDF's; leave "
                          f"ik.bone_lengths.* unset")  # fmt: skip
-    return {limb: joint_map.bone_lengths(limb) for limb in limbs}
+    try:
+        return {limb: checked_lengths(get_limb(limb), joint_map.bone_lengths(limb)) for limb in limbs}
+    except ValueError as error:  # two links at one point
+        raise ValueError(f"parameters urdf.*: the URDF's bone lengths: {error}") from None
 
 
 @functools.lru_cache(maxsize=4)

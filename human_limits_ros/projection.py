@@ -65,7 +65,7 @@ def _anchor_draws(model: LimbModel) -> tuple[np.ndarray, np.ndarray]:
 
 def valid_anchors(model: LimbModel, margin: float) -> np.ndarray:
     """Poses (<= ANCHOR_COUNT, n_dof) beyond the margin by ANCHOR_CLEARANCE, spread over the box; ValueError if
-    none is, the margin being beyond what the network reaches (a leg's C reaches about 0.49 rad)."""
+    none is, the margin being beyond what the network reaches (a leg's C reaches about 0.47 rad)."""
     q, value = _anchor_draws(model)
     anchors = q[value >= margin + ANCHOR_CLEARANCE][:ANCHOR_COUNT]
     if not len(anchors):

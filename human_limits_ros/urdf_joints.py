@@ -179,7 +179,11 @@ def urdf_joint_map(urdf: str | os.PathLike, links_file: str | os.PathLike | None
     path = Path(links_file) if links_file else shipped_config(ROS4HRI_LINKS)
     if not path.is_file():
         raise ValueError(f"links file {path} not found")
-    if "{id}" in path.read_text() and not body_id:
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as error:  # load_links would say the same, but the id is asked first
+        raise ValueError(f"{path}: not a readable links configuration ({' '.join(str(error).split())})") from None
+    if "{id}" in text and not body_id:
         raise ValueError(f"the links file {path} names links by body id ({{id}}): give the id the URDF was expanded "
                          f"with")  # fmt: skip
     config = load_links(path, **({"id": body_id} if body_id else {}))

@@ -243,8 +243,8 @@ def isb_links_with(tmp_path: Path, body_axes: str) -> Path:
     ("links", "message"),
     [
         ("folder", "links file {links} not found"),
-        ("binary", "--urdf {urdf} --links {links}: not readable (UnicodeDecodeError: "),
-        ("/proc/self/mem", "--urdf {urdf} --links {links}: not readable (OSError: [Errno 5]"),  # read() fails
+        ("binary", "--urdf/--links: {links}: not a readable links configuration ('utf-8' codec can't decode"),
+        ("/proc/self/mem", "--urdf/--links: {links}: not a readable links configuration ([Errno 5]"),  # read fails
         ("body_axes: x", "{links}: body_axes must map forward, left and up each to an axis like 'x'"),
         ("body_axes: {forward: x, left: -z, up: [0, 1]}", "{links}: body_axes: up must be 3 finite numbers"),
     ],
@@ -313,6 +313,7 @@ def test_unreadable_networks_end_with_one_line_and_exit_2(tmp_path, networks, ca
         ("folder", "--plot {plot}: a folder, not a file to draw into"),  # matplotlib wrote {plot}.png beside it
         ("missing/c.png", "--plot {plot}: no folder {parent}"),
         ("c.xyz", "--plot {plot}: name a file of an image format matplotlib writes (.avif, .eps"),
+        ("c.pgf", "--plot {plot}: name a file of an image format"),  # LaTeX's: savefig needs a TeX installation
         ("c", "--plot {plot}: name a file of an image format"),  # matplotlib would write c.png instead
     ],
 )

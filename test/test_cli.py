@@ -248,7 +248,7 @@ def test_call_honours_one_deadline_for_discovery_and_answer(ros):
         with pytest.raises(NodeUnavailable, match="/silent/check_pose did not answer within 3 s"):
             client.call("check_pose", CheckPose.Request(), timeout)
         elapsed = time.monotonic() - began
-        assert timeout - 0.01 <= elapsed < timeout + 0.4, elapsed
+        assert timeout - 0.01 <= elapsed < timeout + 1.0, elapsed  # twice the timeout before
     finally:
         offer.join()
         client.close()

@@ -123,7 +123,10 @@ def test_a_row_descends_alone_whatever_the_others_do(model):
     half of them or a few iterations fewer once it has converged: a converged row keeps the pose it converged to."""
     targets, starts = descent_problem(model)
     margin = model.safety_margin
-    q, error = ik._descend(PoseByPose(model), targets, starts, True, margin, None, 200)
+    counted = PoseByPose(model)
+    q, error = ik._descend(counted, targets, starts, True, margin, None, 200)
+    sizes = np.array(counted.sizes)  # the network is asked for the rows still descending only
+    assert sizes[0] == len(starts) and np.all(np.diff(sizes) <= 0) and sizes[-1] <= len(starts) // 2 + 1
     for part in (np.arange(0, len(starts), 2), np.arange(1, len(starts), 2)):
         q_part, error_part = ik._descend(PoseByPose(model), targets[part], starts[part], True, margin, None, 200)
         assert np.array_equal(q_part, q[part]) and np.array_equal(error_part, error[part])

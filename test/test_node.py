@@ -255,7 +255,7 @@ def test_runtime_parameter_change_takes_effect(client):
         ({"simulate.dt": 0.5}, "parameter simulate.dt: must be in (0, 0.01], got 0.5"),
         ({"simulate.dt": 1}, "expecting type 'DOUBLE'"),
         ({"simulate.limbs": ["left_leg"], "limbs": ["left_arm"]}, "simulate.limbs: left_leg not among the served"),
-        # a leg's C reaches about 0.48 rad: held at 0.45 rad (+ 3° of clearance) the leg would chase nothing
+        # a leg's C reaches about 0.47 rad: held at 0.45 rad (+ 3° of clearance) the leg would chase nothing
         ({"simulate.limbs": ["left_leg"], "limbs": ["left_leg"], "simulate.margin": 0.45},
          "parameter simulate.margin: left_leg: margin 0.4500 rad (25.8°) is beyond what the network reaches"),
         ("corrupt", "does not match its model card"),

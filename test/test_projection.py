@@ -86,7 +86,7 @@ def test_margins_that_mean_nothing_are_refused(model, margin):
 
 
 def test_a_margin_beyond_what_the_network_reaches_is_refused():
-    """A leg's C reaches about 0.49 rad over its box, below the largest margin that means something (30°):
+    """A leg's C reaches about 0.47 rad over its box, below the largest margin that means something (30°):
     such a margin is refused whether or not a pose would need an anchor (the fuzzer found an IndexError)."""
     model = load_limb_model("right_leg")
     for poses in (model.spec.neutral[None], model.spec.sample_box(50, np.random.default_rng(3))):

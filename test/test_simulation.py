@@ -89,28 +89,28 @@ def test_an_effort_command_moves_the_limb_until_reset_puts_it_back(node, loop):
     np.testing.assert_array_equal(loop.limbs["left_arm"].command, 0.0)  # the command ended with the reset
 
 
-def test_urdf_efforts_that_are_torques_beyond_the_limit_in_the_limbs_dofs_are_rejected(node, models):
+def test_urdf_efforts_that_are_torques_beyond_the_limit_in_the_limbs_dofs_are_rejected(node, models, capfd):
     """The ISB arm's efforts reach the limb's DOFs through (J^T)^+, which grows as 1/(the elbow's flexion) near a
-    straight elbow: there 1 N m a joint is about 240 N m in q, beyond simulate.max_effort (200 N m), and is
-    rejected as efforts beyond it are; the same efforts with the elbow bent are applied."""
-    singular = [0.2985, 0.5268, 0.6465, 0.005, -1.3656, -0.8967]  # URDF joint values, C = 15° there
-    regular = [0.2985, 0.5268, 0.6465, 1.2, -1.3656, -0.8967]  # the elbow bent by 69°
-    efforts = [1.0] * len(singular)
-    arm = urdf_joint_map(ISB_URDF, ISB_LINKS, ["left_arm"])
-    for values, applied in ((singular, False), (regular, True)):
-        initial = arm.to_limb("left_arm", np.array(values), jacobian=False)[0][0]  # the limb's q
-        loop = started_loop(node, models, **{"urdf.file": str(ISB_URDF), "urdf.links_file": str(ISB_LINKS),
-                                             "simulate.gravity": [0.0, 0.0, 0.0],
-                                             "simulate.initial_positions.left_arm": initial.tolist()})  # fmt: skip
-        try:
-            names = loop.settings.joint_map.names("left_arm")
-            publisher = node.create_publisher(JointState, NAMES.effort_command, 10)
-            assert poll(publisher.get_subscription_count, 5.0)
-            publisher.publish(JointState(name=list(names), effort=efforts))
-            command = loop.limbs["left_arm"]
-            assert poll(lambda command=command: np.any(command.command != 0.0), 2.0) == applied, initial
-            if applied:
-                assert np.abs(command.command).max() <= loop.settings.max_effort
-        finally:
-            loop.stop()
-            node.destroy_publisher(publisher)
+    straight elbow: with it bent 0.3° 1 N m a joint is 237 N m in q, beyond simulate.max_effort (200 N m), and is
+    rejected with a warning as efforts beyond it are; 0.5 N m a joint there (119 N m in q) is applied."""
+    values = [0.2985, 0.5268, 0.6465, 0.005, -1.3656, -0.8967]  # URDF joint values, C = 15° there
+    initial = urdf_joint_map(ISB_URDF, ISB_LINKS, ["left_arm"]).to_limb("left_arm", np.array(values),
+                                                                        jacobian=False)[0][0]  # fmt: skip
+    loop = started_loop(node, models, **{"urdf.file": str(ISB_URDF), "urdf.links_file": str(ISB_LINKS),
+                                         "simulate.gravity": [0.0, 0.0, 0.0],
+                                         "simulate.initial_positions.left_arm": initial.tolist()})  # fmt: skip
+    publisher = node.create_publisher(JointState, NAMES.effort_command, 10)
+    try:
+        names, command = list(loop.settings.joint_map.names("left_arm")), loop.limbs["left_arm"]
+        assert poll(publisher.get_subscription_count, 5.0)
+        publisher.publish(JointState(name=names, effort=[1.0] * len(names)))
+        logged = []
+        assert poll(lambda: logged.append(capfd.readouterr().err) or "torques beyond simulate.max_effort = 200 N m "
+                    "in its DOFs: left_arm 237" in "".join(logged), 5.0), "".join(logged)  # fmt: skip
+        np.testing.assert_array_equal(command.command, 0.0)
+        publisher.publish(JointState(name=names, effort=[0.5] * len(names)))
+        assert poll(lambda: np.any(command.command != 0.0), 5.0)
+        assert np.abs(command.command).max() == pytest.approx(118.6, abs=0.1)
+    finally:
+        loop.stop()
+        node.destroy_publisher(publisher)
