@@ -33,9 +33,9 @@ from sensor_msgs.msg import JointState
 from human_limits_ros.msg import BodyLimits
 
 from .bench_figures import Figure, print_section, progress
-from .cli import LimitsClient
+from .cli import LimitsClient, poll
 from .limbs import LIMBS
-from .testing import NodeProcess, child_environment, models_dir, poll
+from .testing import NodeProcess, child_environment, models_dir
 from .urdf_joints import UrdfJointMap, body_topic, urdf_joint_map
 
 BODIES, RATE = 10, 30.0

@@ -79,6 +79,17 @@ def checked_timeout(timeout: float) -> float:
     return timeout
 
 
+def poll(condition: Callable[[], Any], timeout: float, period: float = 0.05) -> bool:
+    """Whether ``condition()`` became true within ``timeout`` s, asked every ``period`` s: for states no event
+    signals, such as the ROS graph's (a service discovered, a subscriber matched) and other processes'."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(period)
+    return True
+
+
 def spin_until(executor: Executor, done: Callable[[], bool]) -> None:
     """Spin ``executor`` in SPIN_PERIOD slices until ``done()``. A close or a signal then takes effect between
     slices: shutting an executor down under a running spin races rclpy's teardown of its guard conditions,
@@ -154,13 +165,13 @@ class LimitsClient:
     def _wait_until(self, deadline: float, timeout: float, services: Sequence[str]) -> None:
         """``wait`` up to ``deadline`` (monotonic), every DISCOVERY_POLL s: rclpy's wait_for_service sleeps in
         quarters of a second and so overruns a deadline by up to one."""
+        context = self.node.context
         for name in services:
             client = self._clients[name]
-            while not client.service_is_ready():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or not self.node.context.ok():
-                    raise NodeUnavailable(self._unavailable(f"{self.target}/{name} is not offered", timeout))
-                time.sleep(min(DISCOVERY_POLL, remaining))
+            poll(lambda client=client: client.service_is_ready() or not context.ok(), deadline - time.monotonic(),
+                 DISCOVERY_POLL)  # fmt: skip
+            if not client.service_is_ready():
+                raise NodeUnavailable(self._unavailable(f"{self.target}/{name} is not offered", timeout))
 
     def call(self, service: str, request: Any, timeout: float = 5.0) -> Any:
         """The node's response, or NodeUnavailable if the service is absent or silent for ``timeout`` s: one

@@ -22,7 +22,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -261,17 +261,6 @@ def grid_ticks(messages: Sequence[tuple[float, Any]], period_ns: int) -> tuple[i
     assert np.all(steps > 0) and np.all(steps % period_ns == 0), np.unique(steps)
     ticks = int(steps.sum() // period_ns)
     return ticks - len(steps), ticks
-
-
-def poll(condition: Callable[[], Any], timeout: float, period: float = 0.05) -> bool:
-    """Whether ``condition()`` became true within ``timeout`` s, asked every ``period`` s: for states no event
-    signals, such as the ROS graph's (a subscriber matched, a body's topics gone) and other processes'."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(period)
-    return True
 
 
 def process_tree(pid: int) -> list[int]:

@@ -13,8 +13,8 @@ import pytest
 from sensor_msgs.msg import JointState
 
 from human_limits_ros.bench_bodies import RELAY_IN, RELAY_OUT, latency_figures
-from human_limits_ros.cli import LimitsClient
-from human_limits_ros.testing import Recorder, child_environment, poll
+from human_limits_ros.cli import LimitsClient, poll
+from human_limits_ros.testing import Recorder, child_environment
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -18,13 +18,13 @@ import pytest
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
-from human_limits_ros.cli import LimitsClient
+from human_limits_ros.cli import LimitsClient, poll
 from human_limits_ros.joint_map import project_joints
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.msg import BodyLimits
 from human_limits_ros.srv import CheckPose
-from human_limits_ros.testing import NodeProcess, Recorder, connected_client, poll, running_node, set_parameters
+from human_limits_ros.testing import NodeProcess, Recorder, connected_client, running_node, set_parameters
 from human_limits_ros.urdf_joints import UrdfJointMap, body_topic, urdf_joint_map
 
 pytestmark = pytest.mark.timeout(120)

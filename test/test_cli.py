@@ -19,7 +19,7 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
 from human_limits_ros import cli
-from human_limits_ros.cli import BUSY, LimitsClient, NodeUnavailable, settled, spin_until
+from human_limits_ros.cli import BUSY, LimitsClient, NodeUnavailable, poll, settled, spin_until
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.projection import project_to_valid
@@ -333,3 +333,15 @@ def test_spin_until_raises_for_an_entity_left_destroyed_in_its_node(ros, monkeyp
     finally:
         executor.shutdown()
         node.destroy_node()
+
+
+def test_poll_says_whether_the_condition_came_true_in_time():
+    asked = []
+
+    def third_time() -> bool:
+        asked.append(None)
+        return len(asked) >= 3
+
+    assert poll(third_time, timeout=5.0, period=0.01) and len(asked) == 3  # asked until true, not after
+    assert not poll(lambda: False, timeout=0.05, period=0.01)
+    assert poll(lambda: True, timeout=0.0)  # true at once: no wait needed

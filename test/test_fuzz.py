@@ -20,12 +20,12 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import JointState
 
-from human_limits_ros.cli import LimitsClient
+from human_limits_ros.cli import LimitsClient, poll
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
-from human_limits_ros.testing import NodeProcess, Recorder, connected_client, poll, running_node
+from human_limits_ros.testing import NodeProcess, Recorder, connected_client, running_node
 
 pytestmark = pytest.mark.timeout(300)
 

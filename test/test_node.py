@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from human_limits_ros.cli import LimitsClient
+from human_limits_ros.cli import LimitsClient, poll
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
@@ -51,7 +51,6 @@ from human_limits_ros.testing import (
     first_answer,
     get_parameter,
     grid_ticks,
-    poll,
     reserved_domain,
     ros_argument,
     running_node,

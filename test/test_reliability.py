@@ -28,7 +28,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from human_limits_ros.cli import SERVICE_QOS, LimitsClient, NodeUnavailable
+from human_limits_ros.cli import SERVICE_QOS, LimitsClient, NodeUnavailable, poll
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
 from human_limits_ros.node import HEAVY_BATCH, HEAVY_WAIT
@@ -44,7 +44,6 @@ from human_limits_ros.testing import (
     default_params_file,
     get_parameter,
     grid_ticks,
-    poll,
     process_tree,
     reserved_domain,
     ros_argument,

@@ -17,10 +17,11 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from human_limits_ros.cli import poll
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.parameters import PARAMETERS, Settings
 from human_limits_ros.simulation import SimulationLoop, SimulationNames
-from human_limits_ros.testing import Recorder, poll
+from human_limits_ros.testing import Recorder
 from human_limits_ros.urdf_joints import urdf_joint_map
 
 pytestmark = pytest.mark.timeout(120)

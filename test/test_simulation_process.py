@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
-from human_limits_ros.cli import LimitsClient
+from human_limits_ros.cli import LimitsClient, poll
 from human_limits_ros.ik import end_point, solve_ik
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model
@@ -31,7 +31,6 @@ from human_limits_ros.testing import (
     Recorder,
     call_service,
     connected_client,
-    poll,
     running_node,
     set_parameters,
     stamp_ns,

@@ -1,5 +1,5 @@
 """testing's own helpers: reserved_domain (a ROS domain held by one process is not handed to another on the
-machine) and poll."""
+machine)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from human_limits_ros.testing import poll, reserved_domain
+from human_limits_ros.testing import reserved_domain
 
 CANDIDATES = (150, 151)
 HOLDER = """
@@ -55,15 +55,3 @@ def test_a_reservation_ends_with_its_block_and_with_its_process(holder, tmp_path
     holder.wait(10)
     with reserved_domain((150,), tmp_path) as domain:
         assert domain == 150
-
-
-def test_poll_says_whether_the_condition_came_true_in_time():
-    asked = []
-
-    def third_time() -> bool:
-        asked.append(None)
-        return len(asked) >= 3
-
-    assert poll(third_time, timeout=5.0, period=0.01) and len(asked) == 3  # asked until true, not after
-    assert not poll(lambda: False, timeout=0.05, period=0.01)
-    assert poll(lambda: True, timeout=0.0)  # true at once: no wait needed
