@@ -31,6 +31,7 @@ from tqdm import tqdm
 from .joint_map import JointMap
 from .limbs import LIMBS
 from .model import LimbModel, ModelError, load_limb_model
+from .urdf import one_line
 from .urdf_joints import BODY_TOPIC, JOINT_STATE, UrdfJointMap, urdf_joint_map
 
 EXIT_AUDIT_FAILED = 2
@@ -39,10 +40,6 @@ PROGRESS_FROM = 20_000  # messages: a progress bar (on a terminal) for recording
 
 class AuditError(RuntimeError):
     """The audit cannot go on: one line for people."""
-
-
-def _one_line(error: BaseException) -> str:
-    return " ".join(str(error).split())
 
 
 @dataclass
@@ -128,7 +125,7 @@ def read_joint_states(path: Path, topics: Sequence[str]) -> tuple[dict[str, Fram
         raise
     except Exception as error:  # rosbags raises many kinds on a broken file (ReaderError, sqlite, mcap, KeyError)
         raise AuditError(f"{path}: not a readable rosbag2 recording ({type(error).__name__}: "
-                         f"{_one_line(error)})") from None  # fmt: skip
+                         f"{one_line(error)})") from None  # fmt: skip
     frames = {topic: Frames(np.asarray(times[topic], dtype=np.int64), groups[topic], malformed[topic])
               for topic in chosen}  # fmt: skip
     return frames, storage_of(recording_folder(path))
@@ -232,9 +229,9 @@ def audit(path: Path, topics: Sequence[str] = (), urdf: str | None = None, links
             urdf_map = urdf_joint_map(urdf, links, list(LIMBS), body_id)
         except (OSError, UnicodeDecodeError) as error:  # a file there but unreadable (permission, I/O, not text)
             files = f"--urdf {urdf} --links {links}" if links else f"--urdf {urdf} (ROS4HRI's links)"
-            raise AuditError(f"{files}: not readable ({type(error).__name__}: {_one_line(error)})") from None
+            raise AuditError(f"{files}: not readable ({type(error).__name__}: {one_line(error)})") from None
         except ValueError as error:
-            raise AuditError(f"--urdf/--links: {_one_line(error)}") from None
+            raise AuditError(f"--urdf/--links: {one_line(error)}") from None
     elif links:
         raise AuditError("--links needs --urdf (the URDF whose links it names)")
     frames, storage = read_joint_states(path, topics)
@@ -245,7 +242,7 @@ def audit(path: Path, topics: Sequence[str] = (), urdf: str | None = None, links
         raise AuditError(str(error)) from None
     except (OSError, UnicodeDecodeError) as error:  # load_limb_model lets these through: a file, a card not text
         where = f"--network-directory {network_directory}" if network_directory else "the shipped networks"
-        raise AuditError(f"{where}: not readable networks ({type(error).__name__}: {_one_line(error)})") from None
+        raise AuditError(f"{where}: not readable networks ({type(error).__name__}: {one_line(error)})") from None
     start = min(int(f.times[0]) for f in frames.values() if len(f.times))
     return [audit_topic(topic, frames[topic], maps[topic], models, start) for topic in frames], storage
 
@@ -341,6 +338,6 @@ def run_audit(args: argparse.Namespace) -> int:
         try:
             plot(reports, args.plot)
         except (OSError, RuntimeError) as error:  # checked before, but a file can still fail to be written
-            print(f"human-limits audit: --plot {args.plot}: not written ({_one_line(error)})", file=sys.stderr)
+            print(f"human-limits audit: --plot {args.plot}: not written ({one_line(error)})", file=sys.stderr)
             return EXIT_AUDIT_FAILED
     return 0

@@ -42,7 +42,8 @@ REACHED = 1e-7  # rad: from_limb restarts a pose whose directions are further of
 RESTARTS = 8
 
 
-def _one_line(text: object) -> str:
+def one_line(text: object) -> str:
+    """An error's text on one line, for refusals of one line."""
     return " ".join(str(text).split())
 
 
@@ -136,7 +137,7 @@ class UrdfLimb:
         try:
             full = pin.buildModelFromXML(_read_urdf(urdf))
         except (RuntimeError, ValueError) as error:
-            raise ValueError(f"{spec.name}: not a readable URDF ({_one_line(error)})") from None
+            raise ValueError(f"{spec.name}: not a readable URDF ({one_line(error)})") from None
         roles = list(links)
         frames = {}
         for role in roles:
@@ -416,7 +417,7 @@ def load_links(path: str | os.PathLike, **substitutions: str) -> LinksConfig:
     try:
         tree = yaml.safe_load(path.read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
-        raise ValueError(f"{path}: not a readable links configuration ({_one_line(error)})") from None
+        raise ValueError(f"{path}: not a readable links configuration ({one_line(error)})") from None
     if not isinstance(tree, dict) or not isinstance(tree.get("limbs"), dict):
         raise ValueError(f"{path}: a links configuration needs a mapping 'limbs: {{<limb>: {{torso: ..., ...}}}}'")
 
@@ -455,5 +456,5 @@ def load_links(path: str | os.PathLike, **substitutions: str) -> LinksConfig:
     try:
         body_rotation(body_axes)
     except ValueError as error:
-        raise ValueError(f"{path}: {_one_line(error)}") from None
+        raise ValueError(f"{path}: {one_line(error)}") from None
     return LinksConfig(limbs=limbs, body_axes=body_axes)

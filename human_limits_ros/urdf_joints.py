@@ -24,7 +24,7 @@ from .joint_map import JointMap, repeated_names
 from .kinematics import check_poses
 from .limbs import LimbSpec, get_limb, wrapped_difference
 from .model import LimbModel
-from .urdf import UrdfLimb, load_links
+from .urdf import UrdfLimb, load_links, one_line
 
 ROS4HRI_LINKS = "ros4hri_links.yaml"
 PACKAGE = "human_limits_ros"
@@ -182,7 +182,7 @@ def urdf_joint_map(urdf: str | os.PathLike, links_file: str | os.PathLike | None
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as error:  # load_links would say the same, but the id is asked first
-        raise ValueError(f"{path}: not a readable links configuration ({' '.join(str(error).split())})") from None
+        raise ValueError(f"{path}: not a readable links configuration ({one_line(error)})") from None
     if "{id}" in text and not body_id:
         raise ValueError(f"the links file {path} names links by body id ({{id}}): give the id the URDF was expanded "
                          f"with")  # fmt: skip
