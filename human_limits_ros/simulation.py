@@ -59,6 +59,11 @@ class _SimulatedLimb:
     divergences: int = 0
 
 
+def _beyond(efforts: Mapping[str, np.ndarray], limit: float) -> list[str]:
+    """Each limb whose largest |effort| exceeds ``limit``, as "<limb> <that effort>"."""
+    return [f"{limb} {np.abs(effort).max():g}" for limb, effort in efforts.items() if np.abs(effort).max() > limit]
+
+
 class SimulationLoop:
     """The simulated limbs, stepped in real time by their own thread; effort commands come from the executor.
 
@@ -283,8 +288,7 @@ class SimulationLoop:
         try:
             efforts = self.settings.joint_map.split(message.name, message.effort, what="efforts")
             limit = self.settings.max_effort
-            too_large = [f"{limb} {np.abs(torque).max():g}" for limb, torque in efforts.items()
-                         if np.abs(torque).max() > limit]  # fmt: skip
+            too_large = _beyond(efforts, limit)
             if too_large:
                 raise ValueError(f"efforts beyond simulate.max_effort = {limit:g} N m: {', '.join(too_large)}")
         except ValueError as error:
@@ -300,8 +304,7 @@ class SimulationLoop:
                 torques[limb] = joint_map.limb_torque(limb, values, effort)
             # A URDF's efforts map to the limb's DOFs through (J^T)^+, which grows without bound where J is near
             # singular (the shoulder's Euler singularity, a straight elbow): the limit holds there too.
-            too_large = [f"{limb} {np.abs(torque).max():g}" for limb, torque in torques.items()
-                         if np.abs(torque).max() > limit]  # fmt: skip
+            too_large = _beyond(torques, limit)
             if not too_large:
                 for limb, torque in torques.items():
                     self.limbs[limb].command = torque
