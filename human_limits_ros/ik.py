@@ -122,7 +122,8 @@ def solve_ik(
     """Poses reaching targets (N, 3) (limb frame, metres) as closely as the limits allow.
 
     ``initial`` (N, n_dof) or None (the neutral pose). With ``enforce_limits`` the answers keep
-    C >= margin (None: the limb's safety margin); without, only the box holds.
+    C >= margin (None: the limb's safety margin); without, only the box holds and ``margin``, checked, is
+    not used: the restarts start from poses at the safety margin.
     """
     spec = model.spec
     targets = np.asarray(targets, dtype=float)
@@ -138,7 +139,9 @@ def solve_ik(
         first = np.where(projected.success[:, None], projected.positions, first)
     else:
         first = spec.clip_to_box(first)
-    extra = _nearest_starts(model, targets, restarts - 1, goal, lengths) if restarts > 1 else first[:, None][:, :0]
+    anchor_margin = goal if enforce_limits else model.default_margin
+    extra = (_nearest_starts(model, targets, restarts - 1, anchor_margin, lengths) if restarts > 1
+             else first[:, None][:, :0])  # fmt: skip
     starts = np.concatenate([first[:, None], extra], axis=1)
     flat_q, flat_error = _descend(
         model,

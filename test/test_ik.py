@@ -152,3 +152,12 @@ def test_a_margin_beyond_what_the_network_reaches_is_refused():
     model = load_limb_model("left_leg")
     with pytest.raises(ValueError, match=r"left_leg: margin 0\.5000 rad .* is beyond what the network reaches"):
         solve_ik(model, np.array([[0.0, -0.5, 0.1]]), margin=0.5)
+
+
+def test_without_the_limit_the_margin_is_not_used():
+    """The same answers whatever the (unused) margin, one the network reaches or not."""
+    model = load_limb_model("left_leg")
+    target = np.array([[0.0, -0.5, 0.1]])
+    at_default, beyond_reach = (solve_ik(model, target, enforce_limits=False, margin=margin) for margin in (None, 0.5))
+    np.testing.assert_array_equal(beyond_reach.positions, at_default.positions)
+    assert beyond_reach.reach_error[0] < TOLERANCE

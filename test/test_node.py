@@ -383,13 +383,15 @@ def test_solve_ik_matches_the_library(client, models, rng):
 
 
 def test_solve_ik_from_an_initial_pose_and_box_only(client, models):
+    """Box only, the margin is not used: one beyond what the leg's network reaches is no reason to refuse."""
     model, start = models["left_leg"], np.array([0.1, 0.2, 0.0, 0.5, 0.0, 0.0])
     request = SolveIK.Request(limb="left_leg", target=Point(x=0.0, y=-0.7, z=-0.3), initial_positions=start.tolist(),
-                              enforce_limits=False)  # fmt: skip
+                              enforce_limits=False, margin=[0.5])  # fmt: skip
     answer = client.call("solve_ik", request, timeout=30.0)
     expected = solve_ik(model, np.array([[0.0, -0.7, -0.3]]), start[None], enforce_limits=False)
+    assert answer.success, answer.message
     np.testing.assert_allclose(answer.positions, expected.positions[0], atol=1e-9)
-    assert answer.valid == bool(expected.valid[0])
+    assert answer.valid == bool(expected.valid[0]) and answer.margin == 0.0
 
 
 def test_unreachable_target_is_approached_by_a_valid_pose(client):
