@@ -35,7 +35,7 @@ from human_limits_ros.msg import BodyLimits
 from .bench_figures import Figure, print_section, progress
 from .cli import LimitsClient, poll
 from .limbs import LIMBS
-from .testing import NodeProcess, child_environment, models_dir
+from .testing import NodeProcess, child_environment, ended_with_parent, models_dir
 from .urdf_joints import UrdfJointMap, body_topic, urdf_joint_map
 
 BODIES, RATE = 10, 30.0
@@ -147,8 +147,9 @@ def bench_bodies(urdf: Path, network_directory: str, quick: bool, domain_id: int
             answered = streams.received / max(1, streams.sent)
             streams.close()
             progress("baseline: the same messages through a plain rclpy relay")
-            relay = subprocess.Popen([sys.executable, "-m", "human_limits_ros.bench_bodies", "--relay", str(BODIES)],
-                                     env=child_environment(domain_id), stdout=subprocess.DEVNULL)  # fmt: skip
+            relay_command = [sys.executable, "-m", "human_limits_ros.bench_bodies", "--relay", str(BODIES)]
+            relay = subprocess.Popen(ended_with_parent(relay_command), env=child_environment(domain_id),
+                                     stdout=subprocess.DEVNULL)  # fmt: skip
             try:
                 streams = Streams(client, joint_map, base_names, [RELAY_IN.format(i) for i in range(BODIES)],
                                   [RELAY_OUT.format(i) for i in range(BODIES)], JointState)  # fmt: skip

@@ -48,7 +48,7 @@ from .oracle import PosePrior, default_poseprior_dir, poseprior_available
 from .parameters import PARAMETERS_BY_NAME
 from .projection import project_to_valid
 from .sim_experiments import simulator_benchmark
-from .testing import NodeProcess, call_service, child_environment, first_answer, reserved_domain
+from .testing import NodeProcess, call_service, child_environment, ended_with_parent, first_answer, reserved_domain
 from .timing import timings
 
 BENCH_LIMB = PARAMETERS_BY_NAME["simulate.limbs"].default[0]  # the limb the default configuration simulates
@@ -184,7 +184,7 @@ def bench_start(domain_id: int, parameters: dict[str, str]) -> tuple[list[Figure
     DDS figures, with its client)."""
     progress("the start: a bare rclpy node, then human_limits_node")
     launched = time.monotonic()
-    empty = subprocess.Popen([sys.executable, "-c", EMPTY_SERVICE], env=child_environment(domain_id))
+    empty = subprocess.Popen(ended_with_parent([sys.executable, "-c", EMPTY_SERVICE]), env=child_environment(domain_id))
     bare_client = LimitsClient(f"/{EMPTY_NODE}", client_name="human_limits_bench_empty_client")
     try:
         call_service(bare_client, Trigger, "empty", Trigger.Request(), timeout=60.0)

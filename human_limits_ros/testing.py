@@ -68,6 +68,14 @@ def console_script(name: str) -> str:
     return str(Path(sys.executable).with_name(name))
 
 
+def ended_with_parent(command: Sequence[str]) -> list[str]:
+    """``command`` run so that the kernel sends it SIGINT (Ctrl-C) when the process that started it dies, so
+    that a killed test run or benchmark leaves no node or relay behind (util-linux's ``setpriv --pdeathsig``,
+    which sets the signal and executes the command in place; as given where setpriv is missing)."""
+    setpriv = shutil.which("setpriv")
+    return [setpriv, "--pdeathsig", "INT", *command] if setpriv else list(command)
+
+
 def loopback_udp_profile() -> Path:
     """The Fast DDS profile installed to the package share (config/fastdds_loopback_udp.xml): UDP on loopback,
     discovered as LOCALHOST discovers, without shared memory."""
@@ -181,7 +189,7 @@ class NodeProcess:
     def start(self, timeout: float = 60.0) -> NodeProcess:
         """Start and wait until the node says it serves; RuntimeError with its output if it does not."""
         self.launched = time.monotonic()
-        self.process = subprocess.Popen(self.command, env=self.environment, stdout=subprocess.PIPE,
+        self.process = subprocess.Popen(ended_with_parent(self.command), env=self.environment, stdout=subprocess.PIPE,
                                         stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
         threading.Thread(target=self._collect, name="human_limits_node_log", daemon=True).start()
         if not self.wait_for_line(READY_LINE, timeout):

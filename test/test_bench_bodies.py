@@ -14,7 +14,7 @@ from sensor_msgs.msg import JointState
 
 from human_limits_ros.bench_bodies import RELAY_IN, RELAY_OUT, latency_figures
 from human_limits_ros.cli import LimitsClient, poll
-from human_limits_ros.testing import Recorder, child_environment
+from human_limits_ros.testing import Recorder, child_environment, ended_with_parent
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -37,7 +37,7 @@ def client(ros) -> Iterator[LimitsClient]:
 
 
 def test_the_relay_publishes_each_streams_messages_unchanged(domain, client):
-    relay = subprocess.Popen([sys.executable, "-m", "human_limits_ros.bench_bodies", "--relay", "2"],
+    relay = subprocess.Popen(ended_with_parent([sys.executable, "-m", "human_limits_ros.bench_bodies", "--relay", "2"]),
                              env=child_environment(domain), stdout=subprocess.DEVNULL)  # fmt: skip
     try:
         outputs = [Recorder(client.node, JointState, RELAY_OUT.format(index)) for index in range(2)]

@@ -1,8 +1,10 @@
 """testing's own helpers: reserved_domain (a ROS domain held by one process is not handed to another on the
-machine)."""
+machine) and NodeProcess's node ending with the process that started it."""
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
 import subprocess
 import sys
@@ -10,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from human_limits_ros.cli import poll
 from human_limits_ros.testing import reserved_domain
 
 CANDIDATES = (150, 151)
@@ -21,6 +24,27 @@ with reserved_domain((150,), Path(sys.argv[1])) as domain:
     print(domain, flush=True)
     sys.stdin.readline()
 """
+
+# Starts the node (it simulates, so it has a simulation process of its own), prints the node's pid and its
+# children's, then dies as a killed test run does.
+KILLED_STARTER = """
+import os, signal, sys
+from pathlib import Path
+from human_limits_ros.testing import NodeProcess
+node = NodeProcess(int(sys.argv[1])).start(120.0)
+pid = node.process.pid
+children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+print(pid, *children, flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def ended(pid: int) -> bool:
+    """The process is gone or a zombie (its new parent may not have reaped it yet)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
 
 
 @pytest.fixture
@@ -55,3 +79,18 @@ def test_a_reservation_ends_with_its_block_and_with_its_process(holder, tmp_path
     holder.wait(10)
     with reserved_domain((150,), tmp_path) as domain:
         assert domain == 150
+
+
+def test_a_node_ends_with_the_process_that_started_it(domain):
+    """A test run killed with SIGKILL leaves no node (nor its simulation process) behind."""
+    starter = subprocess.run([sys.executable, "-c", KILLED_STARTER, str(domain)], capture_output=True, text=True,
+                             timeout=180)  # fmt: skip
+    assert starter.returncode == -signal.SIGKILL, starter.stderr
+    pids = [int(pid) for pid in starter.stdout.split()]
+    try:
+        assert len(pids) >= 2, "the node and its simulation process"
+        assert poll(lambda: all(ended(pid) for pid in pids), 30.0)
+    finally:
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
