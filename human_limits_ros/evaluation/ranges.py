@@ -170,7 +170,9 @@ def render_pose_ranges(ctx: EvalContext, results: dict[str, dict], figures: Figu
         "The parent joints are held (angles in the limb's own coordinates, degrees; the remaining DOFs at 0) and the "
         "elbow/knee flexes. The simulator drives it with a constant torque until the learned limit stops it. The "
         "scans give the first contiguous valid range from the low end of the box: where it starts and how far it "
-        "goes (for the network C > 0, for the oracle all bones valid).\n\n"
+        "goes (for the network C > 0, for the oracle all bones valid). A right limb holds the left limb's poses "
+        "mirrored; the oracle's tables are not mirror-symmetric (\"Right limbs\" below), and n/a means that no "
+        "flexion is valid at that held pose (the simulator then has no valid start).\n\n"
         + table(
             [
                 "limb",
