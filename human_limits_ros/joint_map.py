@@ -170,6 +170,14 @@ class JointMap:
         """The model that projection and IK search with: C over what the joints can move (here the model)."""
         return model
 
+    def projection_model(self, model: LimbModel) -> LimbModel:
+        """The model ``project`` searches with, over the box it searches in: here the limb's, in q."""
+        return model
+
+    def project(self, model: LimbModel, values: np.ndarray, margin: float) -> np.ndarray:
+        """Joint values (N, n_joints) projected to C >= margin (``projection.project_to_valid``): here in q."""
+        return project_to_valid(model, values, margin).positions
+
     def judge(self, model: LimbModel, values: np.ndarray, with_gradient: bool = False) -> Judgement:
         """In box, C and (with_gradient) dC/d(joint values) = dC/dq J by the chain rule, for (N, n_joints) values."""
         q, jac = self.to_limb(model.name, values, jacobian=with_gradient)
@@ -200,12 +208,10 @@ class JointProjection:
 
 
 def project_joints(model: LimbModel, joint_map: JointMap, values: np.ndarray, margin: float) -> JointProjection:
-    """``projection.project_to_valid`` of joint values (N, n_joints), back in the joints (from_limb seeded with the
-    values themselves); the answer judged as given, so a pose the joints cannot reach says so."""
+    """Joint values (N, n_joints) projected to C >= margin in the map's joints (``JointMap.project``), the answer
+    judged as the map reads it."""
     values = np.atleast_2d(np.asarray(values, dtype=float))
-    q, _ = joint_map.to_limb(model.name, values, jacobian=False)
-    projected = project_to_valid(joint_map.limb_model(model), q, margin)
-    answer = joint_map.from_limb(model.name, projected.positions, seed=values)
+    answer = joint_map.project(model, values, margin)
     judged = joint_map.judge(model, answer)
     return JointProjection(values=answer, judgement=judged, success=judged.in_box & (judged.value >= margin),
                            distance=joint_map.distance(model, answer, values))  # fmt: skip

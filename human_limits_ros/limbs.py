@@ -30,16 +30,48 @@ class JointAxis:
 
 
 @dataclass(frozen=True)
-class LimbSpec:
-    """Everything the project knows about one limb."""
+class JointBox:
+    """Named coordinates (radians) and their box: a limb's DOFs and training box (LimbSpec), or the joints of a
+    URDF that move a limb and their limits (urdf_joints.JointSpaceModel). What projection searches in."""
 
     name: str
+    dof_names: tuple[str, ...]
+    lower: np.ndarray  # radians
+    upper: np.ndarray
+    periodic: np.ndarray  # full-circle coordinates: the box samples them over [lower, upper), it does not bound them
+
+    @cached_property  # read on the simulator's per-step path
+    def n_dof(self) -> int:
+        return len(self.dof_names)
+
+    def in_box(self, q: np.ndarray) -> np.ndarray:
+        """(N,) bool: every bounded coordinate inside its closed box interval.
+
+        A pose within BOX_TOLERANCE of a face counts as inside: a simulator's
+        limit solver leaves positions that far out while resting on a face.
+        """
+        inside = (q >= self.lower - BOX_TOLERANCE) & (q <= self.upper + BOX_TOLERANCE)
+        return np.all(inside | self.periodic, axis=-1)
+
+    def sample_box(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        """(count, n_dof) poses drawn uniformly from the box (periodic coordinates over [lower, upper))."""
+        return rng.uniform(self.lower, self.upper, size=(count, self.n_dof))
+
+    def clip_to_box(self, q: np.ndarray) -> np.ndarray:
+        """The nearest point of the box: bounded coordinates clipped, periodic ones untouched.
+
+        For optimisers that must stay feasible; input poses are never clipped silently.
+        """
+        return np.where(self.periodic, q, np.clip(q, self.lower, self.upper))
+
+
+@dataclass(frozen=True)
+class LimbSpec(JointBox):
+    """Everything the project knows about one limb; its box (JointBox) is the training box, in this limb's own
+    coordinates."""
+
     kind: str  # "arm" or "leg": selects forward kinematics and features
     side: str  # "left" or "right"
-    dof_names: tuple[str, ...]
-    lower: np.ndarray  # training box, this limb's own coordinates (radians)
-    upper: np.ndarray
-    periodic: np.ndarray  # full-circle DOFs: the box samples them, it does not bound them
     mirror_signs: np.ndarray  # q_canonical = mirror_signs * q (all +1 on the left)
     root: np.ndarray  # shoulder or hip in the body frame (metres)
     oracle_joints: tuple[int, ...]  # 1-based oracle joints this limb's points replace
@@ -51,19 +83,6 @@ class LimbSpec:
     end_effector: str  # the point IK reaches: "wrist" or "heel"
     neutral: np.ndarray  # a relaxed, valid pose: start of IK and of the simulator
 
-    @cached_property  # read on the simulator's per-step path
-    def n_dof(self) -> int:
-        return len(self.dof_names)
-
-    def in_box(self, q: np.ndarray) -> np.ndarray:
-        """(N,) bool: every bounded DOF inside its closed box interval.
-
-        A pose within BOX_TOLERANCE of a face counts as inside: a simulator's
-        limit solver leaves positions that far out while resting on a face.
-        """
-        inside = (q >= self.lower - BOX_TOLERANCE) & (q <= self.upper + BOX_TOLERANCE)
-        return np.all(inside | self.periodic, axis=-1)
-
     def outside_box(self, q: np.ndarray) -> str:
         """Where the pose q (n_dof,) leaves the box, in words: "outside the training box in <dof> = <value>
         (box [<low>, <high>]), ..."; for the refusals of a pose."""
@@ -73,17 +92,6 @@ class LimbSpec:
             for name, x, low, high in zip(np.array(self.dof_names)[outside], q[outside], self.lower[outside],
                                           self.upper[outside], strict=True)
         )  # fmt: skip
-
-    def sample_box(self, count: int, rng: np.random.Generator) -> np.ndarray:
-        """(count, n_dof) poses drawn uniformly from the training box (periodic DOFs over [0, 2π))."""
-        return rng.uniform(self.lower, self.upper, size=(count, self.n_dof))
-
-    def clip_to_box(self, q: np.ndarray) -> np.ndarray:
-        """The nearest point of the box: bounded DOFs clipped, periodic ones untouched.
-
-        For optimisers that must stay feasible; input poses are never clipped silently.
-        """
-        return np.where(self.periodic, q, np.clip(q, self.lower, self.upper))
 
     def to_canonical(self, q: np.ndarray) -> np.ndarray:
         """Map this limb's coordinates to the left limb's (identity on the left)."""

@@ -115,6 +115,7 @@ class HumanLimitsNode(Node):
             self.models = {limb: load_limb_model(limb, self.settings.network_directory)
                            for limb in self.settings.joint_map.limbs}  # fmt: skip
             self._check_simulated_margin(self.settings)
+            self._check_projected_bodies(self.settings)
         except (ModelError, ValueError) as error:
             if self.simulation:
                 self.simulation.stop()
@@ -170,6 +171,17 @@ class HumanLimitsNode(Node):
                     valid_anchors(model, simulation.margin)
                 except ValueError as error:
                     raise ValueError(f"parameter simulate.margin: {error}") from None
+
+    def _check_projected_bodies(self, settings: Settings) -> None:
+        """ValueError if with bodies.project a limb's joints, within the URDF's limits, reach no pose at the safety
+        margin (what joint_states_valid projects to); else their anchor poses are drawn now, not in the first
+        state's projection."""
+        if settings.bodies and settings.bodies.project:
+            for model in self.models.values():
+                try:
+                    valid_anchors(settings.joint_map.projection_model(model), model.default_margin)
+                except ValueError as error:
+                    raise ValueError(f"parameter bodies.project: {error}") from None
 
     def _validate_parameters(self, changes: list[Parameter]) -> SetParametersResult:
         try:

@@ -3,10 +3,10 @@
 ``urdf_joint_map`` builds one from a URDF (its text or a path) and a links file (the format of
 config/ros4hri_links.yaml, ``{id}`` substituted): each limb's joints are those of its ``urdf.UrdfLimb``,
 ``to_limb`` gives q and J = dq/dq_urdf, ``judge`` chains dC/dq into dC/dq_urdf, ``from_limb`` goes back.
-A DOF the URDF lacks is held at the limb's neutral value: projection and IK search with a ``HeldModel``,
-C over the DOFs the URDF can move. ``for_body`` renames the joints for another ROS4HRI body (the body id
-ends every joint name); bodies differ in size only, which the map, built on segment directions, does not
-see. No ROS here. docs/urdf.md.
+A DOF the URDF lacks is held at the limb's neutral value. Projection searches in the URDF's moving joints
+within their limits (``JointSpaceModel``), IK in q with a ``HeldModel``, C over the DOFs the URDF can move.
+``for_body`` renames the joints for another ROS4HRI body (the body id ends every joint name); bodies differ
+in size only, which the map, built on segment directions, does not see. No ROS here. docs/urdf.md.
 """
 
 from __future__ import annotations
@@ -22,8 +22,9 @@ import numpy as np
 
 from .joint_map import JointMap, repeated_names
 from .kinematics import check_poses
-from .limbs import LimbSpec, get_limb, wrapped_difference
+from .limbs import TWO_PI, JointBox, LimbSpec, get_limb, wrapped_difference
 from .model import LimbModel
+from .projection import project_to_valid
 from .urdf import UrdfLimb, load_links, one_line
 
 ROS4HRI_LINKS = "ros4hri_links.yaml"
@@ -52,7 +53,7 @@ def shipped_config(name: str) -> Path:
 @dataclass(frozen=True, eq=False)
 class HeldModel:
     """A limb's model with some DOFs held at the limb's neutral value, the ones a URDF lacks: C of the pose with
-    those DOFs at neutral, their gradient zero. What projection and IK search with, so that they move only
+    those DOFs at neutral, their gradient zero. What IK searches with, so that it moves only
     what the URDF can set. Evaluates as LimbModel does (spec, evaluate, value, default_margin)."""
 
     model: LimbModel
@@ -85,8 +86,71 @@ class HeldModel:
 
 @functools.cache
 def held_model(model: LimbModel, held: tuple[int, ...]) -> HeldModel:
-    """One HeldModel per model and held DOFs, so that projection's anchor poses are drawn once for it."""
+    """One HeldModel per model and held DOFs, so that IK's anchor poses are drawn once for it."""
     return HeldModel(model, held)
+
+
+@dataclass(frozen=True, eq=False)
+class JointSpaceModel:
+    """A limb's model in the URDF joints that move it (inert joints left out, as C does not depend on them): C
+    of the pose they set and dC/dx = dC/dq dq/dx, over the box of their URDF limits (continuous joints over a
+    full turn). What projection searches in, so that its answers lie within the URDF's limits and on its own
+    joints, whatever branch of q they map to (docs/urdf.md). Evaluates as LimbModel does (spec, evaluate,
+    value, default_margin).
+
+    Where the joints map outside the training box in q (ISB's leg with its knee straight within a degree, where the
+    shank's twist and so the ankle's angles are ill-defined), C means nothing and no margin is met: the value is
+    minus the largest excess beyond the box, its gradient the way back."""
+
+    model: LimbModel
+    limb_map: UrdfLimb
+    free: np.ndarray  # indices of the moving joints among limb_map.joint_names
+    spec: JointBox
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def default_margin(self) -> float:
+        return self.model.default_margin
+
+    def evaluate(self, x: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        x = check_poses(self.spec, x)
+        values = np.zeros((len(x), self.limb_map.n_joints))
+        values[:, self.free] = x
+        q, jac = self.limb_map.to_limb(values, jacobian=gradient)
+        value, grad = self.model.evaluate(q, gradient=gradient)
+        box = self.model.spec
+        beyond = np.where(box.periodic, 0.0, np.maximum(box.lower - q, q - box.upper))
+        outside = np.flatnonzero(~box.in_box(q))
+        worst = np.argmax(beyond[outside], axis=1)
+        value = value.copy()
+        value[outside] = -beyond[outside, worst]
+        if gradient:
+            grad = grad.copy()
+            grad[outside] = 0.0
+            grad[outside, worst] = np.where(q[outside, worst] > box.upper[worst], -1.0, 1.0)
+            grad = np.einsum("ni,nij->nj", grad, jac[..., self.free])
+        return value, grad
+
+    def value(self, x: np.ndarray) -> np.ndarray:
+        return self.evaluate(x, gradient=False)[0]
+
+
+@functools.cache
+def joint_space_model(model: LimbModel, limb_map: UrdfLimb) -> JointSpaceModel:
+    """One JointSpaceModel per model and URDF limb, so that projection's anchor poses are drawn once for it."""
+    free = np.array([i for i, name in enumerate(limb_map.joint_names) if name not in limb_map.inert], dtype=int)
+    continuous = np.isinf(limb_map.lower[free]) & np.isinf(limb_map.upper[free])
+    box = JointBox(
+        name=f"{model.name} in the URDF's joints",
+        dof_names=tuple(np.array(limb_map.joint_names)[free]),
+        lower=np.where(continuous, 0.0, limb_map.lower[free]),
+        upper=np.where(continuous, TWO_PI, limb_map.upper[free]),
+        periodic=continuous,
+    )
+    return JointSpaceModel(model, limb_map, free, box)
 
 
 @dataclass(frozen=True)
@@ -150,6 +214,17 @@ class UrdfJointMap(JointMap):
         held = self.held(model.name)
         return held_model(model, tuple(model.spec.dof_names.index(name) for name in held)) if held else model
 
+    def projection_model(self, model: LimbModel) -> JointSpaceModel:
+        return joint_space_model(model, self._map(model.name))
+
+    def project(self, model: LimbModel, values: np.ndarray, margin: float) -> np.ndarray:
+        """Joint values (N, n_joints) projected to C >= margin in the URDF's moving joints, within their limits
+        (JointSpaceModel); inert joints keep their values."""
+        space = self.projection_model(model)
+        answer = np.array(values, dtype=float)
+        answer[:, space.free] = project_to_valid(space, answer[:, space.free], margin).positions
+        return answer
+
     def joint_motion(self, limb: str, q: np.ndarray, velocity: np.ndarray, torque: np.ndarray,
                      seed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
         """URDF joint values of q (from_limb tracking from ``seed``, the previous answer, beyond the URDF's limits
@@ -176,6 +251,7 @@ def urdf_joint_map(urdf: str | os.PathLike, links_file: str | os.PathLike | None
                    body_id: str = "") -> UrdfJointMap:  # fmt: skip
     """The limbs' map from a URDF (XML text or a path) and a links file (None: ROS4HRI's, config/ros4hri_links.yaml)
     with ``{id}`` = ``body_id``. ValueError of one line naming the problem."""
+    urdf_text = urdf if isinstance(urdf, str) and urdf.lstrip().startswith("<") else _read(urdf)  # before the id
     path = Path(links_file) if links_file else shipped_config(ROS4HRI_LINKS)
     if not path.is_file():
         raise ValueError(f"links file {path} not found")
@@ -190,8 +266,7 @@ def urdf_joint_map(urdf: str | os.PathLike, links_file: str | os.PathLike | None
     missing = [limb for limb in limbs if limb not in config.limbs]
     if missing:
         raise ValueError(f"the links file {path} has no {', '.join(missing)} (it has {', '.join(config.limbs)})")
-    text = urdf if isinstance(urdf, str) and urdf.lstrip().startswith("<") else _read(urdf)
-    return UrdfJointMap.from_maps({get_limb(limb).name: config.limb_map(text, limb) for limb in limbs}, body_id)
+    return UrdfJointMap.from_maps({get_limb(limb).name: config.limb_map(urdf_text, limb) for limb in limbs}, body_id)
 
 
 def _read(path: str | os.PathLike) -> str:

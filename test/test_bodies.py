@@ -10,6 +10,7 @@ publisher goes away, and the node drops it.
 from __future__ import annotations
 
 import re
+import subprocess
 import time
 from collections.abc import Iterator
 
@@ -24,7 +25,17 @@ from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.msg import BodyLimits
 from human_limits_ros.srv import CheckPose
-from human_limits_ros.testing import NodeProcess, Recorder, connected_client, running_node, set_parameters
+from human_limits_ros.testing import (
+    NodeProcess,
+    Recorder,
+    child_environment,
+    connected_client,
+    console_script,
+    default_params_file,
+    reserved_domain,
+    running_node,
+    set_parameters,
+)
 from human_limits_ros.urdf_joints import UrdfJointMap, body_topic, urdf_joint_map
 
 pytestmark = pytest.mark.timeout(120)
@@ -122,14 +133,12 @@ def projections_of(body_map: UrdfJointMap, models, names: list[str], positions: 
     return {limb: project_joints(models[limb], renamed, v, models[limb].default_margin) for limb, v in values.items()}
 
 
-def pose_where(body_map, models, names, body_id, rng, published: bool) -> np.ndarray:
-    """A body pose with an invalid limb whose projection the node publishes (every limb reaches the margin) or,
-    ``published=False``, does not (a limb's projection falls short within the URDF's limits)."""
+def invalid_pose(body_map, models, names, body_id, rng) -> np.ndarray:
+    """A body pose with at least one limb the projection moves (an invalid one)."""
     for _ in range(200):
         positions = body_pose(body_map, names, body_id, rng)
         projections = projections_of(body_map, models, names, positions, body_id)
-        moved = any(projection.distance[0] > 1e-6 for projection in projections.values())
-        if moved and all(projection.success[0] for projection in projections.values()) == published:
+        if any(projection.distance[0] > 1e-6 for projection in projections.values()):
             return positions
     raise AssertionError("no such pose in 200 draws")
 
@@ -160,7 +169,7 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
     try:
         for body_id, tracker in trackers.items():
             renamed = body_map.for_body(body_id)
-            positions = pose_where(body_map, models, tracker.names, body_id, rng, published=body_id == "alice")
+            positions = invalid_pose(body_map, models, tracker.names, body_id, rng)
             message, answer = answered(limits[body_id], tracker, positions)
             assert answer.body_id == body_id and answer.header.frame_id == f"body_{body_id}"
             assert [check.limb for check in answer.limbs] == list(LIMBS)
@@ -178,24 +187,22 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
             projections = projections_of(body_map, models, tracker.names, positions, body_id)
             projected = valid_states[body_id].wait_for(
                 lambda m, stamp=stamp: (m.header.stamp.sec, m.header.stamp.nanosec) == stamp, 10.0)
-            if body_id == "alice":
-                assert projected is not None, "no joint_states_valid for a state the library projects"
-                assert list(projected.name) == list(message.name)
-                out = renamed.split(projected.name, projected.position)
-                for limb, projection in projections.items():
-                    # The node projects the messages that arrived together as one batch, and float32 gradients
-                    # differ by ~1e-6 between batch sizes; Newton steps of up to a radian carry that to the
-                    # answer: up to 1.3e-5 rad over 400 box poses per limb, batches of 1 against 3, 17 and 400.
-                    np.testing.assert_allclose(out[limb], projection.values[0], atol=1e-4)
-                    judged = renamed.judge(models[limb], out[limb][None])
-                    assert judged.in_box[0] and judged.value[0] >= models[limb].default_margin
-                others = [i for i, name in enumerate(message.name) if not any(name in renamed.names(limb)
-                                                                              for limb in LIMBS)]  # fmt: skip
-                np.testing.assert_array_equal(np.asarray(projected.position)[others],
-                                              np.asarray(message.position)[others])  # fmt: skip
-            else:
-                assert projected is None  # a state the projection cannot make valid is not published
-                assert node.wait_for_line(r"bob/joint_states_valid: not published: no pose at the safety margin", 5.0)
+            # Every limb's projection reaches the margin within the URDF's limits (it searches in the URDF's joints).
+            assert all(projection.success[0] for projection in projections.values())
+            assert projected is not None, "no joint_states_valid for a state the library projects"
+            assert list(projected.name) == list(message.name)
+            out = renamed.split(projected.name, projected.position)
+            for limb, projection in projections.items():
+                # The node projects the messages that arrived together as one batch, and float32 gradients
+                # differ by ~1e-6 between batch sizes; Newton steps of up to a radian carry that to the
+                # answer: up to 1.3e-5 rad over 400 box poses per limb, batches of 1 against 3, 17 and 400.
+                np.testing.assert_allclose(out[limb], projection.values[0], atol=1e-4)
+                judged = renamed.judge(models[limb], out[limb][None])
+                assert judged.in_box[0] and judged.value[0] >= models[limb].default_margin
+            others = [i for i, name in enumerate(message.name) if not any(name in renamed.names(limb)
+                                                                          for limb in LIMBS)]  # fmt: skip
+            np.testing.assert_array_equal(np.asarray(projected.position)[others],
+                                          np.asarray(message.position)[others])  # fmt: skip
 
         # bodies.with_gradient, changed at run time: gradients dC/dq_urdf = dC/dq J.
         alice = trackers["alice"]
@@ -236,3 +243,32 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
             tracker.close()
         for recorder in [*limits.values(), *valid_states.values()]:
             client.node.destroy_subscription(recorder.subscription)
+
+
+def narrowed_limits(urdf: str, limits: dict[str, tuple[float, float]]) -> str:
+    """The URDF with these joints' limits replaced."""
+    for joint, (lower, upper) in limits.items():
+        pattern = re.compile(rf'(<joint name="{joint}" type="revolute">.*?<limit[^>]*?lower=")[^"]*("[^>]*?upper=")'
+                             r'[^"]*(")', re.S)  # fmt: skip
+        urdf, count = pattern.subn(rf"\g<1>{lower}\g<2>{upper}\g<3>", urdf, count=1)
+        assert count == 1, joint
+    return urdf
+
+
+def test_projected_bodies_whose_limits_reach_no_pose_at_the_margin_are_refused_at_start(networks, ros4hri_urdf,
+                                                                                         tmp_path):  # fmt: skip
+    """The left hip flexed 183-189° and rolled outward, the knee straight: no pose within those limits has C at
+    the leg's safety margin (at most -20°), so joint_states_valid could never carry a state."""
+    urdf = tmp_path / "narrowed.urdf"
+    urdf.write_text(narrowed_limits(ros4hri_urdf, {"l_p_hip_b1": (3.2, 3.3), "l_r_hip_b1": (0.6, 0.7),
+                                                   "l_knee_b1": (-0.05, 0.0)}))  # fmt: skip
+    command = [console_script("human_limits_node"), "--ros-args", "--params-file", str(default_params_file()),
+               "-p", f"network_directory:={networks}", "-p", f"urdf.file:={urdf}", "-p", "urdf.id:=b1",
+               "-p", "bodies.enabled:=true", "-p", "bodies.project:=true", "-p", "simulate.enabled:=false"]  # fmt: skip
+    with reserved_domain() as domain:
+        done = subprocess.run(command, env=child_environment(domain), capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1, done.stdout + done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stdout + done.stderr, done.stderr
+    assert lines[0].startswith("human_limits: cannot start: parameter bodies.project: left_leg in the URDF's joints: "
+                               "margin 0.1047 rad (6.0°) is beyond what the network reaches"), lines[0]  # fmt: skip

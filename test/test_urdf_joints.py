@@ -1,6 +1,7 @@
 """URDF-named limbs (human_limits_ros.urdf_joints) in-process: the judgement in the URDF's joints by the chain
-rule, the held DOFs of a URDF that lacks them, joint motion and torques both ways, the distance with a
-continuous joint, renaming per body and the refusals. Real URDFs (test/data/isb_human.urdf, ROS4HRI's where
+rule, the held DOFs of a URDF that lacks them, projection in the URDF's joints within their limits (judged by
+the oracle), joint motion and torques both ways, the distance with a continuous joint, renaming per body and
+the refusals. Real URDFs (test/data/isb_human.urdf, ROS4HRI's where
 present) and shipped networks; over DDS in the node: test_node_urdf, test_bodies."""
 
 from __future__ import annotations
@@ -9,8 +10,14 @@ import numpy as np
 import pytest
 from isb_human import ISB_LINKS, ISB_URDF, within_joint_limits
 
+from human_limits_ros.joint_map import JointProjection, project_joints
 from human_limits_ros.limbs import LIMBS
+from human_limits_ros.sampling import oracle_valid
 from human_limits_ros.urdf_joints import UrdfJointMap, urdf_joint_map
+
+# Projections of poses the network calls invalid, drawn within a URDF's joint limits: ISB's four limbs (inert
+# wrist joints, a continuous shoulder joint, seven leg joints) and ROS4HRI's (a leg without ankle joints).
+PROJECTED = [("isb", limb) for limb in LIMBS] + [("ros4hri", "left_leg"), ("ros4hri", "right_arm")]
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +66,53 @@ def test_a_leg_without_ankle_joints_is_judged_with_its_ankle_at_neutral(ros4hri_
     np.testing.assert_array_equal(gradient[:, held], 0.0)
     np.testing.assert_array_equal(np.delete(gradient, held, axis=1), np.delete(expected_gradient, held, axis=1))
     assert body_map.limb_model(models("left_arm")) is models("left_arm")  # nothing held: the model itself
+
+
+def projected(request, human: str, limb: str, model, rng) -> tuple[UrdfJointMap, np.ndarray, JointProjection]:
+    """(the map, 200 poses within the URDF's limits that the network calls invalid, their projections)."""
+    if human == "isb":
+        body_map = request.getfixturevalue("isb_map")
+    else:
+        body_map = urdf_joint_map(request.getfixturevalue("ros4hri_urdf"), None, [limb], "b1")
+    values = within_joint_limits(body_map.maps[limb], 3000, rng)
+    values = values[~body_map.judge(model, values).valid][:200]
+    return body_map, values, project_joints(model, body_map, values, model.default_margin)
+
+
+@pytest.mark.parametrize(("human", "limb"), PROJECTED)
+def test_projection_in_urdf_joints_reaches_the_margin_within_their_limits(request, human, limb, models, rng):
+    """Every answer at the safety margin as the map judges it, within the URDF's limits (a continuous joint
+    anywhere), inert joints as given; the joints of a limb the URDF can set are not on a branch of q that it
+    cannot reach (ROS4HRI's legs: 24-58 % of such projections failed when they were made in q)."""
+    model = models(limb)
+    body_map, values, projection = projected(request, human, limb, model, rng)
+    limb_map = body_map.maps[limb]
+    assert len(values) == 200
+    assert projection.success.all()
+    assert np.all(projection.judgement.value >= model.default_margin)
+    assert np.all((projection.values >= limb_map.lower - 1e-9) & (projection.values <= limb_map.upper + 1e-9))
+    inert = [limb_map.joint_names.index(name) for name in limb_map.inert]
+    np.testing.assert_array_equal(projection.values[:, inert], values[:, inert])
+    np.testing.assert_allclose(projection.distance, body_map.distance(model, projection.values, values))
+
+
+@pytest.mark.parametrize(("human", "limb"), PROJECTED)
+def test_projections_in_urdf_joints_are_oracle_valid(request, human, limb, models, oracle, rng):
+    """At the safety margin the answers are what the oracle calls valid at least 99 % of the time, as projections
+    in q are (1,000 of each ROS4HRI limb: 99.5-100 %)."""
+    model = models(limb)
+    _, _, projection = projected(request, human, limb, model, rng)
+    q = projection.judgement.q
+    assert np.mean(model.spec.in_box(q) & oracle_valid(oracle, model.spec, q)) >= 0.99
+
+
+def test_a_knee_beyond_the_urdfs_limit_is_projected_within_it(ros4hri_urdf, models):
+    """ROS4HRI's knee bends to negative values: at +0.05 rad, beyond its limit of 0, the map puts the leg on
+    another branch of q (the thigh turned half round) that the URDF cannot reach; the projection straightens it."""
+    body_map, model = urdf_joint_map(ros4hri_urdf, None, ["left_leg"], "b1"), models("left_leg")
+    projection = project_joints(model, body_map, np.array([[0.0, 0.0, 0.0, 0.05]]), model.default_margin)
+    assert projection.success[0]
+    assert projection.distance[0] < 0.1
 
 
 def test_joint_motion_keeps_the_pose_its_velocity_and_the_torques_work(isb_map, models, rng):
