@@ -169,3 +169,6 @@ def test_maps_that_would_read_a_joint_twice_or_lack_a_limb_are_refused(isb_map, 
         urdf_joint_map(ISB_URDF, only_arm, ["left_arm", "left_leg"])
     with pytest.raises(ValueError, match="names links by body id"):
         urdf_joint_map(ISB_URDF, None, ["left_arm"])
+    # ROS4HRI's links file wants the id too, but a URDF that is not there is what to mend first
+    with pytest.raises(ValueError, match=r"URDF file /nonexistent\.urdf not found"):
+        urdf_joint_map("/nonexistent.urdf", None, ["left_arm"])
