@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import check_poses, forward_kinematics
+from .kinematics import check_poses
 from .limbs import LimbSpec
 from .model import LimbModel, valid
 from .projection import check_margin, project_to_valid, valid_anchors
@@ -41,14 +41,6 @@ class IKSolution:
     valid: np.ndarray  # (N,) inside the box and C > 0
 
 
-def end_point(model: LimbModel, q: np.ndarray, lengths: Sequence[float] | None, jacobian: bool = True):
-    """The end effector (wrist or heel) (N, 3) and its Jacobian (N, 3, n_dof), limb frame."""
-    spec = model.spec
-    index = spec.point_names.index(spec.end_effector)
-    points, jac = forward_kinematics(spec, q, lengths, jacobian=jacobian)
-    return points[:, index], (jac[:, index] if jacobian else None)
-
-
 def reach(spec: LimbSpec) -> float:
     """Root to end effector, stretched (m)."""
     return float(sum(spec.segment_lengths[: spec.point_names.index(spec.end_effector)]))
@@ -64,7 +56,7 @@ def random_targets(spec: LimbSpec, count: int, rng: np.random.Generator) -> np.n
 def _nearest_starts(model: LimbModel, targets: np.ndarray, count: int, margin: float, lengths) -> np.ndarray:
     """Per target, the valid anchor poses (N, count, n_dof) whose end points lie nearest to it."""
     anchors = valid_anchors(model, margin)
-    reach, _ = end_point(model, anchors, lengths, jacobian=False)
+    reach, _ = model.end_point(anchors, lengths, jacobian=False)
     distance = np.linalg.norm(targets[:, None] - reach[None], axis=2)
     nearest = np.argpartition(distance, min(count, len(anchors) - 1), axis=1)[:, :count]
     return anchors[nearest]
@@ -80,7 +72,7 @@ def _descend(model, targets, q, enforce, goal, lengths, iterations):
     n = spec.n_dof
     q = np.array(q, dtype=float)  # updated in place, row by row
     damping = np.full(len(q), 1e-3)
-    point, jac = end_point(model, q, lengths)
+    point, jac = model.end_point(q, lengths)
     error = np.linalg.norm(targets - point, axis=1)
     for _ in range(iterations):
         rows = np.flatnonzero(error > TOLERANCE)
@@ -97,7 +89,7 @@ def _descend(model, targets, q, enforce, goal, lengths, iterations):
             lam = np.maximum(0.0, -slack) / np.maximum(np.sum(grad * h_grad, axis=1), 1e-12)
             step += lam[:, None] * h_grad
         candidate = spec.clip_to_box(at + step)
-        new_point, new_jac = end_point(model, candidate, lengths)
+        new_point, new_jac = model.end_point(candidate, lengths)
         new_error = np.linalg.norm(at_target - new_point, axis=1)
         accept = new_error < error[rows]
         if enforce:
@@ -158,7 +150,7 @@ def solve_ik(
     best = np.argmin(flat_error, axis=1)
     positions = flat_q.reshape(count, -1, spec.n_dof)[np.arange(count), best]
     value = flat_value[np.arange(count), best]  # the evaluation that judged it
-    point, _ = end_point(model, positions, lengths, jacobian=False)
+    point, _ = model.end_point(positions, lengths, jacobian=False)
     return IKSolution(
         positions=positions,
         reach_error=np.linalg.norm(targets - point, axis=1),

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .ik import end_point, solve_ik
+from .ik import solve_ik
 from .kinematics import check_poses
 from .limbs import get_limb
 from .model import LimbModel, valid
@@ -94,10 +94,12 @@ class JointMap:
         except KeyError:
             raise ValueError(f"limb {limb!r} is not served; served: {', '.join(self.joints)}") from None
 
-    def split(self, names: Sequence[str], values: Sequence[float], what: str = "positions") -> dict[str, np.ndarray]:
-        """One (n_dof,) array per served limb present in ``names``, in the map's limb order.
+    def split(self, names: Sequence[str], values: Sequence[float], what: str = "positions",
+              limbs: str = "a served limb") -> dict[str, np.ndarray]:  # fmt: skip
+        """One (n_dof,) array per limb of the map present in ``names``, in the map's limb order.
 
-        ``what`` names the values in messages ("positions", "efforts").
+        ``what`` names the values in messages ("positions", "efforts"), ``limbs`` the map's limbs in them ("a
+        simulated limb" for the simulation's).
         """
         names = list(names)
         values = np.asarray(values, dtype=float)
@@ -125,7 +127,7 @@ class JointMap:
             arrays[limb] = q
         if not arrays:
             raise ValueError(
-                f"no joints of a served limb ({', '.join(self.joints)}) among {len(names)} joint names; "
+                f"no joints of {limbs} ({', '.join(self.joints)}) among {len(names)} joint names; "
                 f"expected names like {', '.join(next(iter(self.joints.values())))}"
             )
         return arrays
@@ -166,17 +168,21 @@ class JointMap:
         """(N,) the distance between joint values (N, n_joints): here projection.joint_distance."""
         return joint_distance(model, np.atleast_2d(a), np.atleast_2d(b))
 
-    def limb_model(self, model: LimbModel) -> LimbModel:
-        """The model that projection and IK search with: C over what the joints can move (here the model)."""
-        return model
-
-    def projection_model(self, model: LimbModel) -> LimbModel:
-        """The model ``project`` searches with, over the box it searches in: here the limb's, in q."""
+    def search_model(self, model: LimbModel) -> LimbModel:
+        """The model ``project`` and ``solve_ik`` search with, over the box they search in: here the limb's, in q."""
         return model
 
     def project(self, model: LimbModel, values: np.ndarray, margin: float) -> np.ndarray:
         """Joint values (N, n_joints) projected to C >= margin (``projection.project_to_valid``): here in q."""
         return project_to_valid(model, values, margin).positions
+
+    def solve_ik(self, model: LimbModel, target: np.ndarray, initial: np.ndarray | None, enforce_limits: bool,
+                 lengths: np.ndarray, margin: float, restarts: int) -> np.ndarray:  # fmt: skip
+        """``ik.solve_ik`` for one target (3,) from joint values ``initial`` (n_joints,) or None (the neutral pose):
+        the answer (n_joints,); here in q."""
+        first = None if initial is None else np.atleast_2d(initial)
+        return solve_ik(model, np.atleast_2d(target), first, enforce_limits=enforce_limits, lengths=lengths,
+                        margin=margin, restarts=restarts).positions[0]  # fmt: skip
 
     def judge(self, model: LimbModel, values: np.ndarray, with_gradient: bool = False) -> Judgement:
         """In box, C and (with_gradient) dC/d(joint values) = dC/dq J by the chain rule, for (N, n_joints) values."""
@@ -226,15 +232,12 @@ class JointIK:
 
 def solve_joints_ik(model: LimbModel, joint_map: JointMap, target: np.ndarray, initial: np.ndarray | None,
                     enforce_limits: bool, lengths: np.ndarray, margin: float, restarts: int) -> JointIK:  # fmt: skip
-    """``ik.solve_ik`` for one target (3,) from joint values ``initial`` (n_joints,) or None (the neutral pose),
-    back in the joints (from_limb seeded with ``initial``); the answer judged and its reach measured as given."""
-    first = None if initial is None else joint_map.to_limb(model.name, initial, jacobian=False)[0]
-    solution = solve_ik(joint_map.limb_model(model), np.atleast_2d(target), first, enforce_limits=enforce_limits,
-                        lengths=lengths, margin=margin, restarts=restarts)  # fmt: skip
-    answer = joint_map.from_limb(model.name, solution.positions, seed=initial)
-    judged = joint_map.judge(model, answer)
-    point, _ = end_point(model, judged.q, lengths, jacobian=False)
-    return JointIK(values=answer[0], judgement=judged, reach_error=float(np.linalg.norm(point[0] - target)))
+    """IK for one target (3,) in the map's joints (``JointMap.solve_ik``) from joint values ``initial``
+    (n_joints,) or None (the neutral pose); the answer judged and its reach measured as the map reads it."""
+    answer = joint_map.solve_ik(model, target, initial, enforce_limits, lengths, margin, restarts)
+    judged = joint_map.judge(model, answer[None])
+    point, _ = model.end_point(judged.q, lengths, jacobian=False)
+    return JointIK(values=answer, judgement=judged, reach_error=float(np.linalg.norm(point[0] - target)))
 
 
 def repeated_names(items: Sequence[str]) -> list[str]:

@@ -31,14 +31,16 @@ class JointAxis:
 
 @dataclass(frozen=True)
 class JointBox:
-    """Named coordinates (radians) and their box: a limb's DOFs and training box (LimbSpec), or the joints of a
-    URDF that move a limb and their limits (urdf_joints.JointSpaceModel). What projection searches in."""
+    """Named coordinates (radians), their box and a neutral pose: a limb's DOFs and training box (LimbSpec), or the
+    joints of a URDF that move a limb and their limits (urdf_joints.JointSpaceModel). What projection and IK
+    search in."""
 
     name: str
     dof_names: tuple[str, ...]
     lower: np.ndarray  # radians
     upper: np.ndarray
     periodic: np.ndarray  # full-circle coordinates: the box samples them over [lower, upper), it does not bound them
+    neutral: np.ndarray  # a relaxed, valid pose: start of IK (and of the simulator, in a limb's q)
 
     @cached_property  # read on the simulator's per-step path
     def n_dof(self) -> int:
@@ -81,7 +83,6 @@ class LimbSpec(JointBox):
     joint_axes: tuple[JointAxis, ...]  # one per DOF, in q order
     segment_directions: tuple[tuple[float, float, float], ...]  # unit, parent frame
     end_effector: str  # the point IK reaches: "wrist" or "heel"
-    neutral: np.ndarray  # a relaxed, valid pose: start of IK and of the simulator
 
     def outside_box(self, q: np.ndarray) -> str:
         """Where the pose q (n_dof,) leaves the box, in words: "outside the training box in <dof> = <value>

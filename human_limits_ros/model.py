@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +26,7 @@ from threadpoolctl import ThreadpoolController
 
 from .compiled_math import tanh32
 from .features import FEATURE_SETS, FRAME_SOFTENING, FeatureMap
-from .kinematics import check_poses
+from .kinematics import check_poses, forward_kinematics
 from .limbs import LimbSpec, get_limb
 from .one_pose import network_output, one_pose_value, pack_network
 
@@ -201,6 +202,15 @@ class LimbModel:
     def value(self, q: np.ndarray) -> np.ndarray:
         """C (N,) alone."""
         return self.evaluate(q, gradient=False)[0]
+
+    def end_point(self, q: np.ndarray, lengths: Sequence[float] | None = None,
+                  jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:  # fmt: skip
+        """The end effector (wrist or heel) (N, 3) of poses q (N, n_dof) and its Jacobian (N, 3, n_dof), limb
+        frame; ``lengths`` the bone lengths (None: the limb's defaults). What IK reaches with."""
+        spec = self.spec
+        index = spec.point_names.index(spec.end_effector)
+        points, jac = forward_kinematics(spec, q, lengths, jacobian=jacobian)
+        return points[:, index], (jac[:, index] if jacobian else None)
 
     def in_box(self, q: np.ndarray) -> np.ndarray:
         return self.spec.in_box(check_poses(self.spec, q))

@@ -179,7 +179,7 @@ class HumanLimitsNode(Node):
         if settings.bodies and settings.bodies.project:
             for model in self.models.values():
                 try:
-                    valid_anchors(settings.joint_map.projection_model(model), model.default_margin)
+                    valid_anchors(settings.joint_map.search_model(model), model.default_margin)
                 except ValueError as error:
                     raise ValueError(f"parameter bodies.project: {error}") from None
 

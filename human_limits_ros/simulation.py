@@ -286,7 +286,8 @@ class SimulationLoop:
     # -- commands -------------------------------------------------------------------------------------
     def _on_effort_command(self, message: JointState) -> None:
         try:
-            efforts = self.settings.joint_map.split(message.name, message.effort, what="efforts")
+            efforts = self.settings.joint_map.split(message.name, message.effort, what="efforts",
+                                                    limbs="a simulated limb")  # fmt: skip
             limit = self.settings.max_effort
             too_large = _beyond(efforts, limit)
             if too_large:

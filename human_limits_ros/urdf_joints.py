@@ -3,8 +3,8 @@
 ``urdf_joint_map`` builds one from a URDF (its text or a path) and a links file (the format of
 config/ros4hri_links.yaml, ``{id}`` substituted): each limb's joints are those of its ``urdf.UrdfLimb``,
 ``to_limb`` gives q and J = dq/dq_urdf, ``judge`` chains dC/dq into dC/dq_urdf, ``from_limb`` goes back.
-A DOF the URDF lacks is held at the limb's neutral value. Projection searches in the URDF's moving joints
-within their limits (``JointSpaceModel``), IK in q with a ``HeldModel``, C over the DOFs the URDF can move.
+A DOF the URDF lacks is held at the limb's neutral value. Projection and IK search in the URDF's moving joints
+within their limits (``JointSpaceModel``).
 ``for_body`` renames the joints for another ROS4HRI body (the body id ends every joint name); bodies differ
 in size only, which the map, built on segment directions, does not see. No ROS here. docs/urdf.md.
 """
@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .ik import solve_ik
 from .joint_map import JointMap, repeated_names
 from .kinematics import check_poses
-from .limbs import TWO_PI, JointBox, LimbSpec, get_limb, wrapped_difference
+from .limbs import TWO_PI, JointBox, get_limb, wrapped_difference
 from .model import LimbModel
 from .projection import project_to_valid
 from .urdf import UrdfLimb, load_links, one_line
@@ -51,52 +52,12 @@ def shipped_config(name: str) -> Path:
 
 
 @dataclass(frozen=True, eq=False)
-class HeldModel:
-    """A limb's model with some DOFs held at the limb's neutral value, the ones a URDF lacks: C of the pose with
-    those DOFs at neutral, their gradient zero. What IK searches with, so that it moves only
-    what the URDF can set. Evaluates as LimbModel does (spec, evaluate, value, default_margin)."""
-
-    model: LimbModel
-    held: tuple[int, ...]  # indices into q
-
-    @property
-    def spec(self) -> LimbSpec:
-        return self.model.spec
-
-    @property
-    def name(self) -> str:
-        return self.model.name
-
-    @property
-    def default_margin(self) -> float:
-        return self.model.default_margin
-
-    def evaluate(self, q: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        fixed = check_poses(self.spec, q).copy()
-        fixed[:, self.held] = self.spec.neutral[list(self.held)]
-        value, grad = self.model.evaluate(fixed, gradient=gradient)
-        if gradient:
-            grad = grad.copy()
-            grad[:, self.held] = 0.0
-        return value, grad
-
-    def value(self, q: np.ndarray) -> np.ndarray:
-        return self.evaluate(q, gradient=False)[0]
-
-
-@functools.cache
-def held_model(model: LimbModel, held: tuple[int, ...]) -> HeldModel:
-    """One HeldModel per model and held DOFs, so that IK's anchor poses are drawn once for it."""
-    return HeldModel(model, held)
-
-
-@dataclass(frozen=True, eq=False)
 class JointSpaceModel:
     """A limb's model in the URDF joints that move it (inert joints left out, as C does not depend on them): C
     of the pose they set and dC/dx = dC/dq dq/dx, over the box of their URDF limits (continuous joints over a
-    full turn). What projection searches in, so that its answers lie within the URDF's limits and on its own
-    joints, whatever branch of q they map to (docs/urdf.md). Evaluates as LimbModel does (spec, evaluate,
-    value, default_margin).
+    full turn); DOFs the URDF lacks stay at the limb's neutral values. What projection and IK search in, so that
+    their answers lie within the URDF's limits and on its own joints, whatever branch of q they map to
+    (docs/urdf.md). Evaluates as LimbModel does (spec, evaluate, value, end_point, default_margin).
 
     Where the joints map outside the training box in q (ISB's leg with its knee straight within a degree, where the
     shank's twist and so the ankle's angles are ill-defined), C means nothing and no margin is met: the value is
@@ -115,11 +76,14 @@ class JointSpaceModel:
     def default_margin(self) -> float:
         return self.model.default_margin
 
-    def evaluate(self, x: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        x = check_poses(self.spec, x)
+    def joint_values(self, x: np.ndarray) -> np.ndarray:
+        """All the URDF limb's joint values (N, n_joints) of poses x (N, n_dof): the inert joints at 0."""
         values = np.zeros((len(x), self.limb_map.n_joints))
-        values[:, self.free] = x
-        q, jac = self.limb_map.to_limb(values, jacobian=gradient)
+        values[:, self.free] = check_poses(self.spec, x)
+        return values
+
+    def evaluate(self, x: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        q, jac = self.limb_map.to_limb(self.joint_values(x), jacobian=gradient)
         value, grad = self.model.evaluate(q, gradient=gradient)
         box = self.model.spec
         beyond = np.where(box.periodic, 0.0, np.maximum(box.lower - q, q - box.upper))
@@ -137,6 +101,13 @@ class JointSpaceModel:
     def value(self, x: np.ndarray) -> np.ndarray:
         return self.evaluate(x, gradient=False)[0]
 
+    def end_point(self, x: np.ndarray, lengths: Sequence[float] | None = None,
+                  jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:  # fmt: skip
+        """The end effector (N, 3) of the pose the joints set and its Jacobian (N, 3, n_dof) = dp/dq dq/dx."""
+        q, jac = self.limb_map.to_limb(self.joint_values(x), jacobian=jacobian)
+        point, point_jac = self.model.end_point(q, lengths, jacobian)
+        return point, (np.einsum("nki,nij->nkj", point_jac, jac[..., self.free]) if jacobian else None)
+
 
 @functools.cache
 def joint_space_model(model: LimbModel, limb_map: UrdfLimb) -> JointSpaceModel:
@@ -149,6 +120,7 @@ def joint_space_model(model: LimbModel, limb_map: UrdfLimb) -> JointSpaceModel:
         lower=np.where(continuous, 0.0, limb_map.lower[free]),
         upper=np.where(continuous, TWO_PI, limb_map.upper[free]),
         periodic=continuous,
+        neutral=limb_map.from_limb(model.spec.neutral)[free],
     )
     return JointSpaceModel(model, limb_map, free, box)
 
@@ -210,19 +182,28 @@ class UrdfJointMap(JointMap):
         circular = np.isinf(limb_map.lower) & np.isinf(limb_map.upper)
         return np.linalg.norm(wrapped_difference(np.atleast_2d(a), np.atleast_2d(b), circular), axis=-1)
 
-    def limb_model(self, model: LimbModel) -> LimbModel | HeldModel:
-        held = self.held(model.name)
-        return held_model(model, tuple(model.spec.dof_names.index(name) for name in held)) if held else model
-
-    def projection_model(self, model: LimbModel) -> JointSpaceModel:
+    def search_model(self, model: LimbModel) -> JointSpaceModel:
         return joint_space_model(model, self._map(model.name))
 
     def project(self, model: LimbModel, values: np.ndarray, margin: float) -> np.ndarray:
         """Joint values (N, n_joints) projected to C >= margin in the URDF's moving joints, within their limits
         (JointSpaceModel); inert joints keep their values."""
-        space = self.projection_model(model)
+        space = self.search_model(model)
         answer = np.array(values, dtype=float)
         answer[:, space.free] = project_to_valid(space, answer[:, space.free], margin).positions
+        return answer
+
+    def solve_ik(self, model: LimbModel, target: np.ndarray, initial: np.ndarray | None, enforce_limits: bool,
+                 lengths: np.ndarray, margin: float, restarts: int) -> np.ndarray:  # fmt: skip
+        """``ik.solve_ik`` in the URDF's moving joints, within their limits (JointSpaceModel), from joint values
+        ``initial`` (n_joints,) or None (the limb's neutral pose in them): the answer (n_joints,); inert joints
+        keep their initial values (0 without)."""
+        space = self.search_model(model)
+        answer = np.zeros(space.limb_map.n_joints) if initial is None else np.array(initial, dtype=float)
+        first = None if initial is None else answer[None, space.free]
+        solution = solve_ik(space, np.atleast_2d(target), first, enforce_limits=enforce_limits, lengths=lengths,
+                            margin=margin, restarts=restarts)  # fmt: skip
+        answer[space.free] = solution.positions[0]
         return answer
 
     def joint_motion(self, limb: str, q: np.ndarray, velocity: np.ndarray, torque: np.ndarray,

@@ -20,7 +20,7 @@ from sensor_msgs.msg import JointState
 
 from human_limits_ros import cli
 from human_limits_ros.cli import BUSY, LimitsClient, NodeUnavailable, poll, settled, spin_until
-from human_limits_ros.ik import end_point, solve_ik
+from human_limits_ros.ik import solve_ik
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.projection import project_to_valid
 from human_limits_ros.srv import CheckPose, SolveIK
@@ -78,7 +78,7 @@ def test_ik_answers_with_the_librarys_valid_pose(node, arm, rng):
     """A target reached by a pose beyond the safety margin: the CLI succeeds with solve_ik's answer."""
     candidates = arm.spec.sample_box(500, rng)
     reachable = candidates[arm.value(candidates) > arm.safety_margin + 0.05][:1]
-    target = end_point(arm, reachable, None, jacobian=False)[0][0]
+    target = arm.end_point(reachable, jacobian=False)[0][0]
     done = human_limits(node, "ik", "--json", "left_arm", *map(str, target))
     assert done.returncode == 0, done.stdout + done.stderr
     answer = json.loads(done.stdout)

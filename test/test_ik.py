@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from human_limits_ros import ik
-from human_limits_ros.ik import TOLERANCE, end_point, random_targets, solve_ik
+from human_limits_ros.ik import TOLERANCE, random_targets, solve_ik
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.sampling import oracle_valid
 
@@ -24,7 +24,7 @@ def reachable_targets(model, count, rng, margin):
     spec = model.spec
     q = spec.sample_box(100 * count, rng)
     q = q[model.value(q) > margin + np.radians(2.0)][:count]
-    return end_point(model, q, None, jacobian=False)[0]
+    return model.end_point(q, jacobian=False)[0]
 
 
 def test_enforced_answers_keep_the_safety_margin_and_reach(model, rng):
@@ -36,7 +36,7 @@ def test_enforced_answers_keep_the_safety_margin_and_reach(model, rng):
     assert min(model.evaluate_one(q)[0] for q in solution.positions) >= model.safety_margin
     assert np.all(model.value(solution.positions[:7]) >= model.safety_margin)
     assert np.mean(solution.reach_error < 0.01) > 0.9
-    point, _ = end_point(model, solution.positions, None, jacobian=False)
+    point, _ = model.end_point(solution.positions, jacobian=False)
     np.testing.assert_allclose(np.linalg.norm(point - targets, axis=1), solution.reach_error)
 
 
@@ -86,7 +86,7 @@ def test_unreachable_target_is_approached_by_a_pose_at_the_margin(model):
 def test_initial_positions_are_used(model):
     spec = model.spec
     start = np.array(spec.neutral)[None]
-    target = end_point(model, start, None, jacobian=False)[0]
+    target = model.end_point(start, jacobian=False)[0]
     solution = solve_ik(model, target, initial=start, restarts=1, margin=min(0.0, model.value(start)[0]))
     assert solution.reach_error[0] < 1e-4
 
@@ -97,6 +97,7 @@ class PoseByPose:
 
     def __init__(self, model):
         self.spec, self._model, self.sizes = model.spec, model, []
+        self.end_point = model.end_point
 
     def evaluate(self, q):
         self.sizes.append(len(q))
@@ -114,7 +115,7 @@ def descent_problem(model, count=12):
     q = model.spec.sample_box(2000 * count, rng)
     q = q[model.value(q) > model.safety_margin + np.radians(2.0)][: 2 * count]
     assert len(q) == 2 * count
-    near = end_point(model, q[:count], None, jacobian=False)[0] + 1e-3 * rng.standard_normal((count, 3)) / np.sqrt(3)
+    near = model.end_point(q[:count], jacobian=False)[0] + 1e-3 * rng.standard_normal((count, 3)) / np.sqrt(3)
     return np.concatenate([near, random_targets(model.spec, count, rng)]), q
 
 

@@ -30,7 +30,7 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from human_limits_ros.cli import LimitsClient, poll
-from human_limits_ros.ik import end_point, solve_ik
+from human_limits_ros.ik import solve_ik
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
 from human_limits_ros.model import load_limb_model
@@ -371,7 +371,7 @@ def test_solve_ik_matches_the_library(client, models, rng):
     model = models["left_arm"]
     candidates = model.spec.sample_box(500, rng)
     reachable = candidates[model.value(candidates) > 0.1][:1]
-    target = end_point(model, reachable, None, jacobian=False)[0][0]
+    target = model.end_point(reachable, jacobian=False)[0][0]
     request = SolveIK.Request(limb="left_arm", target=Point(x=target[0], y=target[1], z=target[2]), enforce_limits=True)
     answer = client.call("solve_ik", request, timeout=30.0)
     expected = solve_ik(model, target[None])
@@ -682,7 +682,8 @@ def test_effort_command_moves_the_limb_and_bad_commands_do_not(client, node, qui
         (ARM.dof_names, [0.0, 0.0, 0.0], "4 joint names but 3 efforts"),
         (ARM.dof_names, [0.0, 0.0, math.nan, 0.0], "efforts not finite: left_shoulder_y = nan"),
         (ARM.dof_names[:2], [0.0, 0.0], "joints only partly present"),
-        (["head_pan"], [1.0], "no joints of a served limb"),
+        (["head_pan"], [1.0], "no joints of a simulated limb (left_arm)"),
+        (LIMBS["right_arm"].dof_names, [0.0] * 4, "no joints of a simulated limb (left_arm)"),  # served, not simulated
         ((*ARM.dof_names, "left_elbow"), [0.0] * 5, "duplicate joint names"),
         (ARM.dof_names, [0.0, 0.0, 0.0, -1e6], "beyond simulate.max_effort = 200 N m"),
     ]

@@ -20,7 +20,7 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 from human_limits_ros.cli import LimitsClient, poll
-from human_limits_ros.ik import end_point, solve_ik
+from human_limits_ros.ik import solve_ik
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.parameters import PARAMETERS_BY_NAME
@@ -207,7 +207,7 @@ def test_ik_parameters_take_effect_at_run_time(client, arm, rng):
     candidates = arm.spec.sample_box(500, rng)
     reachable = candidates[arm.value(candidates) > arm.safety_margin + 0.05][:1]
     lengths = [0.33, 0.29]
-    target = end_point(arm, reachable, lengths, jacobian=False)[0][0]
+    target = arm.end_point(reachable, lengths, jacobian=False)[0][0]
     request = SolveIK.Request(limb="left_arm", target=Point(x=target[0], y=target[1], z=target[2]), enforce_limits=True)
     changed = {"ik.restarts": 2, "ik.bone_lengths.left_arm": lengths, "ik.tolerance": 1e-12}
     assert all(result.successful for result in set_parameters(client, changed))

@@ -1,6 +1,6 @@
 """URDF-named limbs (human_limits_ros.urdf_joints) in-process: the judgement in the URDF's joints by the chain
-rule, the held DOFs of a URDF that lacks them, projection in the URDF's joints within their limits (judged by
-the oracle), joint motion and torques both ways, the distance with a continuous joint, renaming per body and
+rule, the held DOFs of a URDF that lacks them, projection and IK in the URDF's joints within their limits (judged
+by the oracle), joint motion and torques both ways, the distance with a continuous joint, renaming per body and
 the refusals. Real URDFs (test/data/isb_human.urdf, ROS4HRI's where
 present) and shipped networks; over DDS in the node: test_node_urdf, test_bodies."""
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from isb_human import ISB_LINKS, ISB_URDF, within_joint_limits
 
-from human_limits_ros.joint_map import JointProjection, project_joints
+from human_limits_ros.joint_map import JointProjection, project_joints, solve_joints_ik
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.sampling import oracle_valid
 from human_limits_ros.urdf_joints import UrdfJointMap, urdf_joint_map
@@ -50,22 +50,32 @@ def test_the_judgement_in_urdf_joints_is_the_networks_at_the_mapped_pose_with_it
                                    rtol=1e-4, atol=1e-6)  # fmt: skip
 
 
-def test_a_leg_without_ankle_joints_is_judged_with_its_ankle_at_neutral(ros4hri_urdf, models, rng):
+def test_a_leg_without_ankle_joints_is_judged_and_searched_with_its_ankle_at_neutral(ros4hri_urdf, models, rng):
+    """ROS4HRI's leg has no ankle joints: q's ankle is the limb's neutral one, and the model that projection and
+    IK search with (C and dC/dx in the URDF's joints, its end point and dp/dx) is the judgement's and the chain
+    rule through the map, dp/dx checked against central differences of the map."""
     body_map = urdf_joint_map(ros4hri_urdf, None, list(LIMBS), "b1")
     model = models("left_leg")
     spec = model.spec
-    held = [spec.dof_names.index(name) for name in body_map.held("left_leg")]
-    assert held == [4, 5]
-    searched = body_map.limb_model(model)
-    q = spec.sample_box(200, rng)
-    value, gradient = searched.evaluate(q)
-    at_neutral = q.copy()
-    at_neutral[:, held] = spec.neutral[held]
-    expected, expected_gradient = model.evaluate(at_neutral)
-    np.testing.assert_array_equal(value, expected)
-    np.testing.assert_array_equal(gradient[:, held], 0.0)
-    np.testing.assert_array_equal(np.delete(gradient, held, axis=1), np.delete(expected_gradient, held, axis=1))
-    assert body_map.limb_model(models("left_arm")) is models("left_arm")  # nothing held: the model itself
+    assert body_map.held("left_leg") == ("left_ankle_x", "left_ankle_y")
+    values = within_joint_limits(body_map.maps["left_leg"], 200, rng)
+    judged = body_map.judge(model, values, with_gradient=True)
+    np.testing.assert_array_equal(judged.q[:, 4:], np.broadcast_to(spec.neutral[4:], (200, 2)))
+    searched = body_map.search_model(model)
+    assert searched.spec.dof_names == body_map.names("left_leg")  # no inert joint here
+    value, gradient = searched.evaluate(values)
+    inside = judged.in_box
+    np.testing.assert_array_equal(value[inside], judged.value[inside])
+    np.testing.assert_allclose(gradient[inside], judged.gradient[inside], rtol=1e-12, atol=1e-15)
+    point, jac = searched.end_point(values)
+    np.testing.assert_array_equal(point, model.end_point(judged.q, jacobian=False)[0])
+    step = 1e-6
+    for joint in range(values.shape[1]):
+        offset = np.zeros(values.shape[1])
+        offset[joint] = step
+        ahead, behind = (searched.end_point(values + sign * offset, jacobian=False)[0] for sign in (1.0, -1.0))
+        np.testing.assert_allclose(jac[..., joint], (ahead - behind) / (2 * step), atol=1e-6)
+    assert body_map.search_model(models("left_leg")) is searched  # one per model: its anchors are drawn once
 
 
 def projected(request, human: str, limb: str, model, rng) -> tuple[UrdfJointMap, np.ndarray, JointProjection]:
@@ -104,6 +114,31 @@ def test_projections_in_urdf_joints_are_oracle_valid(request, human, limb, model
     _, _, projection = projected(request, human, limb, model, rng)
     q = projection.judgement.q
     assert np.mean(model.spec.in_box(q) & oracle_valid(oracle, model.spec, q)) >= 0.99
+
+
+@pytest.mark.parametrize(("human", "limb"), [("isb", "left_arm"), ("isb", "right_leg"), ("ros4hri", "left_leg")])
+def test_ik_in_urdf_joints_reaches_what_a_safe_pose_of_them_reaches(request, human, limb, models, oracle, rng):
+    """Targets at the end points of safe poses within the URDF's limits: each reached within a centimetre at the
+    safety margin, within the limits, the answers valid by the oracle (a search in q, its answer mapped back within
+    the limits, reached 79-97 % of 100 such targets per limb of ISB and ROS4HRI; in the joints, all of them)."""
+    model = models(limb)
+    if human == "isb":
+        body_map = request.getfixturevalue("isb_map")
+    else:
+        body_map = urdf_joint_map(request.getfixturevalue("ros4hri_urdf"), None, [limb], "b1")
+    limb_map, lengths = body_map.maps[limb], body_map.bone_lengths(limb)
+    values = within_joint_limits(limb_map, 3000, rng)
+    judged = body_map.judge(model, values)
+    q = judged.q[judged.safe & judged.in_box][:12]
+    targets, _ = model.end_point(q, lengths, jacobian=False)
+    answers = [solve_joints_ik(model, body_map, target, None, True, lengths, model.default_margin, 8)
+               for target in targets]  # fmt: skip
+    assert len(answers) == 12
+    for answer in answers:
+        assert answer.reach_error <= 0.01 and answer.judgement.value[0] >= model.default_margin
+        assert np.all((answer.values >= limb_map.lower - 1e-9) & (answer.values <= limb_map.upper + 1e-9))
+    solved = np.concatenate([answer.judgement.q for answer in answers])
+    assert np.all(model.spec.in_box(solved) & oracle_valid(oracle, model.spec, solved))
 
 
 def test_a_knee_beyond_the_urdfs_limit_is_projected_within_it(ros4hri_urdf, models):

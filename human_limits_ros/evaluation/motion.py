@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..ik import TARGET_BALL, IKSolution, end_point, random_targets, reach, solve_ik
+from ..ik import TARGET_BALL, IKSolution, random_targets, reach, solve_ik
 from ..kinematics import forward_kinematics
 from ..limbs import LimbSpec
 from ..model import LimbModel
@@ -224,7 +224,7 @@ def ik_solved(ctx: EvalContext, model: LimbModel, enforce: bool, margin: float) 
 def closest_valid_reach(ctx: EvalContext, spec: LimbSpec, target: np.ndarray) -> float:
     """How close the oracle's valid poses among the uniform samples bring the end effector to a target (m)."""
     uniform = ctx.uniform(spec)
-    points, _ = end_point(ctx.models[spec.name], uniform.poses[uniform.valid], None, jacobian=False)
+    points, _ = ctx.models[spec.name].end_point(uniform.poses[uniform.valid], jacobian=False)
     return float(np.linalg.norm(points - target, axis=1).min())
 
 
