@@ -1,10 +1,11 @@
 """``human-limits audit RECORDING``: the learned limits' verdict on a rosbag2 recording, offline (docs/urdf.md).
 
 Reads a recording (MCAP or sqlite3) with ``rosbags``, and for every sensor_msgs/msg/JointState topic, or
-those named, reports per body and limb: frames, share invalid, share unsafe, the worst violation (the most
-negative C, degrees) and the longest invalid stretch (seconds of the recording's time, from a stretch's first
-invalid frame to the next valid one). ROS4HRI body topics (/humans/bodies/<id>/joint_states) are read with
-the URDF's map renamed for <id>, other topics with the URDF's own names (--urdf) or the limbs' own names.
+those named, reports per body and limb: frames, share invalid, share unsafe, share outside the training box
+(invalid whatever C says), the worst violation (the most negative C, degrees) and the longest invalid
+stretch (seconds of the recording's time, from a stretch's first invalid frame to the next valid one).
+ROS4HRI body topics (/humans/bodies/<id>/joint_states) are read with the URDF's map renamed for <id>, other
+topics with the URDF's own names (--urdf) or the limbs' own names.
 Vectorised: one deserialisation per message, then per topic and limb one map and one network evaluation of
 all its frames. No node, no ROS graph. A recording that cannot be read, holds no JointState, or none with as
 many positions as names, a named topic that is missing or of another type, a URDF, links file or network
@@ -47,6 +48,7 @@ class LimbStats:
     frames: int
     invalid_share: float
     unsafe_share: float
+    outside_box_share: float  # frames outside the training box: invalid, whatever C there says
     worst_violation_deg: float | None  # the most negative C in degrees; None if no frame has C < 0
     min_c_deg: float
     longest_invalid_s: float
@@ -196,6 +198,7 @@ def audit_topic(topic: str, frames: Frames, joint_map: JointMap, models: Mapping
         worst = float(judged.value.min())
         report.limbs[limb] = LimbStats(
             frames=len(indices), invalid_share=float(invalid.mean()), unsafe_share=float(unsafe.mean()),
+            outside_box_share=float((~judged.in_box).mean()),
             worst_violation_deg=math.degrees(worst) if worst < 0 else None, min_c_deg=math.degrees(worst),
             longest_invalid_s=longest_stretch(times, invalid), safety_margin_deg=math.degrees(judged.margin),
         )  # fmt: skip
@@ -267,12 +270,13 @@ def as_text(path: Path, storage: str, reports: Sequence[TopicReport]) -> str:
         if not report.limbs:
             lines.append("  no frame holds the joints of a limb")
         else:
-            lines.append(f"  {'limb':<10} {'frames':>8} {'invalid':>8} {'unsafe':>8} {'worst C < 0':>12} "
-                         f"{'longest invalid':>16}")  # fmt: skip
+            lines.append(f"  {'limb':<10} {'frames':>8} {'invalid':>8} {'unsafe':>8} {'out of box':>10} "
+                         f"{'worst C < 0':>12} {'longest invalid':>16}")  # fmt: skip
         for limb, stats in report.limbs.items():
             worst = "none" if stats.worst_violation_deg is None else f"{stats.worst_violation_deg:+.2f}°"
             lines.append(f"  {limb:<10} {stats.frames:>8} {stats.invalid_share:>8.1%} {stats.unsafe_share:>8.1%} "
-                         f"{worst:>12} {stats.longest_invalid_s:>14.3f} s")  # fmt: skip
+                         f"{stats.outside_box_share:>10.1%} {worst:>12} "
+                         f"{stats.longest_invalid_s:>14.3f} s")  # fmt: skip
         lines += [f"  {limb}: not judged: {why}" for limb, why in report.dropped.items()]
         if report.malformed:
             lines.append(f"  {report.malformed} messages left out: their positions do not match their names")

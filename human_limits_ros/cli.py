@@ -15,7 +15,6 @@ starts without numba or the models.
 Exit status: 0 success, 1 the node answered success: false (a refused
 request, its reason on stderr; or an IK or projection that fell short, its
 pose printed), 2 bad command line, 3 no node answered in time.
-Its answers and exit statuses under bad input: docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -443,9 +442,10 @@ def build_parser() -> argparse.ArgumentParser:
     for axis in "xyz":
         ik.add_argument(axis, type=float, help=f"target {axis}, m, limb frame: the wrist of an arm, the heel of a leg")
     ik.add_argument("--initial", type=float, nargs="+", metavar="RAD", help="start pose (default: neutral)")
-    ik.add_argument("--box-only", action="store_true", help="ignore the learned limits (box limits only)")
-    ik.add_argument("--margin", type=float, metavar="RAD",
-                    help="keep C >= margin, radians (default: the limb's safety margin)")
+    limits = ik.add_mutually_exclusive_group()  # a margin means nothing without the learned limits
+    limits.add_argument("--box-only", action="store_true", help="ignore the learned limits (box limits only)")
+    limits.add_argument("--margin", type=float, metavar="RAD",
+                        help="keep C >= margin, radians (default: the limb's safety margin)")
     ik.set_defaults(run=run_ik)
 
     watch = commands.add_parser("watch", parents=[common], help="echo the simulated joint_states with C per limb")

@@ -76,7 +76,8 @@ def expected_stats(joint_map: JointMap, model, values: np.ndarray) -> dict:
     judged = joint_map.judge(model, values)
     worst = float(judged.value.min())
     return {"frames": len(values), "invalid_share": float((~judged.valid).mean()),
-            "unsafe_share": float((~judged.safe).mean()), "min_c_deg": math.degrees(worst),
+            "unsafe_share": float((~judged.safe).mean()), "outside_box_share": float((~judged.in_box).mean()),
+            "min_c_deg": math.degrees(worst),
             "worst_violation_deg": math.degrees(worst) if worst < 0 else None}  # fmt: skip
 
 
@@ -126,6 +127,24 @@ def test_native_joint_names_are_audited_per_limb(tmp_path, storage, networks, mo
     assert status == 0
     assert "left_arm" in out and f"{LONGEST:.3f} s" in out and "1 frames hold NaN or inf" in out
     assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_frames_outside_the_box_are_counted_as_such(tmp_path, networks, models, capsys):
+    """Frames outside the training box are invalid whatever C says there, and the share is its own column: a
+    topic could read "invalid 100 %" beside "worst C < 0: none" with nothing saying why."""
+    arm = LIMBS["left_arm"]
+    beyond = arm.neutral.copy()
+    beyond[2] = arm.upper[2] + 0.2  # left_shoulder_y beyond its box
+    frames = [(list(arm.dof_names), pose) for pose in [arm.neutral] * 10 + [beyond] * 5]
+    recording = write_recording(tmp_path / "mcap", "mcap", {"/joint_states": frames})
+    status, out, err = run(capsys, recording, "--json", "--network-directory", networks)
+    assert status == 0, err
+    stats = json.loads(out)["topics"]["/joint_states"]["limbs"]["left_arm"]
+    assert stats["outside_box_share"] == pytest.approx(1 / 3) and stats["invalid_share"] == pytest.approx(1 / 3)
+    status, out, _ = run(capsys, recording, "--network-directory", networks)
+    header, row = out.splitlines()[2:4]
+    cells = row.split()
+    assert "out of box" in header and cells[:3] == ["left_arm", "15", "33.3%"] and cells[4] == "33.3%"
 
 
 def test_a_second_urdf_human_is_audited_by_its_own_joint_names(tmp_path, networks, models, capsys):

@@ -205,6 +205,8 @@ def test_a_timeout_that_is_not_a_finite_number_above_0_is_a_usage_error(domain, 
         (("check", "--node", "", "left_elbow=1"), "argument --node: '' is not a node name (topic name must not "
                                                   "contain repeated '/')"),
         (("ik", "--node", "ns/1st", "left_arm", "0", "0", "0"), "argument --node: 'ns/1st' is not a node name"),
+        (("ik", "--box-only", "--margin", "0.3", "left_arm", "0", "0", "0"),
+         "argument --margin: not allowed with argument --box-only"),  # the margin would be ignored
     ],
 )  # fmt: skip
 def test_bad_watch_and_node_arguments_are_usage_errors(domain, capsys, args, message):
