@@ -89,18 +89,6 @@ class Satisfaction:
     learned_poses: np.ndarray | None = None  # (samples, n_dof) the configurations themselves
     box_only_poses: np.ndarray | None = None
 
-    @property
-    def fraction_invalid_learned(self) -> float:
-        return float(np.mean(self.learned <= 0.0))
-
-    @property
-    def fraction_invalid_box_only(self) -> float:
-        return float(np.mean(self.box_only <= 0.0))
-
-    @property
-    def min_learned(self) -> float:
-        return float(self.learned.min())
-
 
 def _sampled_trajectories(
     sim: LimbSimulator, starts: np.ndarray, torques: list[RandomTorque], samples: int, sample_every: int,

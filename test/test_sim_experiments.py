@@ -24,9 +24,9 @@ TOLERANCE = -np.radians(0.5)  # the target: the lowest C (radians, below the mar
 def test_satisfaction_learned_limits_hold_where_box_limits_fail(models):
     result = constraint_satisfaction(models("right_arm"), seed=1, samples=4000, episode_steps=5000)
     assert len(result.learned) == len(result.box_only) == 4000
-    assert result.min_learned >= TOLERANCE
-    assert result.fraction_invalid_learned <= 0.01
-    assert result.fraction_invalid_box_only > 0.2
+    assert result.learned.min() >= TOLERANCE
+    assert np.mean(result.learned <= 0.0) <= 0.01
+    assert np.mean(result.box_only <= 0.0) > 0.2
     assert result.restarts == 0
 
 
@@ -35,9 +35,9 @@ def test_satisfaction_over_forty_thousand_configurations(models):
     """Fig. 6 at the paper's size and limb: no sampled configuration half a degree below the limit."""
     result = constraint_satisfaction(models("left_leg"), seed=0, samples=40_000)
     assert result.samples == 40_000
-    assert result.min_learned >= TOLERANCE
-    assert result.fraction_invalid_learned <= 0.01
-    assert result.fraction_invalid_box_only > 0.3
+    assert result.learned.min() >= TOLERANCE
+    assert np.mean(result.learned <= 0.0) <= 0.01
+    assert np.mean(result.box_only <= 0.0) > 0.3
     assert result.restarts == 0
 
 
