@@ -20,7 +20,7 @@ import numpy as np
 from .kinematics import check_poses
 from .limbs import LimbSpec
 from .model import LimbModel, valid
-from .projection import check_margin, project_to_valid, valid_anchors
+from .projection import check_margin, project_to_valid, start_anchors, valid_anchors
 
 TOLERANCE = 1e-4  # metres: converged
 # A step is accepted only this far beyond the margin (radians): float32 evaluations of one pose differ with the
@@ -53,9 +53,8 @@ def random_targets(spec: LimbSpec, count: int, rng: np.random.Generator) -> np.n
     return TARGET_BALL * reach(spec) * rng.uniform(0.0, 1.0, (count, 1)) ** (1.0 / 3.0) * directions
 
 
-def _nearest_starts(model: LimbModel, targets: np.ndarray, count: int, margin: float, lengths) -> np.ndarray:
-    """Per target, the valid anchor poses (N, count, n_dof) whose end points lie nearest to it."""
-    anchors = valid_anchors(model, margin)
+def _nearest_starts(model: LimbModel, targets: np.ndarray, count: int, anchors: np.ndarray, lengths) -> np.ndarray:
+    """Per target, the anchor poses (N, count, n_dof) whose end points lie nearest to it."""
     reach, _ = model.end_point(anchors, lengths, jacobian=False)
     distance = np.linalg.norm(targets[:, None] - reach[None], axis=2)
     nearest = np.argpartition(distance, min(count, len(anchors) - 1), axis=1)[:, :count]
@@ -115,7 +114,8 @@ def solve_ik(
 
     ``initial`` (N, n_dof) or None (the neutral pose). With ``enforce_limits`` the answers keep
     C >= margin (None: the limb's safety margin); without, only the box holds and ``margin``, checked, is
-    not used: the restarts start from poses at the safety margin.
+    not used: the restarts start from poses at the safety margin (projection.start_anchors). A start that
+    cannot be brought to the margin starts clipped to the box.
     """
     spec = model.spec
     targets = np.asarray(targets, dtype=float)
@@ -126,14 +126,15 @@ def solve_ik(
     if len(first) != count:
         raise ValueError(f"{len(first)} initial poses for {count} targets")
     goal = check_margin(model.default_margin if margin is None else margin)
+    first = spec.clip_to_box(first)
     if enforce_limits:
         projected = project_to_valid(model, first, goal)
         first = np.where(projected.success[:, None], projected.positions, first)
+    if restarts > 1:
+        anchors = valid_anchors(model, goal) if enforce_limits else start_anchors(model)
+        extra = _nearest_starts(model, targets, restarts - 1, anchors, lengths)
     else:
-        first = spec.clip_to_box(first)
-    anchor_margin = goal if enforce_limits else model.default_margin
-    extra = (_nearest_starts(model, targets, restarts - 1, anchor_margin, lengths) if restarts > 1
-             else first[:, None][:, :0])  # fmt: skip
+        extra = first[:, None][:, :0]
     starts = np.concatenate([first[:, None], extra], axis=1)
     flat_q, flat_error = _descend(
         model,

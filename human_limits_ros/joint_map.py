@@ -7,8 +7,8 @@ name/value list, the content of a sensor_msgs/JointState, into one array per
 limb and back. Malformed input is a ``ValueError`` naming the problem; the only
 thing passed over is joints of no served limb, which a robot's full joint
 state legitimately carries. Here a limb's joints are its q; ``urdf_joints.UrdfJointMap``
-overrides the conversions for a URDF's joints, so that callers go through ``to_limb``,
-``from_limb`` and ``judge`` alike for both.
+overrides the conversions for a URDF's joints and searches in them, so that callers go
+through ``to_limb``, ``from_limb``, ``judge``, ``project`` and ``solve_ik`` alike for both.
 Joint names and URDF maps: docs/urdf.md.
 """
 
@@ -156,8 +156,8 @@ class JointMap:
         None where it is the identity (as here)."""
         return check_poses(get_limb(limb), np.atleast_2d(np.asarray(values, dtype=float))), None
 
-    def from_limb(self, limb: str, q: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
-        """The joint values (N, n_joints) of poses q (N, n_dof); ``seed`` (N, n_joints) the values to start from."""
+    def from_limb(self, limb: str, q: np.ndarray) -> np.ndarray:
+        """The joint values (N, n_joints) of poses q (N, n_dof)."""
         return np.array(q, dtype=float)
 
     def held(self, limb: str) -> tuple[str, ...]:

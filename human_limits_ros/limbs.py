@@ -129,7 +129,7 @@ def wrapped_difference(a: np.ndarray, b: np.ndarray, periodic: np.ndarray | bool
     return np.where(periodic, (difference + np.pi) % TWO_PI - np.pi, difference)
 
 
-def _frozen(array: np.ndarray) -> np.ndarray:
+def frozen(array: np.ndarray) -> np.ndarray:
     array = np.array(array)
     array.setflags(write=False)
     return array
@@ -171,11 +171,11 @@ def _limb(kind: str, side: str) -> LimbSpec:
         kind=kind,
         side=side,
         dof_names=tuple(f"{side}_{axis}" for axis in (ARM_AXES if arm else LEG_AXES)),
-        lower=_frozen(lower),
-        upper=_frozen(upper),
-        periodic=_frozen(periodic),
-        mirror_signs=_frozen(signs),
-        root=_frozen(np.array([x, 0.0, 0.0] if arm else [x, -0.6, 0.0])),
+        lower=frozen(lower),
+        upper=frozen(upper),
+        periodic=frozen(periodic),
+        mirror_signs=frozen(signs),
+        root=frozen(np.array([x, 0.0, 0.0] if arm else [x, -0.6, 0.0])),
         oracle_joints=joints,
         oracle_bones=bones,
         segment_lengths=(0.30, 0.27) if arm else (0.44, 0.42, 0.20),
@@ -183,7 +183,7 @@ def _limb(kind: str, side: str) -> LimbSpec:
         joint_axes=ARM_JOINT_AXES if arm else LEG_JOINT_AXES,
         segment_directions=(DOWN, DOWN) if arm else (DOWN, DOWN, FORWARD),
         end_effector="wrist" if arm else "heel",
-        neutral=_frozen([0.0, 0.0, 0.0, 0.5] if arm else [0.0, 0.0, 0.0, 0.2, 0.0, 0.0]),
+        neutral=frozen([0.0, 0.0, 0.0, 0.5] if arm else [0.0, 0.0, 0.0, 0.2, 0.0, 0.0]),
     )
 
 

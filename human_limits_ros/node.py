@@ -115,6 +115,8 @@ class HumanLimitsNode(Node):
             self.models = {limb: load_limb_model(limb, self.settings.network_directory)
                            for limb in self.settings.joint_map.limbs}  # fmt: skip
             self._check_simulated_margin(self.settings)
+            for model in self.models.values():  # built now, before the threads that search with them
+                self.settings.joint_map.search_model(model)
             self._check_projected_bodies(self.settings)
         except (ModelError, ValueError) as error:
             if self.simulation:

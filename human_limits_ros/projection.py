@@ -63,11 +63,16 @@ def _anchor_draws(model: LimbModel) -> tuple[np.ndarray, np.ndarray]:
     return q, model.value(q)
 
 
+def _anchors_beyond(model: LimbModel, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(the anchor draws beyond the margin by ANCHOR_CLEARANCE, at most ANCHOR_COUNT; all the draws; C at each)."""
+    q, value = _anchor_draws(model)
+    return q[value >= margin + ANCHOR_CLEARANCE][:ANCHOR_COUNT], q, value
+
+
 def valid_anchors(model: LimbModel, margin: float) -> np.ndarray:
     """Poses (<= ANCHOR_COUNT, n_dof) beyond the margin by ANCHOR_CLEARANCE, spread over the box; ValueError if
     none is, the margin being beyond what the network reaches (a leg's C reaches about 0.47 rad)."""
-    q, value = _anchor_draws(model)
-    anchors = q[value >= margin + ANCHOR_CLEARANCE][:ANCHOR_COUNT]
+    anchors, q, value = _anchors_beyond(model, margin)
     if not len(anchors):
         raise ValueError(
             f"{model.name}: margin {margin:.4f} rad ({np.degrees(margin):.1f}°) is beyond what the network "
@@ -75,6 +80,13 @@ def valid_anchors(model: LimbModel, margin: float) -> np.ndarray:
             f"(the margin plus {np.degrees(ANCHOR_CLEARANCE):g}°); the most is {value.max():.4f} rad"
         )
     return anchors
+
+
+def start_anchors(model: LimbModel) -> np.ndarray:
+    """Poses (<= ANCHOR_COUNT, n_dof) to start a search without the learned limit from: the anchors at the safety
+    margin, or, where the box holds none (a URDF's narrow joint limits), poses spread over it."""
+    anchors, q, _ = _anchors_beyond(model, model.default_margin)
+    return anchors if len(anchors) else q[:ANCHOR_COUNT]
 
 
 def joint_difference(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:

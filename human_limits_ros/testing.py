@@ -69,9 +69,11 @@ def console_script(name: str) -> str:
 
 
 def ended_with_parent(command: Sequence[str]) -> list[str]:
-    """``command`` run so that the kernel sends it SIGINT (Ctrl-C) when the process that started it dies, so
-    that a killed test run or benchmark leaves no node or relay behind (util-linux's ``setpriv --pdeathsig``,
-    which sets the signal and executes the command in place; as given where setpriv is missing)."""
+    """``command`` run so that the kernel sends it SIGINT (Ctrl-C) when the thread that started it ends (the
+    parent-death signal follows the starting thread, not its process: start such children from the main
+    thread), so that a killed test run or benchmark leaves no node or relay behind (util-linux's ``setpriv
+    --pdeathsig``, which sets the signal and executes the command in place; as given where setpriv is
+    missing)."""
     setpriv = shutil.which("setpriv")
     return [setpriv, "--pdeathsig", "INT", *command] if setpriv else list(command)
 

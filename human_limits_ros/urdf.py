@@ -239,6 +239,11 @@ class UrdfLimb:
         return len(self.joint_names)
 
     @property
+    def continuous(self) -> np.ndarray:
+        """(n_joints,) bool: continuous joints (no limits), measured on the circle."""
+        return np.isinf(self.lower) & np.isinf(self.upper)
+
+    @property
     def segment_lengths(self) -> tuple[float, ...]:
         """The URDF's segment lengths (m), root to tip (upper arm, forearm / thigh, shank[, foot]): the distances
         between the links' origins, at the URDF's zero pose clipped to its limits (docs/urdf.md; a chain whose

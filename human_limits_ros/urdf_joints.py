@@ -23,9 +23,9 @@ import numpy as np
 from .ik import solve_ik
 from .joint_map import JointMap, repeated_names
 from .kinematics import check_poses
-from .limbs import TWO_PI, JointBox, get_limb, wrapped_difference
+from .limbs import TWO_PI, JointBox, frozen, get_limb, wrapped_difference
 from .model import LimbModel
-from .projection import project_to_valid
+from .projection import MARGIN_RANGE, project_to_valid
 from .urdf import UrdfLimb, load_links, one_line
 
 ROS4HRI_LINKS = "ros4hri_links.yaml"
@@ -61,7 +61,8 @@ class JointSpaceModel:
 
     Where the joints map outside the training box in q (ISB's leg with its knee straight within a degree, where the
     shank's twist and so the ankle's angles are ill-defined), C means nothing and no margin is met: the value is
-    minus the largest excess beyond the box, its gradient the way back."""
+    the lowest margin accepted (projection.MARGIN_RANGE) minus the largest excess beyond the box, its gradient
+    the way back."""
 
     model: LimbModel
     limb_map: UrdfLimb
@@ -90,7 +91,7 @@ class JointSpaceModel:
         outside = np.flatnonzero(~box.in_box(q))
         worst = np.argmax(beyond[outside], axis=1)
         value = value.copy()
-        value[outside] = -beyond[outside, worst]
+        value[outside] = MARGIN_RANGE[0] - beyond[outside, worst]
         if gradient:
             grad = grad.copy()
             grad[outside] = 0.0
@@ -113,14 +114,14 @@ class JointSpaceModel:
 def joint_space_model(model: LimbModel, limb_map: UrdfLimb) -> JointSpaceModel:
     """One JointSpaceModel per model and URDF limb, so that projection's anchor poses are drawn once for it."""
     free = np.array([i for i, name in enumerate(limb_map.joint_names) if name not in limb_map.inert], dtype=int)
-    continuous = np.isinf(limb_map.lower[free]) & np.isinf(limb_map.upper[free])
+    continuous = limb_map.continuous[free]
     box = JointBox(
-        name=f"{model.name} in the URDF's joints",
-        dof_names=tuple(np.array(limb_map.joint_names)[free]),
-        lower=np.where(continuous, 0.0, limb_map.lower[free]),
-        upper=np.where(continuous, TWO_PI, limb_map.upper[free]),
-        periodic=continuous,
-        neutral=limb_map.from_limb(model.spec.neutral)[free],
+        name=f"{model.name} within the URDF's joint limits",
+        dof_names=tuple(limb_map.joint_names[i] for i in free),
+        lower=frozen(np.where(continuous, 0.0, limb_map.lower[free])),
+        upper=frozen(np.where(continuous, TWO_PI, limb_map.upper[free])),
+        periodic=frozen(continuous),
+        neutral=frozen(limb_map.from_limb(model.spec.neutral)[free]),
     )
     return JointSpaceModel(model, limb_map, free, box)
 
@@ -170,16 +171,15 @@ class UrdfJointMap(JointMap):
     def to_limb(self, limb: str, values: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         return self._map(limb).to_limb(np.atleast_2d(np.asarray(values, dtype=float)), jacobian=jacobian)
 
-    def from_limb(self, limb: str, q: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
-        return self._map(limb).from_limb(np.atleast_2d(np.asarray(q, dtype=float)), seed)
+    def from_limb(self, limb: str, q: np.ndarray) -> np.ndarray:
+        return self._map(limb).from_limb(np.atleast_2d(np.asarray(q, dtype=float)))
 
     def held(self, limb: str) -> tuple[str, ...]:
         return self._map(limb).held
 
     def distance(self, model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(N,) Euclidean distance of joint values, continuous joints on the circle."""
-        limb_map = self._map(model.name)
-        circular = np.isinf(limb_map.lower) & np.isinf(limb_map.upper)
+        circular = self._map(model.name).continuous
         return np.linalg.norm(wrapped_difference(np.atleast_2d(a), np.atleast_2d(b), circular), axis=-1)
 
     def search_model(self, model: LimbModel) -> JointSpaceModel:
@@ -197,9 +197,11 @@ class UrdfJointMap(JointMap):
                  lengths: np.ndarray, margin: float, restarts: int) -> np.ndarray:  # fmt: skip
         """``ik.solve_ik`` in the URDF's moving joints, within their limits (JointSpaceModel), from joint values
         ``initial`` (n_joints,) or None (the limb's neutral pose in them): the answer (n_joints,); inert joints
-        keep their initial values (0 without)."""
+        keep their initial values (without: the URDF's zero, clipped to their limits)."""
         space = self.search_model(model)
-        answer = np.zeros(space.limb_map.n_joints) if initial is None else np.array(initial, dtype=float)
+        limb_map = space.limb_map
+        zero = np.clip(np.zeros(limb_map.n_joints), limb_map.lower, limb_map.upper)
+        answer = zero if initial is None else np.array(initial, dtype=float)
         first = None if initial is None else answer[None, space.free]
         solution = solve_ik(space, np.atleast_2d(target), first, enforce_limits=enforce_limits, lengths=lengths,
                             margin=margin, restarts=restarts)  # fmt: skip

@@ -17,6 +17,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
+from isb_human import narrowed_limits
 from sensor_msgs.msg import JointState
 
 from human_limits_ros.cli import LimitsClient, poll
@@ -245,16 +246,6 @@ def test_two_bodies_get_joint_limits_and_valid_states_that_match_the_library(cli
             client.node.destroy_subscription(recorder.subscription)
 
 
-def narrowed_limits(urdf: str, limits: dict[str, tuple[float, float]]) -> str:
-    """The URDF with these joints' limits replaced."""
-    for joint, (lower, upper) in limits.items():
-        pattern = re.compile(rf'(<joint name="{joint}" type="revolute">.*?<limit[^>]*?lower=")[^"]*("[^>]*?upper=")'
-                             r'[^"]*(")', re.S)  # fmt: skip
-        urdf, count = pattern.subn(rf"\g<1>{lower}\g<2>{upper}\g<3>", urdf, count=1)
-        assert count == 1, joint
-    return urdf
-
-
 def test_projected_bodies_whose_limits_reach_no_pose_at_the_margin_are_refused_at_start(networks, ros4hri_urdf,
                                                                                          tmp_path):  # fmt: skip
     """The left hip flexed 183-189° and rolled outward, the knee straight: no pose within those limits has C at
@@ -270,5 +261,6 @@ def test_projected_bodies_whose_limits_reach_no_pose_at_the_margin_are_refused_a
     assert done.returncode == 1, done.stdout + done.stderr
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in done.stdout + done.stderr, done.stderr
-    assert lines[0].startswith("human_limits: cannot start: parameter bodies.project: left_leg in the URDF's joints: "
-                               "margin 0.1047 rad (6.0°) is beyond what the network reaches"), lines[0]  # fmt: skip
+    expected = ("human_limits: cannot start: parameter bodies.project: left_leg within the URDF's joint limits: "
+                "margin 0.1047 rad (6.0°) is beyond what the network reaches")
+    assert lines[0].startswith(expected), lines[0]

@@ -42,6 +42,7 @@ from human_limits_ros.testing import (
     console_script,
     copy_networks,
     default_params_file,
+    ended_with_parent,
     get_parameter,
     grid_ticks,
     process_tree,
@@ -453,8 +454,8 @@ def test_ctrl_c_during_the_start_ends_it_quietly(domain, networks, delay):
     Raised inside the imports it printed a traceback (exit status -2), or an ImportError of dartpy
     interrupted in its initialisation."""
     node = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/hasty")
-    process = subprocess.Popen(node.command, env=node.environment, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               text=True, start_new_session=True)  # fmt: skip
+    process = subprocess.Popen(ended_with_parent(node.command), env=node.environment, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True, start_new_session=True)  # fmt: skip
     time.sleep(delay)
     started = process_tree(process.pid)[1:]
     os.killpg(process.pid, signal.SIGINT)

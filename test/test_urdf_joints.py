@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from isb_human import ISB_LINKS, ISB_URDF, within_joint_limits
+from isb_human import ISB_LINKS, ISB_URDF, narrowed_limits, within_joint_limits
 
 from human_limits_ros.joint_map import JointProjection, project_joints, solve_joints_ik
 from human_limits_ros.limbs import LIMBS
@@ -78,22 +78,25 @@ def test_a_leg_without_ankle_joints_is_judged_and_searched_with_its_ankle_at_neu
     assert body_map.search_model(models("left_leg")) is searched  # one per model: its anchors are drawn once
 
 
-def projected(request, human: str, limb: str, model, rng) -> tuple[UrdfJointMap, np.ndarray, JointProjection]:
-    """(the map, 200 poses within the URDF's limits that the network calls invalid, their projections)."""
+def projected(request, human: str, limb: str, model, rng,
+              margin: float | None = None) -> tuple[UrdfJointMap, np.ndarray, JointProjection]:  # fmt: skip
+    """(the map, 200 poses within the URDF's limits that the network calls invalid, their projections to the
+    margin, by default the safety margin)."""
     if human == "isb":
         body_map = request.getfixturevalue("isb_map")
     else:
         body_map = urdf_joint_map(request.getfixturevalue("ros4hri_urdf"), None, [limb], "b1")
     values = within_joint_limits(body_map.maps[limb], 3000, rng)
     values = values[~body_map.judge(model, values).valid][:200]
-    return body_map, values, project_joints(model, body_map, values, model.default_margin)
+    margin = model.default_margin if margin is None else margin
+    return body_map, values, project_joints(model, body_map, values, margin)
 
 
 @pytest.mark.parametrize(("human", "limb"), PROJECTED)
 def test_projection_in_urdf_joints_reaches_the_margin_within_their_limits(request, human, limb, models, rng):
     """Every answer at the safety margin as the map judges it, within the URDF's limits (a continuous joint
     anywhere), inert joints as given; the joints of a limb the URDF can set are not on a branch of q that it
-    cannot reach (ROS4HRI's legs: 24-58 % of such projections failed when they were made in q)."""
+    cannot reach (ROS4HRI's legs: 24-58 % of such projections reached the margin when they were made in q)."""
     model = models(limb)
     body_map, values, projection = projected(request, human, limb, model, rng)
     limb_map = body_map.maps[limb]
@@ -139,6 +142,46 @@ def test_ik_in_urdf_joints_reaches_what_a_safe_pose_of_them_reaches(request, hum
         assert np.all((answer.values >= limb_map.lower - 1e-9) & (answer.values <= limb_map.upper + 1e-9))
     solved = np.concatenate([answer.judgement.q for answer in answers])
     assert np.all(model.spec.in_box(solved) & oracle_valid(oracle, model.spec, solved))
+
+
+def test_a_negative_margin_is_reached_within_the_box_too(request, models, rng):
+    """Poses the ISB leg's joints map outside the training box (a straight knee) count as short of every margin
+    accepted, -5° too: at -2° and -5° some projections stopped there, outside the box, when they counted as
+    short of 0 only."""
+    model = models("left_leg")
+    _, _, projection = projected(request, "isb", "left_leg", model, rng, margin=-np.radians(5.0))
+    assert projection.success.all() and projection.judgement.in_box.all()
+
+
+# The ISB left leg with its hip extended 26-29°, adducted 20-23° and the knee flexed 132-138°: no pose within these
+# limits has C at the leg's safety margin (at most -15°).
+NO_SAFE_LEG = {"hip_l_flexion": (-0.5, -0.45), "hip_l_adduction": (0.35, 0.4), "knee_l_flexion": (2.3, 2.4)}
+
+
+def test_limits_that_reach_no_pose_at_the_margin_refuse_the_margin_not_the_box_only_ik(models):
+    """IK with the learned limit says that the URDF's limits hold no pose at the margin; without it, its restarts
+    start from poses across the URDF's box (they started from poses at the safety margin, and were refused)."""
+    body_map = urdf_joint_map(narrowed_limits(ISB_URDF.read_text(), NO_SAFE_LEG), ISB_LINKS, ["left_leg"])
+    model, lengths = models("left_leg"), body_map.bone_lengths("left_leg")
+    target = np.array([0.0, -0.5, 0.3])
+    with pytest.raises(ValueError, match=r"left_leg within the URDF's joint limits: margin 0\.1047 rad .* beyond"):
+        solve_joints_ik(model, body_map, target, None, True, lengths, model.default_margin, 8)
+    answer = solve_joints_ik(model, body_map, target, None, False, lengths, model.default_margin, 8)
+    limb_map = body_map.maps["left_leg"]
+    assert np.all((answer.values >= limb_map.lower) & (answer.values <= limb_map.upper))
+
+
+def test_inert_joints_start_at_the_urdfs_zero_clipped_to_their_limits(models):
+    """Without initial_positions, IK's inert joints (ISB's pronation and wrist, which move no segment) are the
+    URDF's zero clipped to their limits, as from_limb's are: 0 would lie outside pronation's narrowed limits."""
+    body_map = urdf_joint_map(narrowed_limits(ISB_URDF.read_text(), {"pronation_l": (0.2, 1.5)}), ISB_LINKS,
+                              ["left_arm"])  # fmt: skip
+    model = models("left_arm")
+    limb_map = body_map.maps["left_arm"]
+    assert "pronation_l" in limb_map.inert
+    answer = solve_joints_ik(model, body_map, np.array([0.1, -0.4, -0.1]), None, True,
+                             body_map.bone_lengths("left_arm"), model.default_margin, 8)  # fmt: skip
+    assert answer.values[limb_map.joint_names.index("pronation_l")] == 0.2
 
 
 def test_a_knee_beyond_the_urdfs_limit_is_projected_within_it(ros4hri_urdf, models):
