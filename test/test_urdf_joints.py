@@ -78,18 +78,15 @@ def test_a_leg_without_ankle_joints_is_judged_and_searched_with_its_ankle_at_neu
     assert body_map.search_model(models("left_leg")) is searched  # one per model: its anchors are drawn once
 
 
-def projected(request, human: str, limb: str, model, rng,
-              margin: float | None = None) -> tuple[UrdfJointMap, np.ndarray, JointProjection]:  # fmt: skip
-    """(the map, 200 poses within the URDF's limits that the network calls invalid, their projections to the
-    margin, by default the safety margin)."""
+def projected(request, human: str, limb: str, model, rng) -> tuple[UrdfJointMap, np.ndarray, JointProjection]:
+    """(the map, 200 poses within the URDF's limits that the network calls invalid, their projections)."""
     if human == "isb":
         body_map = request.getfixturevalue("isb_map")
     else:
         body_map = urdf_joint_map(request.getfixturevalue("ros4hri_urdf"), None, [limb], "b1")
     values = within_joint_limits(body_map.maps[limb], 3000, rng)
     values = values[~body_map.judge(model, values).valid][:200]
-    margin = model.default_margin if margin is None else margin
-    return body_map, values, project_joints(model, body_map, values, margin)
+    return body_map, values, project_joints(model, body_map, values, model.default_margin)
 
 
 @pytest.mark.parametrize(("human", "limb"), PROJECTED)
@@ -144,12 +141,15 @@ def test_ik_in_urdf_joints_reaches_what_a_safe_pose_of_them_reaches(request, hum
     assert np.all(model.spec.in_box(solved) & oracle_valid(oracle, model.spec, solved))
 
 
-def test_a_negative_margin_is_reached_within_the_box_too(request, models, rng):
-    """Poses the ISB leg's joints map outside the training box (a straight knee) count as short of every margin
-    accepted, -5° too: at -2° and -5° some projections stopped there, outside the box, when they counted as
-    short of 0 only."""
+def test_a_negative_margin_is_reached_within_the_box_too(isb_map, models):
+    """Poses the ISB leg's joints map outside the training box (a straight knee: 65 of 200,000 within its limits)
+    count as short of every margin accepted, -5° too: at -5° two of them stopped there, outside the box, when
+    such poses counted as short of 0 only."""
     model = models("left_leg")
-    _, _, projection = projected(request, "isb", "left_leg", model, rng, margin=-np.radians(5.0))
+    values = within_joint_limits(isb_map.maps["left_leg"], 200_000, np.random.default_rng(0))
+    outside = values[~isb_map.judge(model, values).in_box]
+    assert len(outside) > 50
+    projection = project_joints(model, isb_map, outside, -np.radians(5.0))
     assert projection.success.all() and projection.judgement.in_box.all()
 
 
