@@ -66,6 +66,12 @@ class JointBox:
         """
         return np.where(self.periodic, q, np.clip(q, self.lower, self.upper))
 
+    def restricted(self, indices: np.ndarray) -> JointBox:
+        """The box of some of its coordinates."""
+        return JointBox(name=self.name, dof_names=tuple(self.dof_names[i] for i in indices),
+                        lower=frozen(self.lower[indices]), upper=frozen(self.upper[indices]),
+                        periodic=frozen(self.periodic[indices]), neutral=frozen(self.neutral[indices]))  # fmt: skip
+
 
 @dataclass(frozen=True)
 class LimbSpec(JointBox):

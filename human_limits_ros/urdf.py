@@ -15,6 +15,7 @@ import os
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import cached_property
 from itertools import pairwise
 from pathlib import Path
 
@@ -25,7 +26,7 @@ import yaml
 from .chain import RevoluteChain
 from .directions import coordinates, normalised, segment_directions
 from .kinematics import check_poses
-from .limbs import DOWN, FORWARD, LimbSpec, get_limb
+from .limbs import DOWN, FORWARD, JointBox, LimbSpec, frozen, get_limb
 
 SEGMENT_LINKS = ("torso", "upper", "lower", "end")
 TOE = "toe"
@@ -215,7 +216,7 @@ class UrdfLimb:
 
     def _checked(self) -> UrdfLimb:
         """Refuse a chain that cannot move the directions over the pose space; find the inert joints."""
-        probes = self._probes(PROBES, np.random.default_rng(0))
+        probes = self.joint_box.sample_box(PROBES, np.random.default_rng(0))
         vectors, derivative = self._segments(probes, jacobian=True)
         lengths = np.linalg.norm(vectors, axis=-1)
         names = (*self.links.values(),)
@@ -243,20 +244,24 @@ class UrdfLimb:
         """(n_joints,) bool: continuous joints (no limits), measured on the circle."""
         return np.isinf(self.lower) & np.isinf(self.upper)
 
+    @cached_property
+    def joint_box(self) -> JointBox:
+        """The joints' box: their limits, a continuous joint over [-pi, pi) on the circle; its neutral pose the
+        URDF's zero clipped to the limits (from_limb's start). What poses of the joints are drawn from."""
+        continuous = self.continuous
+        return JointBox(name=f"{self.spec.name} within the URDF's joint limits", dof_names=self.joint_names,
+                        lower=frozen(np.where(continuous, -np.pi, self.lower)),
+                        upper=frozen(np.where(continuous, np.pi, self.upper)), periodic=frozen(continuous),
+                        neutral=frozen(np.clip(np.zeros(self.n_joints), self.lower, self.upper)))  # fmt: skip
+
     @property
     def segment_lengths(self) -> tuple[float, ...]:
         """The URDF's segment lengths (m), root to tip (upper arm, forearm / thigh, shank[, foot]): the distances
         between the links' origins, at the URDF's zero pose clipped to its limits (docs/urdf.md; a chain whose
         joints move a link's origin, as the ISB knee's rotation does the shank's by 2 cm, has other lengths
         elsewhere)."""
-        zero = np.clip(np.zeros((1, self.n_joints)), self.lower, self.upper)
-        vectors, _ = self._segments(zero, jacobian=False)
+        vectors, _ = self._segments(self.joint_box.neutral[None], jacobian=False)
         return tuple(float(length) for length in np.linalg.norm(vectors[0], axis=-1))
-
-    def _probes(self, count: int, rng: np.random.Generator) -> np.ndarray:
-        low = np.where(np.isfinite(self.lower), self.lower, -np.pi)
-        high = np.where(np.isfinite(self.upper), self.upper, np.pi)
-        return rng.uniform(low, high, size=(count, self.n_joints))
 
     def _joint_values(self, q_urdf: np.ndarray) -> np.ndarray:
         q_urdf = np.asarray(q_urdf, dtype=float)
@@ -352,7 +357,7 @@ class UrdfLimb:
         solution, error = self._solve(target, start, iterations, within_limits)
         retry = np.flatnonzero(error > REACHED) if not tracking else np.zeros(0, dtype=int)
         if len(retry):
-            tried = np.tile(self._probes(RESTARTS, np.random.default_rng(1)), (len(retry), 1))
+            tried = np.tile(self.joint_box.sample_box(RESTARTS, np.random.default_rng(1)), (len(retry), 1))
             inert = [self.joint_names.index(name) for name in self.inert]
             tried[:, inert] = np.repeat(start[retry][:, inert], RESTARTS, axis=0)
             others, other_error = self._solve(np.repeat(target[retry], RESTARTS, axis=0), tried, SOLVER_ITERATIONS,

@@ -15,7 +15,7 @@ import functools
 import os
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +23,7 @@ import numpy as np
 from .ik import solve_ik
 from .joint_map import JointMap, repeated_names
 from .kinematics import check_poses
-from .limbs import TWO_PI, JointBox, frozen, get_limb, wrapped_difference
+from .limbs import JointBox, frozen, get_limb, wrapped_difference
 from .model import LimbModel
 from .projection import MARGIN_RANGE, project_to_valid
 from .urdf import UrdfLimb, load_links, one_line
@@ -54,10 +54,11 @@ def shipped_config(name: str) -> Path:
 @dataclass(frozen=True, eq=False)
 class JointSpaceModel:
     """A limb's model in the URDF joints that move it (inert joints left out, as C does not depend on them): C
-    of the pose they set and dC/dx = dC/dq dq/dx, over the box of their URDF limits (continuous joints over a
-    full turn); DOFs the URDF lacks stay at the limb's neutral values. What projection and IK search in, so that
-    their answers lie within the URDF's limits and on its own joints, whatever branch of q they map to
-    (docs/urdf.md). Evaluates as LimbModel does (spec, evaluate, value, end_point, default_margin).
+    of the pose they set and dC/dx = dC/dq dq/dx, over their part of the URDF's joint box (UrdfLimb.joint_box:
+    the limits, a continuous joint over a turn); DOFs the URDF lacks stay at the limb's neutral values. What
+    projection and IK search in, so that their answers lie within the URDF's limits and on its own joints,
+    whatever branch of q they map to (docs/urdf.md). Evaluates as LimbModel does (spec, evaluate, value,
+    end_point, default_margin).
 
     Where the joints map outside the training box in q (ISB's leg with its knee straight within a degree, where the
     shank's twist and so the ankle's angles are ill-defined), C means nothing and no margin is met: the value is
@@ -114,15 +115,7 @@ class JointSpaceModel:
 def joint_space_model(model: LimbModel, limb_map: UrdfLimb) -> JointSpaceModel:
     """One JointSpaceModel per model and URDF limb, so that projection's anchor poses are drawn once for it."""
     free = np.array([i for i, name in enumerate(limb_map.joint_names) if name not in limb_map.inert], dtype=int)
-    continuous = limb_map.continuous[free]
-    box = JointBox(
-        name=f"{model.name} within the URDF's joint limits",
-        dof_names=tuple(limb_map.joint_names[i] for i in free),
-        lower=frozen(np.where(continuous, 0.0, limb_map.lower[free])),
-        upper=frozen(np.where(continuous, TWO_PI, limb_map.upper[free])),
-        periodic=frozen(continuous),
-        neutral=frozen(limb_map.from_limb(model.spec.neutral)[free]),
-    )
+    box = replace(limb_map.joint_box.restricted(free), neutral=frozen(limb_map.from_limb(model.spec.neutral)[free]))
     return JointSpaceModel(model, limb_map, free, box)
 
 
@@ -199,9 +192,7 @@ class UrdfJointMap(JointMap):
         ``initial`` (n_joints,) or None (the limb's neutral pose in them): the answer (n_joints,); inert joints
         keep their initial values (without: the URDF's zero, clipped to their limits)."""
         space = self.search_model(model)
-        limb_map = space.limb_map
-        zero = np.clip(np.zeros(limb_map.n_joints), limb_map.lower, limb_map.upper)
-        answer = zero if initial is None else np.array(initial, dtype=float)
+        answer = np.array(space.limb_map.joint_box.neutral if initial is None else initial, dtype=float)
         first = None if initial is None else answer[None, space.free]
         solution = solve_ik(space, np.atleast_2d(target), first, enforce_limits=enforce_limits, lengths=lengths,
                             margin=margin, restarts=restarts)  # fmt: skip

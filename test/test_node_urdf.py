@@ -18,7 +18,7 @@ import pinocchio as pin
 import pytest
 import yaml
 from geometry_msgs.msg import Point
-from isb_human import ISB_LINKS, ISB_URDF, within_joint_limits
+from isb_human import ISB_LINKS, ISB_URDF
 from sensor_msgs.msg import JointState
 
 from human_limits_ros.cli import LimitsClient
@@ -132,7 +132,7 @@ def test_inconsistent_urdf_parameters_are_refused(changes, message):
 
 def test_check_pose_answers_in_the_urdfs_joints_with_chain_ruled_gradients(client, joint_map, models, rng):
     for _ in range(5):
-        values = {limb: within_joint_limits(joint_map.maps[limb], 1, rng)[0] for limb in LIMBS}
+        values = {limb: joint_map.maps[limb].joint_box.sample_box(1, rng)[0] for limb in LIMBS}
         answer = client.call("check_pose", CheckPose.Request(state=state_of(joint_map, values, EXTRA),
                                                              with_gradient=True))  # fmt: skip
         assert answer.success, answer.message
@@ -161,7 +161,7 @@ def test_the_limbs_own_joint_names_are_not_the_urdfs(client):
 
 
 def test_check_batch_takes_and_returns_the_urdfs_columns(client, joint_map, models, rng):
-    values = within_joint_limits(joint_map.maps["left_leg"], 300, rng)
+    values = joint_map.maps["left_leg"].joint_box.sample_box(300, rng)
     request = CheckBatch.Request(limb="left_leg", positions=float_array(values), with_gradient=True)
     answer = client.call("check_batch", request)
     assert answer.success, answer.message
@@ -177,7 +177,7 @@ def test_check_batch_takes_and_returns_the_urdfs_columns(client, joint_map, mode
 
 def invalid_values(joint_map, model, rng, count=1):
     """URDF poses the network judges invalid, inside the box."""
-    values = within_joint_limits(joint_map.maps[model.name], 400, rng)
+    values = joint_map.maps[model.name].joint_box.sample_box(400, rng)
     q, value, _ = expected(model, joint_map, values)
     return values[(value < 0) & model.spec.in_box(q)][:count]
 
@@ -228,7 +228,7 @@ def test_solve_ik_reaches_the_target_with_the_urdfs_own_arm(client, joint_map, m
     the answer's joints within ik.tolerance, by pinocchio on the whole URDF (its upper arm is 0.29 m, where the
     default ik.bone_lengths' 0.30 m would miss by up to a centimetre)."""
     model, names = models["left_arm"], joint_map.names("left_arm")
-    values = within_joint_limits(joint_map.maps["left_arm"], 200, rng)
+    values = joint_map.maps["left_arm"].joint_box.sample_box(200, rng)
     _, value, _ = expected(model, joint_map, values)
     goal = values[value > model.default_margin + 0.05][0]
     target = isb_wrist(goal, names)

@@ -15,7 +15,7 @@ import pinocchio as pin
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from isb_human import ISB_LINKS, ISB_URDF, within_joint_limits
+from isb_human import ISB_LINKS, ISB_URDF
 
 from human_limits_ros.directions import segment_directions
 from human_limits_ros.kinematics import forward_kinematics
@@ -123,7 +123,7 @@ def test_both_humans_map_every_limb(request, human, limb_name):
 def test_forward_kinematics_of_the_map_reproduces_the_urdf_directions(request, human, limb_name):
     limb = mapped(request, human, limb_name)
     urdf = human_model(request, human)[0]
-    q_urdf = within_joint_limits(limb, 2000, np.random.default_rng(0))
+    q_urdf = limb.joint_box.sample_box(2000, np.random.default_rng(0))
     q, _ = limb.to_limb(q_urdf, jacobian=False)
     theirs = reference_directions(human, limb, urdf, q_urdf)
     ours = fk_directions(limb.spec, q)[:, : theirs.shape[1]]
@@ -157,9 +157,9 @@ def test_property_to_limb_and_back_keep_the_urdf_directions(request, human, limb
 def test_from_limb_gives_back_the_directions_from_any_seed(request, human, limb_name):
     limb = mapped(request, human, limb_name)
     rng = np.random.default_rng(1)
-    q_urdf = within_joint_limits(limb, 300, rng)
+    q_urdf = limb.joint_box.sample_box(300, rng)
     q, _ = limb.to_limb(q_urdf, jacobian=False)
-    for seed in (None, within_joint_limits(limb, 1, rng)[0], within_joint_limits(limb, 300, rng)):
+    for seed in (None, limb.joint_box.sample_box(1, rng)[0], limb.joint_box.sample_box(300, rng)):
         back = limb.from_limb(q, seed)
         assert back.shape == q_urdf.shape
         assert limb.direction_error(back, q).max() < 1e-6
@@ -181,7 +181,7 @@ def well_conditioned(spec, q: np.ndarray) -> np.ndarray:
 def test_jacobian_matches_finite_differences(request, human, limb_name):
     limb = mapped(request, human, limb_name)
     spec = limb.spec
-    q_urdf = within_joint_limits(limb, 400, np.random.default_rng(2))
+    q_urdf = limb.joint_box.sample_box(400, np.random.default_rng(2))
     q, jac = limb.to_limb(q_urdf)
     keep = well_conditioned(spec, q)
     assert keep.mean() > 0.5
@@ -212,7 +212,7 @@ def test_the_oracle_on_the_urdf_agrees_with_the_network_as_on_native_poses(reque
     the same poses given natively: the map adds no disagreement of its own."""
     limb = mapped(request, human, limb_name)
     spec, model = limb.spec, models(limb_name)
-    q_urdf = within_joint_limits(limb, 10000, np.random.default_rng(3))
+    q_urdf = limb.joint_box.sample_box(10000, np.random.default_rng(3))
     q, _ = limb.to_limb(q_urdf, jacobian=False)
     theirs, _ = limb.directions(q_urdf)
     directions = segment_directions(spec, q)[0]
@@ -389,7 +389,7 @@ def test_a_path_works_as_the_urdf(isb_text):
     config = load_links(ISB_LINKS)
     by_path = UrdfLimb.from_urdf(ISB_URDF, "right_leg", config.limbs["right_leg"], config.body_axes)
     by_text = UrdfLimb.from_urdf(isb_text, "right_leg", config.limbs["right_leg"], config.body_axes)
-    q_urdf = within_joint_limits(by_path, 20, np.random.default_rng(4))
+    q_urdf = by_path.joint_box.sample_box(20, np.random.default_rng(4))
     np.testing.assert_array_equal(by_path.to_limb(q_urdf)[0], by_text.to_limb(q_urdf)[0])
 
 
@@ -434,7 +434,7 @@ def test_body_axes_as_3_vectors_map_as_their_axis_names(tmp_path):
     named = load_links(ISB_LINKS)
     for limb in ("left_arm", "right_leg"):
         by_vectors, by_names = config.limb_map(ISB_URDF, limb), named.limb_map(ISB_URDF, limb)
-        q_urdf = within_joint_limits(by_names, 20, np.random.default_rng(6))
+        q_urdf = by_names.joint_box.sample_box(20, np.random.default_rng(6))
         np.testing.assert_allclose(by_vectors.to_limb(q_urdf)[0], by_names.to_limb(q_urdf)[0], atol=1e-12)
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from isb_human import ISB_LINKS, ISB_URDF, narrowed_limits, within_joint_limits
+from isb_human import ISB_LINKS, ISB_URDF, narrowed_limits
 
 from human_limits_ros.joint_map import JointProjection, project_joints, solve_joints_ik
 from human_limits_ros.limbs import LIMBS
@@ -30,7 +30,7 @@ def test_the_judgement_in_urdf_joints_is_the_networks_at_the_mapped_pose_with_it
     isb_map, models, limb, rng
 ):
     model = models(limb)
-    values = within_joint_limits(isb_map.maps[limb], 40, rng)
+    values = isb_map.maps[limb].joint_box.sample_box(40, rng)
     judgement = isb_map.judge(model, values, with_gradient=True)
     q, _ = isb_map.to_limb(limb, values, jacobian=False)
     np.testing.assert_array_equal(judgement.value, model.value(q))
@@ -58,7 +58,7 @@ def test_a_leg_without_ankle_joints_is_judged_and_searched_with_its_ankle_at_neu
     model = models("left_leg")
     spec = model.spec
     assert body_map.held("left_leg") == ("left_ankle_x", "left_ankle_y")
-    values = within_joint_limits(body_map.maps["left_leg"], 200, rng)
+    values = body_map.maps["left_leg"].joint_box.sample_box(200, rng)
     judged = body_map.judge(model, values, with_gradient=True)
     np.testing.assert_array_equal(judged.q[:, 4:], np.broadcast_to(spec.neutral[4:], (200, 2)))
     searched = body_map.search_model(model)
@@ -84,7 +84,7 @@ def projected(request, human: str, limb: str, model, rng) -> tuple[UrdfJointMap,
         body_map = request.getfixturevalue("isb_map")
     else:
         body_map = urdf_joint_map(request.getfixturevalue("ros4hri_urdf"), None, [limb], "b1")
-    values = within_joint_limits(body_map.maps[limb], 3000, rng)
+    values = body_map.maps[limb].joint_box.sample_box(3000, rng)
     values = values[~body_map.judge(model, values).valid][:200]
     return body_map, values, project_joints(model, body_map, values, model.default_margin)
 
@@ -127,7 +127,7 @@ def test_ik_in_urdf_joints_reaches_what_a_safe_pose_of_them_reaches(request, hum
     else:
         body_map = urdf_joint_map(request.getfixturevalue("ros4hri_urdf"), None, [limb], "b1")
     limb_map, lengths = body_map.maps[limb], body_map.bone_lengths(limb)
-    values = within_joint_limits(limb_map, 3000, rng)
+    values = limb_map.joint_box.sample_box(3000, rng)
     judged = body_map.judge(model, values)
     q = judged.q[judged.safe & judged.in_box][:12]
     targets, _ = model.end_point(q, lengths, jacobian=False)
@@ -146,7 +146,7 @@ def test_a_negative_margin_is_reached_within_the_box_too(isb_map, models):
     count as short of every margin accepted, -5° too: at -5° two of them stopped there, outside the box, when
     such poses counted as short of 0 only."""
     model = models("left_leg")
-    values = within_joint_limits(isb_map.maps["left_leg"], 200_000, np.random.default_rng(0))
+    values = isb_map.maps["left_leg"].joint_box.sample_box(200_000, np.random.default_rng(0))
     outside = values[~isb_map.judge(model, values).in_box]
     assert len(outside) > 50
     projection = project_joints(model, isb_map, outside, -np.radians(5.0))
@@ -198,7 +198,7 @@ def test_joint_motion_keeps_the_pose_its_velocity_and_the_torques_work(isb_map, 
     of the joints (efforts . v = tau . J v); limb_torque turns such efforts back into the torque."""
     model = models("left_arm")
     spec = model.spec
-    values = within_joint_limits(isb_map.maps["left_arm"], 1, rng)[0]
+    values = isb_map.maps["left_arm"].joint_box.sample_box(1, rng)[0]
     q, _ = isb_map.to_limb("left_arm", values, jacobian=False)
     q = q[0]
     velocity, torque = rng.normal(size=spec.n_dof), rng.normal(size=spec.n_dof)
