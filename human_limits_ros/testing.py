@@ -249,6 +249,22 @@ class NodeProcess:
         self.stop()
 
 
+def start_failure(parameters: Mapping[str, Any], params_file: Path | None = None) -> list[str]:
+    """The stderr lines of a node that must not start (``parameters`` over ``params_file``, None = the installed
+    default configuration, on a domain of its own): AssertionError with its output unless it exits with status 1
+    and no traceback."""
+    command = [console_script("human_limits_node"), "--ros-args", "--params-file",
+               str(params_file or default_params_file())]  # fmt: skip
+    for name, value in parameters.items():
+        command += ["-p", f"{name}:={ros_argument(value)}"]
+    with reserved_domain() as domain:
+        done = subprocess.run(command, env=child_environment(domain), capture_output=True, text=True, timeout=60)
+    if done.returncode != 1 or "Traceback" in done.stdout + done.stderr:
+        raise AssertionError(f"exit status {done.returncode}, expected 1 without a traceback:\n{done.stdout}"
+                             f"{done.stderr}")  # fmt: skip
+    return done.stderr.strip().splitlines()
+
+
 def first_answer(process: NodeProcess, client: LimitsClient, timeout: float = 60.0) -> tuple[Any, float]:
     """Start ``process`` and ask its ~/check_pose (``client`` names the same node) about the neutral left arm:
     the answer and the seconds from launch to it. The caller stops the process."""

@@ -10,7 +10,6 @@ publisher goes away, and the node drops it.
 from __future__ import annotations
 
 import re
-import subprocess
 import time
 from collections.abc import Iterator
 
@@ -29,13 +28,10 @@ from human_limits_ros.srv import CheckPose
 from human_limits_ros.testing import (
     NodeProcess,
     Recorder,
-    child_environment,
     connected_client,
-    console_script,
-    default_params_file,
-    reserved_domain,
     running_node,
     set_parameters,
+    start_failure,
 )
 from human_limits_ros.urdf_joints import UrdfJointMap, body_topic, urdf_joint_map
 
@@ -253,14 +249,9 @@ def test_projected_bodies_whose_limits_reach_no_pose_at_the_margin_are_refused_a
     urdf = tmp_path / "narrowed.urdf"
     urdf.write_text(narrowed_limits(ros4hri_urdf, {"l_p_hip_b1": (3.2, 3.3), "l_r_hip_b1": (0.6, 0.7),
                                                    "l_knee_b1": (-0.05, 0.0)}))  # fmt: skip
-    command = [console_script("human_limits_node"), "--ros-args", "--params-file", str(default_params_file()),
-               "-p", f"network_directory:={networks}", "-p", f"urdf.file:={urdf}", "-p", "urdf.id:=b1",
-               "-p", "bodies.enabled:=true", "-p", "bodies.project:=true", "-p", "simulate.enabled:=false"]  # fmt: skip
-    with reserved_domain() as domain:
-        done = subprocess.run(command, env=child_environment(domain), capture_output=True, text=True, timeout=60)
-    assert done.returncode == 1, done.stdout + done.stderr
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in done.stdout + done.stderr, done.stderr
+    lines = start_failure({"network_directory": str(networks), "urdf.file": str(urdf), "urdf.id": "b1",
+                           "bodies.enabled": True, "bodies.project": True, "simulate.enabled": False})  # fmt: skip
+    assert len(lines) == 1, lines  # exit status 1, no traceback: start_failure
     expected = ("human_limits: cannot start: parameter bodies.project: left_leg within the URDF's joint limits: "
                 "margin 0.1047 rad (6.0°) is beyond what the network reaches")
     assert lines[0].startswith(expected), lines[0]

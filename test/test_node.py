@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import subprocess
 import sys
 import threading
 import time
@@ -43,19 +42,15 @@ from human_limits_ros.testing import (
     NodeProcess,
     Recorder,
     call_service,
-    child_environment,
     connected_client,
-    console_script,
     copy_networks,
-    default_params_file,
     first_answer,
     get_parameter,
     grid_ticks,
-    reserved_domain,
-    ros_argument,
     running_node,
     set_parameters,
     stamp_ns,
+    start_failure,
 )
 
 pytestmark = pytest.mark.timeout(90)
@@ -268,18 +263,9 @@ def test_bad_start_exits_with_one_clear_line(networks, tmp_path, parameters, mes
         data[len(data) // 2] ^= 0xFF
         weights.write_bytes(bytes(data))
         parameters = {"network_directory": str(corrupt)}
-    command = [console_script("human_limits_node"), "--ros-args", "--params-file", str(default_params_file()),
-               "-p", f"network_directory:={networks}"]  # fmt: skip
-    for name, value in parameters.items():
-        command += ["-p", f"{name}:={ros_argument(value)}"]
-    with reserved_domain() as domain:
-        done = subprocess.run(command, env=child_environment(domain), capture_output=True, text=True,
-                              timeout=60)  # fmt: skip
-    assert done.returncode == 1
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("human_limits: cannot start: "), done.stderr
+    lines = start_failure({"network_directory": str(networks), **parameters})  # exit status 1, no traceback
+    assert len(lines) == 1 and lines[0].startswith("human_limits: cannot start: "), lines
     assert message in lines[0]
-    assert "Traceback" not in done.stdout + done.stderr
 
 
 # ---------------------------------------------------------------------------------------------------------

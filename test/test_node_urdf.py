@@ -9,7 +9,6 @@ the library judges as the node says. The node's refusals at start, with one line
 
 from __future__ import annotations
 
-import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -31,13 +30,9 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.testing import (
     NodeProcess,
     Recorder,
-    child_environment,
     connected_client,
-    console_script,
-    default_params_file,
-    reserved_domain,
-    ros_argument,
     running_node,
+    start_failure,
 )
 from human_limits_ros.urdf import body_rotation
 from human_limits_ros.urdf_joints import UrdfJointMap, urdf_joint_map
@@ -300,15 +295,6 @@ def test_a_urdf_that_cannot_serve_is_refused_at_start_with_one_line(networks, tm
         parameters["urdf.file"] = str(rigid_shoulder(tmp_path))
     else:
         parameters["urdf.file"] = "/nonexistent.urdf"
-    command = [console_script("human_limits_node"), "--ros-args", "--params-file", str(default_params_file()),
-               "-p", f"network_directory:={networks}"]  # fmt: skip
-    for name, value in parameters.items():
-        command += ["-p", f"{name}:={ros_argument(value)}"]
-    with reserved_domain() as domain:
-        done = subprocess.run(command, env=child_environment(domain), capture_output=True, text=True,
-                              timeout=60)  # fmt: skip
-    assert done.returncode == 1, done.stdout + done.stderr
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("human_limits: cannot start: parameters urdf.*: "), done.stderr
+    lines = start_failure({"network_directory": str(networks), **parameters})  # exit status 1, no traceback
+    assert len(lines) == 1 and lines[0].startswith("human_limits: cannot start: parameters urdf.*: "), lines
     assert message in lines[0]
-    assert "Traceback" not in done.stdout + done.stderr

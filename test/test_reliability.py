@@ -46,11 +46,10 @@ from human_limits_ros.testing import (
     get_parameter,
     grid_ticks,
     process_tree,
-    reserved_domain,
-    ros_argument,
     running_node,
     set_parameters,
     stamp_ns,
+    start_failure,
 )
 
 pytestmark = pytest.mark.timeout(120)
@@ -500,20 +499,6 @@ def test_ctrl_c_stops_a_node_started_with_sigint_ignored(domain, networks):
                        if line.startswith("SigIgn:")).split()[1], 16)  # fmt: skip
     assert process.stop(timeout=30.0) == 0, process.output()
     assert not ignored & (1 << (signal.SIGINT - 1))
-
-
-def start_failure(parameters: dict, params_file: Path | None = None) -> list[str]:
-    """The stderr lines of a node that must not start (exit status 1)."""
-    command = [console_script("human_limits_node"), "--ros-args", "--params-file",
-               str(params_file or default_params_file())]  # fmt: skip
-    for name, value in parameters.items():
-        command += ["-p", f"{name}:={ros_argument(value)}"]
-    with reserved_domain() as domain:
-        done = subprocess.run(command, env=child_environment(domain), capture_output=True, text=True,
-                              timeout=60)  # fmt: skip
-    assert done.returncode == 1, done.stdout + done.stderr
-    assert "Traceback" not in done.stdout + done.stderr
-    return done.stderr.strip().splitlines()
 
 
 @pytest.mark.parametrize(
