@@ -289,6 +289,14 @@ def grid_ticks(messages: Sequence[tuple[float, Any]], period_ns: int) -> tuple[i
     return ticks - len(steps), ticks
 
 
+def running(pid: int) -> bool:
+    """The process exists and is no zombie (/proc)."""
+    try:
+        return " Z " not in Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+
+
 def process_tree(pid: int) -> list[int]:
     """``pid`` and its descendants (/proc): the node, its simulation process and multiprocessing's tracker."""
     children = [int(child) for task in Path(f"/proc/{pid}/task").iterdir()

@@ -46,6 +46,7 @@ from human_limits_ros.testing import (
     get_parameter,
     grid_ticks,
     process_tree,
+    running,
     running_node,
     set_parameters,
     stamp_ns,
@@ -477,14 +478,6 @@ def test_a_ctrl_c_held_by_the_launcher_stops_the_node_as_it_starts(domain, netwo
                               capture_output=True, text=True)  # fmt: skip
     assert finished.returncode == 0, finished.stderr
     assert "Traceback" not in finished.stderr and "Error" not in finished.stderr, finished.stderr
-
-
-def running(pid: int) -> bool:
-    """The process exists and is no zombie."""
-    try:
-        return " Z " not in Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return False
 
 
 def test_ctrl_c_stops_a_node_started_with_sigint_ignored(domain, networks):

@@ -13,13 +13,13 @@ from pathlib import Path
 import pytest
 
 from human_limits_ros.cli import poll
-from human_limits_ros.testing import reserved_domain
+from human_limits_ros.testing import reserved_domain, running
 
 CANDIDATES = (150, 151)
 HOLDER = """
 import sys
 from pathlib import Path
-from human_limits_ros.testing import reserved_domain
+from human_limits_ros.testing import reserved_domain, running
 with reserved_domain((150,), Path(sys.argv[1])) as domain:
     print(domain, flush=True)
     sys.stdin.readline()
@@ -37,14 +37,6 @@ children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
 print(pid, *children, flush=True)
 os.kill(os.getpid(), signal.SIGKILL)
 """
-
-
-def ended(pid: int) -> bool:
-    """The process is gone or a zombie (its new parent may not have reaped it yet)."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
-    except FileNotFoundError:
-        return True
 
 
 @pytest.fixture
@@ -89,7 +81,7 @@ def test_a_node_ends_with_the_process_that_started_it(domain):
     pids = [int(pid) for pid in starter.stdout.split()]
     try:
         assert len(pids) >= 2, "the node and its simulation process"
-        assert poll(lambda: all(ended(pid) for pid in pids), 30.0)
+        assert poll(lambda: not any(running(pid) for pid in pids), 30.0)
     finally:
         for pid in pids:
             with contextlib.suppress(ProcessLookupError):
