@@ -36,6 +36,8 @@ from human_limits_ros.model import load_limb_model
 from human_limits_ros.node import answers_bad_input
 from human_limits_ros.parameters import PARAMETERS, PARAMETERS_BY_NAME
 from human_limits_ros.projection import project_to_valid
+from human_limits_ros.sim import LimbSimulator
+from human_limits_ros.simulation import MAX_CATCH_UP
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.testing import (
     READY_LINE,
@@ -684,16 +686,36 @@ def test_effort_command_moves_the_limb_and_bad_commands_do_not(client, node, qui
     assert elbow(quiet_arm) < flexed - 0.3
 
 
-def test_reset_returns_to_the_initial_pose(client, quiet_arm, effort_publisher):
+def falling_arm(client: LimitsClient, model, seconds: float) -> np.ndarray:
+    """The simulated arm's poses (q) as it falls from its initial pose at rest under gravity alone for ``seconds``:
+    the library's simulator with the node's simulate.* settings, one pose a step."""
+    settings = {name: get_parameter(client, f"simulate.{name}") for name in ("dt", "gravity", "margin")}
+    falling = LimbSimulator(ARM.name, dt=settings["dt"], model=model, gravity=settings["gravity"],
+                            margin=settings["margin"])  # fmt: skip
+    falling.reset(get_parameter(client, f"simulate.initial_positions.{ARM.name}"))
+    poses = [falling.state.positions]
+    for _ in range(math.ceil(seconds / settings["dt"])):
+        falling.step(np.zeros(ARM.n_dof))
+        poses.append(falling.state.positions)
+    return np.array(poses)
+
+
+def test_reset_returns_to_the_initial_pose(client, models, quiet_arm, effort_publisher):
     command(effort_publisher, ARM.dof_names, [0.0, 0.0, 0.0, 6.0])
     time.sleep(0.5)
+    requested = time.time()
     answer = call_service(client, Trigger, "reset", Trigger.Request())
     answered = time.time()
     assert answer.success and "left_arm" in answer.message
-    # The first state taken after the answer; one taken before the reset may still be in flight (it failed a
-    # clean clone once: the elbow 2.6 rad off). Gravity moves the elbow 0.04 rad in the 50 ms after a reset.
-    moved = np.asarray(quiet_arm.stamped_after(answered).position) - ARM.neutral
-    np.testing.assert_allclose(np.angle(np.exp(1j * moved)), 0.0, atol=0.05)  # periodic DOFs wrap into [0, 2 pi)
+    # The first state taken after the answer (one taken before the reset may still be in flight: it failed a clean
+    # clone once, the elbow 2.6 rad off). Gravity moves the arm from the moment of the reset, and a busy tick loop
+    # catches up to MAX_CATCH_UP s in one tick (CI once saw the elbow 0.054 rad down): the state must lie on the
+    # arm's fall from its initial pose at rest, the +6 N m command gone, at some moment up to its stamp.
+    state = quiet_arm.stamped_after(answered)
+    since_request = stamp_ns(state.header.stamp) * 1e-9 - requested
+    fall = falling_arm(client, models[ARM.name], since_request + MAX_CATCH_UP + 0.02)
+    offsets = np.angle(np.exp(1j * (np.asarray(state.position) - fall)))  # periodic DOFs wrap into [0, 2 pi)
+    assert np.abs(offsets).max(axis=1).min() < 0.01, f"{state.position} on no pose of the fall"
 
 
 def test_set_enforcement_switches_the_learned_limits(client):
