@@ -64,7 +64,8 @@ def _nearest_starts(model: LimbModel, targets: np.ndarray, count: int, anchors: 
 def _descend(model, targets, q, enforce, goal, lengths, iterations):
     """Damped Gauss-Newton with the linearised constraint; vectorised over (targets, starts).
 
-    Each iteration evaluates the network and the kinematics for the rows still descending only: a row within
+    Each iteration evaluates the network and the kinematics for the rows still descending only, once, at their
+    candidate steps: a row keeps C and dC/dq where it stands, as it keeps its end point and Jacobian. A row within
     TOLERANCE of its target never moves again (a step is kept only if it reaches closer), so it keeps the pose it
     converged to at no further cost."""
     spec = model.spec
@@ -72,6 +73,8 @@ def _descend(model, targets, q, enforce, goal, lengths, iterations):
     q = np.array(q, dtype=float)  # updated in place, row by row
     damping = np.full(len(q), 1e-3)
     point, jac = model.end_point(q, lengths)
+    if enforce:
+        value, grad = model.evaluate(q)
     error = np.linalg.norm(targets - point, axis=1)
     for _ in range(iterations):
         rows = np.flatnonzero(error > TOLERANCE)
@@ -82,17 +85,21 @@ def _descend(model, targets, q, enforce, goal, lengths, iterations):
         hessian = np.einsum("nki,nkj->nij", at_jac, at_jac) + at_damping[:, None, None] * np.eye(n)
         step = np.linalg.solve(hessian, np.einsum("nki,nk->ni", at_jac, residual)[..., None])[..., 0]
         if enforce:
-            value, grad = model.evaluate(at)
-            slack = value + np.sum(grad * step, axis=1) - goal
-            h_grad = np.linalg.solve(hessian, grad[..., None])[..., 0]
-            lam = np.maximum(0.0, -slack) / np.maximum(np.sum(grad * h_grad, axis=1), 1e-12)
+            at_grad = grad[rows]
+            slack = value[rows] + np.sum(at_grad * step, axis=1) - goal
+            h_grad = np.linalg.solve(hessian, at_grad[..., None])[..., 0]
+            lam = np.maximum(0.0, -slack) / np.maximum(np.sum(at_grad * h_grad, axis=1), 1e-12)
             step += lam[:, None] * h_grad
         candidate = spec.clip_to_box(at + step)
         new_point, new_jac = model.end_point(candidate, lengths)
         new_error = np.linalg.norm(at_target - new_point, axis=1)
         accept = new_error < error[rows]
-        if enforce:
-            accept &= model.value(candidate) >= goal + ROUND_OFF
+        if enforce:  # C only where the step reaches closer
+            closer = np.flatnonzero(accept)
+            new_value, new_grad = model.evaluate(candidate[closer])
+            held = new_value >= goal + ROUND_OFF
+            accept[closer[~held]] = False
+            value[rows[closer[held]]], grad[rows[closer[held]]] = new_value[held], new_grad[held]
         taken = rows[accept]
         q[taken], point[taken], jac[taken] = candidate[accept], new_point[accept], new_jac[accept]
         error[taken] = new_error[accept]

@@ -93,11 +93,15 @@ def test_initial_positions_are_used(model):
 
 class PoseByPose:
     """The network evaluated one pose at a time (its compiled one-pose path): a pose's C and dC/dq then do not depend
-    on the batch it is in, as the float32 matrix products' last bits do. Records the batch sizes asked for."""
+    on the batch it is in, as the float32 matrix products' last bits do. Records the batch sizes asked of the
+    network (``sizes``) and of the kinematics (``point_sizes``)."""
 
     def __init__(self, model):
-        self.spec, self._model, self.sizes = model.spec, model, []
-        self.end_point = model.end_point
+        self.spec, self._model, self.sizes, self.point_sizes = model.spec, model, [], []
+
+    def end_point(self, q, lengths=None, jacobian=True):
+        self.point_sizes.append(len(q))
+        return self._model.end_point(q, lengths, jacobian)
 
     def evaluate(self, q):
         self.sizes.append(len(q))
@@ -126,8 +130,12 @@ def test_a_row_descends_alone_whatever_the_others_do(model):
     margin = model.safety_margin
     counted = PoseByPose(model)
     q, error = ik._descend(counted, targets, starts, True, margin, None, 200)
-    sizes = np.array(counted.sizes)  # the network is asked for the rows still descending only
-    assert sizes[0] == len(starts) and np.all(np.diff(sizes) <= 0) and sizes[-1] <= len(starts) // 2 + 1
+    # The kinematics are asked for every row, then for the candidate steps of the rows still descending; the
+    # network for every row, then for those candidates that reach closer only: one call each an iteration.
+    descending, sizes = np.array(counted.point_sizes), np.array(counted.sizes)
+    assert descending[0] == sizes[0] == len(starts) and len(descending) == len(sizes)
+    assert np.all(np.diff(descending) <= 0) and descending[-1] <= len(starts) // 2 + 1
+    assert np.all(sizes <= descending) and sizes[1:].sum() < descending[1:].sum()
     for part in (np.arange(0, len(starts), 2), np.arange(1, len(starts), 2)):
         q_part, error_part = ik._descend(PoseByPose(model), targets[part], starts[part], True, margin, None, 200)
         assert np.array_equal(q_part, q[part]) and np.array_equal(error_part, error[part])
