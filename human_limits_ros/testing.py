@@ -335,7 +335,14 @@ class Recorder:
     def __init__(self, node: Any, kind: Any, topic: str, depth: int = 100) -> None:
         self.messages: list[tuple[float, Any]] = []
         self._arrived = threading.Condition()
+        self._node = node
         self.subscription = node.create_subscription(kind, topic, self._record, depth)
+
+    def close(self) -> None:
+        """Unsubscribe: every Recorder left open is one more topic the client's single executor takes in Python
+        (a MarkerArray at 25 Hz, joint_states at 100 Hz), and one left behind by each test made the executor
+        lag the joint_states by seconds, so that "the next message" was one published seconds ago."""
+        self._node.destroy_subscription(self.subscription)
 
     def _record(self, message: Any) -> None:
         with self._arrived:
@@ -378,6 +385,59 @@ class Recorder:
             seen = len(self.messages)
             assert self._arrived.wait_for(lambda: len(self.messages) > seen, timeout), "no message in time"
             return self.messages[seen][1]
+
+
+def simulator_fields(message: Any, status: str = "/human_limits: left_arm") -> dict[str, str] | None:
+    """The key/value fields of the diagnostics status named ``status`` in a DiagnosticArray, or None without it."""
+    found = next((item for item in message.status if item.name == status), None)
+    return None if found is None else {value.key: value.value for value in found.values}
+
+
+def skipped_between(diagnostics: Recorder, first_ns: int, last_ns: int, status: str = "/human_limits: left_arm",
+                    timeout: float = 10.0) -> int:  # fmt: skip
+    """The ticks the simulator counted as skipped (stalls beyond simulation.MAX_CATCH_UP: their ticks are never
+    published) while it published the joint_states stamped ``first_ns`` to ``last_ns``, or more: the difference
+    of ``skipped_ticks`` between the last diagnostics of ``status`` stamped before ``first_ns`` (``diagnostics``
+    must hold one) and the first stamped a DIAGNOSTICS_PERIOD after ``last_ns`` (waited for), whose tick is
+    certainly later. No ~/reset may come between (it clears the counter)."""
+    from .simulation import DIAGNOSTICS_PERIOD  # DART: imported by the tests that simulate only
+
+    def stamped(message: Any) -> int:
+        return stamp_ns(message.header.stamp)
+
+    before = [fields for _, message in list(diagnostics.messages)
+              if stamped(message) <= first_ns and (fields := simulator_fields(message, status)) is not None]
+    assert before, f"no diagnostics of {status} before the window"
+    after_ns = last_ns + round(DIAGNOSTICS_PERIOD * 1e9)
+    later = diagnostics.wait_for(lambda message: stamped(message) >= after_ns
+                                 and simulator_fields(message, status) is not None, timeout)  # fmt: skip
+    assert later is not None, f"no diagnostics of {status} after the window in time"
+    return int(simulator_fields(later, status)["skipped_ticks"]) - int(before[-1]["skipped_ticks"])
+
+
+def falling_limb(client: LimitsClient, model: Any, seconds: float) -> np.ndarray:
+    """The simulated limb's poses (q, one per step) as it falls from its initial pose at rest under gravity alone
+    for ``seconds``: the library's simulator with the node's simulate.* settings (what a pose published a moment
+    after a ~/reset must lie on, whatever the delay)."""
+    from .sim import LimbSimulator  # DART: imported by the tests that simulate only
+
+    settings = {name: get_parameter(client, f"simulate.{name}") for name in ("dt", "gravity", "margin",
+                                                                           "enforce_learned_limits")}  # fmt: skip
+    falling = LimbSimulator(model.name, dt=settings["dt"], model=model, gravity=settings["gravity"],
+                            margin=settings["margin"], enforce_learned_limits=settings["enforce_learned_limits"])
+    falling.reset(get_parameter(client, f"simulate.initial_positions.{model.name}"))
+    poses = [falling.state.positions]
+    for _ in range(math.ceil(seconds / settings["dt"])):
+        falling.step(np.zeros(model.spec.n_dof))
+        poses.append(falling.state.positions)
+    return np.array(poses)
+
+
+def off_the_fall(positions: Sequence[float], fall: np.ndarray) -> float:
+    """How far (rad, the largest joint's offset, periodic DOFs wrapped) ``positions`` lie from the nearest pose of
+    ``fall`` (falling_limb's)."""
+    offsets = np.angle(np.exp(1j * (np.asarray(positions) - fall)))
+    return float(np.abs(offsets).max(axis=1).min())
 
 
 def call_service(client: LimitsClient, kind: Any, service: str, request: Any, timeout: float = 10.0) -> Any:

@@ -104,12 +104,15 @@ def answered(recorder: Recorder, tracker: Tracker, positions: np.ndarray, timeou
     """Publish ``positions`` until the node's answer to one of them arrives (the node discovers the body
     first): that message and its answer."""
     deadline = time.monotonic() + timeout
+    sent: dict[tuple[int, int], JointState] = {}
     while time.monotonic() < deadline:
         message = tracker.publish(positions)
-        stamp = (message.header.stamp.sec, message.header.stamp.nanosec)
-        answer = recorder.wait_for(lambda m, stamp=stamp: (m.header.stamp.sec, m.header.stamp.nanosec) == stamp, 0.3)
+        sent[(message.header.stamp.sec, message.header.stamp.nanosec)] = message
+        # An answer to any of the copies sent here: one slower than 0.3 s used to be missed, and each copy more
+        # was one more to judge in the node, so that under load no answer came in time for its own copy.
+        answer = recorder.wait_for(lambda m: (m.header.stamp.sec, m.header.stamp.nanosec) in sent, 0.3)
         if answer is not None:
-            return message, answer
+            return sent[(answer.header.stamp.sec, answer.header.stamp.nanosec)], answer
     raise AssertionError(f"no answer for body {tracker.body_id} within {timeout:g} s")
 
 

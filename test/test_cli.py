@@ -22,7 +22,9 @@ from human_limits_ros import cli
 from human_limits_ros.cli import BUSY, LimitsClient, NodeUnavailable, poll, settled, spin_until
 from human_limits_ros.ik import solve_ik
 from human_limits_ros.model import load_limb_model
+from human_limits_ros.parameters import PARAMETERS_BY_NAME
 from human_limits_ros.projection import project_to_valid
+from human_limits_ros.simulation import MAX_CATCH_UP
 from human_limits_ros.srv import CheckPose, SolveIK
 from human_limits_ros.testing import NodeProcess, child_environment, console_script, running_node
 
@@ -125,15 +127,20 @@ def test_watch_echoes_joint_states_with_the_models_c(node, arm):
     blocks = done.stdout.split("--- /joint_states stamp ")[1:]
     assert len(blocks) == 2, done.stdout
     assert all("left_arm: " in block and "(C = " in block and "rad/s" in block for block in blocks), done.stdout
-    as_json = human_limits(node, "watch", "--json", "--topic", "/joint_states", "--rate", "4", "--count", "3")
+    as_json = human_limits(node, "watch", "--json", "--topic", "/joint_states", "--rate", "4", "--count", "4")
     assert as_json.returncode == 0, as_json.stderr
     records = [json.loads(line) for line in as_json.stdout.splitlines()]
-    assert len(records) == 3
+    assert len(records) == 4
     for record in records:
         assert record["state"]["name"] == list(POSE) and record["check"]["success"]
         (check,) = record["check"]["limbs"]
         assert check["value"] == pytest.approx(arm.value(np.array([record["state"]["position"]]))[0], abs=1e-12)
-    assert np.all(np.diff([record["stamp"] for record in records]) >= 0.25 - 0.011)  # at most 4 a second
+    # At most 4 a second: watch prints 0.25 s apart or more. A state's stamp is its tick's due time, which the
+    # simulator may publish up to MAX_CATCH_UP and a period late, so consecutive stamps may be closer by that much
+    # (0.200 s apart once under a CPU quota, against a fixed 0.239 s); every message would be 0.01 s apart.
+    late = MAX_CATCH_UP + 1 / PARAMETERS_BY_NAME["simulate.publish_rate"].default
+    assert np.all(np.diff([record["stamp"] for record in records]) >= 0.25 - late)
+    assert records[-1]["stamp"] - records[0]["stamp"] >= 3 * 0.25 - late
 
 
 def test_watch_of_a_topic_without_messages_says_so(node):

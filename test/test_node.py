@@ -36,21 +36,24 @@ from human_limits_ros.model import load_limb_model
 from human_limits_ros.node import answers_bad_input
 from human_limits_ros.parameters import PARAMETERS, PARAMETERS_BY_NAME
 from human_limits_ros.projection import project_to_valid
-from human_limits_ros.sim import LimbSimulator
 from human_limits_ros.simulation import MAX_CATCH_UP
 from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.testing import (
     READY_LINE,
+    STAMP_GUARD,
     NodeProcess,
     Recorder,
     call_service,
     connected_client,
     copy_networks,
+    falling_limb,
     first_answer,
     get_parameter,
     grid_ticks,
+    off_the_fall,
     running_node,
     set_parameters,
+    skipped_between,
     stamp_ns,
     start_failure,
 )
@@ -502,14 +505,22 @@ def test_remapped_simulation_publishes_the_remapped_names(remapped_client):
 PERIOD_NS = round(1e9 / PARAMETERS_BY_NAME["simulate.publish_rate"].default)
 
 
-def test_joint_states_are_stamped_on_the_publish_grid(joint_states):
-    arrived = joint_states.during(2.0)
-    for _, message in arrived:
-        assert list(message.name) == list(ARM.dof_names)
-        assert len(message.position) == len(message.velocity) == len(message.effort) == 4
-        assert np.all(np.isfinite(message.position))
-    missing, ticks = grid_ticks(arrived, PERIOD_NS)
-    assert ticks > 0 and missing <= 0.01 * ticks, (missing, ticks)
+def test_joint_states_are_stamped_on_the_publish_grid(client, joint_states):
+    """Whole periods apart, and every tick missing one the simulator counted as skipped (a stall beyond
+    MAX_CATCH_UP: never published), none lost on the way. A fixed 1 % let one stall of 0.1 s fail it."""
+    diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
+    try:
+        since = stamp_ns(arm_diagnostics(diagnostics)[0].header.stamp)  # the window starts after a diagnostics
+        arrived = [(at, state) for at, state in joint_states.during(2.0) if stamp_ns(state.header.stamp) > since]
+        for _, message in arrived:
+            assert list(message.name) == list(ARM.dof_names)
+            assert len(message.position) == len(message.velocity) == len(message.effort) == 4
+            assert np.all(np.isfinite(message.position))
+        missing, ticks = grid_ticks(arrived, PERIOD_NS)
+        stamps = [stamp_ns(message.header.stamp) for _, message in arrived]
+        assert ticks > 0 and missing <= skipped_between(diagnostics, stamps[0], stamps[-1]), (missing, ticks)
+    finally:
+        diagnostics.close()
 
 
 def test_services_answer_while_the_simulation_steps(client, joint_states, rng):
@@ -518,31 +529,48 @@ def test_services_answer_while_the_simulation_steps(client, joint_states, rng):
     batch = CheckBatch.Request(limb="left_leg", positions=float_array(poses), with_gradient=True)
     answers = []
     worker = threading.Thread(target=lambda: answers.append(client.call("check_batch", batch, timeout=60.0)))
+    diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
+    since = stamp_ns(arm_diagnostics(diagnostics)[0].header.stamp)  # the window starts after a diagnostics
     joint_states.next()  # subscribed and receiving
     published_before = len(joint_states.messages)
-    started = time.monotonic()
-    worker.start()
-    time.sleep(0.1)  # the batch is being evaluated in the node
-    check = client.call("check_pose", CheckPose.Request(state=pose_state({"left_arm": np.array(ARM.neutral)})))
-    checked = time.monotonic()
-    worker.join(60.0)
-    finished = time.monotonic()
+    # The check goes through a client of its own: on the batch's client its answer would wait in the same
+    # single-threaded executor as the batch's (2.8 MB to deserialise); once, under load, both came back together.
+    with connected_client("test_node_check_beside_a_batch") as checker:
+        started = time.monotonic()
+        worker.start()
+        time.sleep(0.1)  # the batch is being evaluated in the node
+        check = checker.call("check_pose", CheckPose.Request(state=pose_state({"left_arm": np.array(ARM.neutral)})))
+        batch_pending = not answers  # read the moment the check returned: the order, not a margin, is the claim
+        checked = time.monotonic()
+        worker.join(60.0)
+        finished = time.monotonic()
     assert check.success and answers and answers[0].success
-    assert checked < finished - 0.05, "check_pose waited for the batch"
+    assert batch_pending, f"check_pose waited for the batch (answered {checked - started:.3f} s in, batch "\
+                          f"{finished - started:.3f} s)"
     # Delivery may lag (this process deserialises the batch's answer meanwhile): wait for the stamps to span
     # the batch's time, then require them on the grid without gaps.
     first = stamp_ns(joint_states.messages[published_before][1].header.stamp)
     span = int(0.9 * (finished - started) * 1e9)
     assert joint_states.wait_for(lambda message: stamp_ns(message.header.stamp) - first >= span), "joint_states stopped"
-    missing, ticks = grid_ticks(joint_states.messages[published_before:], PERIOD_NS)
-    assert ticks * PERIOD_NS * 1e-9 >= 0.9 * (finished - started) and missing <= 0.01 * ticks, (missing, ticks)
+    window = [(at, state) for at, state in joint_states.messages[published_before:]
+              if stamp_ns(state.header.stamp) > since]  # fmt: skip
+    missing, ticks = grid_ticks(window, PERIOD_NS)
+    try:  # every tick missing is one the simulator skipped (counted): none lost
+        skipped = skipped_between(diagnostics, stamp_ns(window[0][1].header.stamp),
+                                  stamp_ns(window[-1][1].header.stamp))  # fmt: skip
+    finally:
+        diagnostics.close()
+    assert ticks * PERIOD_NS * 1e-9 >= 0.9 * (finished - started) and missing <= skipped, (missing, ticks, skipped)
 
 
 def pose_when_published(joint_states: Recorder, message) -> np.ndarray:
     """The arm's pose in the tick that published ``message`` (markers, diagnostics): the simulation publishes
     joint_states first, stamped with the tick's due time, then the others at the same pose, stamped later."""
-    time.sleep(0.1)  # the tick's joint_states have arrived too
     stamp = stamp_ns(message.header.stamp)
+    # The tick's joint_states have arrived once a later one has (one topic's messages arrive in order); a fixed
+    # 0.1 s was not always enough: this process takes the topics in turn, and it lagged them by up to 80 ms
+    # under a CPU quota (by seconds with a MarkerArray subscription left behind by each earlier test).
+    assert joint_states.wait_for(lambda state: stamp_ns(state.header.stamp) > stamp), "no joint_states after it"
     before = [state for _, state in joint_states.messages if stamp_ns(state.header.stamp) <= stamp]
     assert before, "no joint_states before the message"
     return np.array(max(before, key=lambda state: stamp_ns(state.header.stamp)).position)
@@ -597,7 +625,11 @@ def test_markers_and_diagnostics_report_the_published_pose(client, models, joint
     computes it; red and WARN when invalid, green and OK when valid; the counters are what they must be."""
     pose, margin = (STRAIGHT_HANGING_TWISTED, 0.0) if not enforce else (ARM.neutral, HELD_MARGIN)
     held_arm(pose, enforce, margin)
-    markers = Recorder(client.node, MarkerArray, "/human_limits/markers").next().markers
+    recorder = Recorder(client.node, MarkerArray, "/human_limits/markers")
+    try:
+        markers = recorder.next().markers
+    finally:
+        recorder.close()
     strip = next(marker for marker in markers if marker.type == Marker.LINE_STRIP)
     label = next(marker for marker in markers if marker.type == Marker.TEXT_VIEW_FACING)
     value = float(models["left_arm"].evaluate(pose_when_published(joint_states, label)[None], gradient=False)[0][0])
@@ -611,7 +643,10 @@ def test_markers_and_diagnostics_report_the_published_pose(client, models, joint
     assert label.color == strip.color
 
     diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
-    ours = [arm_diagnostics(diagnostics) for _ in range(2)]
+    try:
+        ours = [arm_diagnostics(diagnostics) for _ in range(2)]
+    finally:
+        diagnostics.close()
     (first, _), (second, _) = ours
     values = [{item.key: item.value for item in status.values} | {"level": status.level} for _, status in ours]
     published = [pose_when_published(joint_states, message) for message, _ in ours]
@@ -629,9 +664,13 @@ def test_markers_and_diagnostics_report_the_published_pose(client, models, joint
             assert value >= margin - math.radians(0.5)  # held at the margin, to the simulator's tolerance
         else:
             assert fields["violations"] == fields["activations"] == "0"  # no enforced step at all
-    stepped = (int(values[1]["steps"]) - int(values[0]["steps"])) * SIM_DT
+    # Simulated time keeps up: the steps taken, and those skipped in a stall beyond MAX_CATCH_UP (counted), span the
+    # time between the two ticks. Each message is stamped when published, its tick's steps reach the tick's due
+    # time, up to MAX_CATCH_UP and a period before: the two differ by up to that much (a fixed 0.05 s failed 5
+    # of 39 pairs under a CPU quota, 56-75 ms, nothing skipped).
+    stepped, lagged = ((int(values[1][key]) - int(values[0][key])) * SIM_DT for key in ("steps", "lagged_steps"))
     elapsed = (stamp_ns(second.header.stamp) - stamp_ns(first.header.stamp)) * 1e-9
-    assert stepped == pytest.approx(elapsed, abs=0.05)  # simulated time keeps up
+    assert stepped + lagged == pytest.approx(elapsed, abs=MAX_CATCH_UP + PERIOD_NS * 1e-9)
 
 
 @pytest.fixture
@@ -641,10 +680,6 @@ def quiet_arm(client, joint_states) -> Iterator[Recorder]:
     assert call_service(client, Trigger, "reset", Trigger.Request()).success
     yield joint_states
     assert set_parameters(client, {"simulate.exploration.enabled": True})[0].successful
-
-
-def elbow(topic: Recorder) -> float:
-    return topic.next().position[3]
 
 
 def command(publisher, names, efforts) -> None:
@@ -659,12 +694,17 @@ def effort_publisher(client):
     client.node.destroy_publisher(publisher)
 
 
+def fresh_elbow(topic: Recorder) -> float:
+    """The elbow in a state made after this moment (``next`` may hand over one that waited in this process)."""
+    return topic.stamped_after(time.time()).position[3]
+
+
 def test_effort_command_moves_the_limb_and_bad_commands_do_not(client, node, quiet_arm, effort_publisher):
     time.sleep(0.3)
-    resting = elbow(quiet_arm)
+    resting = fresh_elbow(quiet_arm)
     command(effort_publisher, ARM.dof_names, [0.0, 0.0, 0.0, 6.0])  # flex the elbow, well above gravity
     time.sleep(0.6)
-    flexed = elbow(quiet_arm)
+    flexed = fresh_elbow(quiet_arm)
     assert flexed > resting + 0.3
     bad = [
         (ARM.dof_names, [0.0, 0.0, 0.0], "4 joint names but 3 efforts"),
@@ -680,24 +720,13 @@ def test_effort_command_moves_the_limb_and_bad_commands_do_not(client, node, qui
         command(effort_publisher, names, efforts)
         assert node.wait_for_line(f"effort_command rejected: .*{re.escape(expected)}", 5.0, start=lines), expected
         time.sleep(1.05)  # the warning is throttled to one a second from the one logged
-    assert elbow(quiet_arm) > resting + 0.3  # the +6 N m command still holds the elbow flexed
+    assert fresh_elbow(quiet_arm) > resting + 0.3  # the +6 N m command still holds the elbow flexed
+    sent = time.time()
     command(effort_publisher, ARM.dof_names, [0.0, 0.0, 0.0, -6.0])
-    time.sleep(0.6)
-    assert elbow(quiet_arm) < flexed - 0.3
-
-
-def falling_arm(client: LimitsClient, model, seconds: float) -> np.ndarray:
-    """The simulated arm's poses (q) as it falls from its initial pose at rest under gravity alone for ``seconds``:
-    the library's simulator with the node's simulate.* settings, one pose a step."""
-    settings = {name: get_parameter(client, f"simulate.{name}") for name in ("dt", "gravity", "margin")}
-    falling = LimbSimulator(ARM.name, dt=settings["dt"], model=model, gravity=settings["gravity"],
-                            margin=settings["margin"])  # fmt: skip
-    falling.reset(get_parameter(client, f"simulate.initial_positions.{ARM.name}"))
-    poses = [falling.state.positions]
-    for _ in range(math.ceil(seconds / settings["dt"])):
-        falling.step(np.zeros(ARM.n_dof))
-        poses.append(falling.state.positions)
-    return np.array(poses)
+    after = round((sent + STAMP_GUARD) * 1e9)
+    extended = quiet_arm.wait_for(lambda state: stamp_ns(state.header.stamp) > after
+                                  and state.position[3] < flexed - 0.3, timeout=5.0)  # fmt: skip
+    assert extended is not None, "the -6 N m command did not extend the elbow"
 
 
 def test_reset_returns_to_the_initial_pose(client, models, quiet_arm, effort_publisher):
@@ -713,9 +742,8 @@ def test_reset_returns_to_the_initial_pose(client, models, quiet_arm, effort_pub
     # arm's fall from its initial pose at rest, the +6 N m command gone, at some moment up to its stamp.
     state = quiet_arm.stamped_after(answered)
     since_request = stamp_ns(state.header.stamp) * 1e-9 - requested
-    fall = falling_arm(client, models[ARM.name], since_request + MAX_CATCH_UP + 0.02)
-    offsets = np.angle(np.exp(1j * (np.asarray(state.position) - fall)))  # periodic DOFs wrap into [0, 2 pi)
-    assert np.abs(offsets).max(axis=1).min() < 0.01, f"{state.position} on no pose of the fall"
+    fall = falling_limb(client, models[ARM.name], since_request + MAX_CATCH_UP + 0.02)
+    assert off_the_fall(state.position, fall) < 0.01, f"{state.position} on no pose of the fall"
 
 
 def test_set_enforcement_switches_the_learned_limits(client):

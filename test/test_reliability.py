@@ -49,6 +49,7 @@ from human_limits_ros.testing import (
     running,
     running_node,
     set_parameters,
+    skipped_between,
     stamp_ns,
     start_failure,
 )
@@ -264,31 +265,54 @@ def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
 
 
 def test_a_new_publish_rate_starts_a_new_grid(client):
-    """simulate.publish_rate 100 -> 40 Hz at run time: the stamps continue from the last tick, 25 ms apart."""
+    """simulate.publish_rate 100 -> 40 Hz at run time: the stamps continue from the last tick, 25 ms apart.
+
+    Whole periods apart rather than one: a stall beyond MAX_CATCH_UP skips ticks, which are never published and
+    are counted in the diagnostics (skipped_ticks); every tick missing here must be one of those. Under a CPU
+    quota that stalled the loop 0.1-0.2 s at a time, one period exactly failed every run."""
     states = Recorder(client.node, JointState, "/joint_states", depth=1000)
-    states.next()
-    assert set_parameters(client, {"simulate.publish_rate": 40.0})[0].successful
+    diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
     try:
-        time.sleep(1.5)
-        stamps = np.array([stamp_ns(message.header.stamp) for _, message in states.messages])
+        since = stamp_ns(diagnostics.next(timeout=5.0).header.stamp)  # the window starts after a diagnostics
+        states.next()
+        assert set_parameters(client, {"simulate.publish_rate": 40.0})[0].successful
+        try:  # 40 ticks of the new grid arrived
+            assert states.wait_until(lambda messages: np.count_nonzero(
+                np.diff([stamp_ns(m.header.stamp) for _, m in messages]) % PERIOD_NS) >= 40, timeout=15.0)
+            stamps = np.array([stamp_ns(message.header.stamp) for _, message in states.messages])
+        finally:
+            assert set_parameters(client, {"simulate.publish_rate": 100.0})[0].successful
+        arrived = [(at, message) for at, message in states.messages if stamp_ns(message.header.stamp) > since]
+        stamps = [stamp_ns(message.header.stamp) for _, message in arrived]
+        switch = int(np.argmax(np.diff(stamps) % PERIOD_NS != 0))  # the first step of the new grid
+        missing_old, _ = grid_ticks(arrived[: switch + 1], PERIOD_NS)
+        missing_new, new_ticks = grid_ticks(arrived[switch:], 25_000_000)
+        assert new_ticks >= 40, np.unique(np.diff(stamps))
+        assert missing_old + missing_new <= skipped_between(diagnostics, stamps[0], stamps[-1])
     finally:
-        assert set_parameters(client, {"simulate.publish_rate": 100.0})[0].successful
-    steps = np.diff(stamps)
-    switch = int(np.argmax(steps != PERIOD_NS))  # the first step of the new grid
-    assert np.all(steps[:switch] == PERIOD_NS) and np.all(steps[switch:] == 25_000_000), np.unique(steps)
-    assert len(steps) - switch >= 40  # 1.5 s at 40 Hz, less the time the change took
+        states.close()
+        diagnostics.close()
 
 
 def test_a_refused_publish_rate_leaves_the_old_one_in_force(client):
     states = Recorder(client.node, JointState, "/joint_states", depth=1000)
-    states.next()
-    (result,) = set_parameters(client, {"simulate.publish_rate": 5000.0})
-    assert not result.successful and "simulate.publish_rate: must be in [1, 1000] Hz" in result.reason
-    assert get_parameter(client, "simulate.publish_rate") == 100.0
-    seen = len(states.messages)
-    time.sleep(0.5)
-    stamps = np.array([stamp_ns(message.header.stamp) for _, message in states.messages[seen:]])
-    assert len(stamps) >= 30 and np.all(np.diff(stamps) == PERIOD_NS)
+    diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
+    try:
+        since = stamp_ns(diagnostics.next(timeout=5.0).header.stamp)  # the window starts after a diagnostics
+        states.next()
+        (result,) = set_parameters(client, {"simulate.publish_rate": 5000.0})
+        assert not result.successful and "simulate.publish_rate: must be in [1, 1000] Hz" in result.reason
+        assert get_parameter(client, "simulate.publish_rate") == 100.0
+        seen = len(states.messages)
+        # 30 more, however long they take (0.5 s of sleep saw 17 under a CPU quota), on the 100 Hz grid
+        assert states.wait_until(lambda messages: len(messages) >= seen + 30, timeout=10.0)
+        arrived = [(at, message) for at, message in states.messages[seen:] if stamp_ns(message.header.stamp) > since]
+        missing, _ = grid_ticks(arrived, PERIOD_NS)
+        first, last = (stamp_ns(arrived[end][1].header.stamp) for end in (0, -1))
+        assert missing <= skipped_between(diagnostics, first, last), missing
+    finally:
+        states.close()
+        diagnostics.close()
 
 
 def test_heavy_requests_beyond_the_nodes_turns_are_refused_as_busy(client, rng):
@@ -348,9 +372,11 @@ def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
     clean clone, none missed), while a publisher held up by the stalled reader would fall far behind."""
     stalled = LimitsClient(client_name="test_reliability_stalled_subscriber")
     release = threading.Event()
+    states = Recorder(client.node, JointState, "/joint_states", depth=1000)
+    diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
     try:
+        since = stamp_ns(diagnostics.next(timeout=5.0).header.stamp)  # the window starts after a diagnostics
         Recorder(stalled.node, JointState, "/joint_states", depth=10).next()
-        states = Recorder(client.node, JointState, "/joint_states", depth=1000)
         states.next()
         before = len(states.messages)
         time.sleep(2.0)
@@ -359,12 +385,19 @@ def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
         time.sleep(2.0)
         release.set()
         stamps = np.array([stamp_ns(message.header.stamp) for _, message in states.messages[seen:]])
+        # Every tick published meanwhile reached the taking subscriber: whole periods apart, and the ticks missing
+        # are ones the simulator skipped (a stall beyond MAX_CATCH_UP, counted), not ones lost on the way.
+        window = [(at, message) for at, message in states.messages[seen:] if stamp_ns(message.header.stamp) > since]
+        missing, _ = grid_ticks(window, PERIOD_NS)
+        first, last = (stamp_ns(window[end][1].header.stamp) for end in (0, -1))
+        assert missing <= skipped_between(diagnostics, first, last), (missing, np.unique(np.diff(stamps)))
     finally:
         release.set()
         stalled.close()
+        states.close()
+        diagnostics.close()
     baseline = seen - before
     assert len(stamps) >= 0.5 * baseline, (len(stamps), baseline)
-    assert np.all(np.diff(stamps) == PERIOD_NS), np.unique(np.diff(stamps))
 
 
 def test_a_client_recovers_when_the_node_is_killed_and_restarted(ros, domain, networks):

@@ -25,12 +25,15 @@ from human_limits_ros.limbs import LIMBS
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.parameters import PARAMETERS_BY_NAME
 from human_limits_ros.sim import RandomTorque
+from human_limits_ros.simulation import MAX_CATCH_UP
 from human_limits_ros.srv import SolveIK
 from human_limits_ros.testing import (
     NodeProcess,
     Recorder,
     call_service,
     connected_client,
+    falling_limb,
+    off_the_fall,
     running_node,
     set_parameters,
     stamp_ns,
@@ -179,25 +182,40 @@ def test_a_simulate_parameter_is_in_effect_when_set_parameters_answers(client, j
         assert set_parameters(client, {"simulate.max_effort": DEFAULT_MAX_EFFORT})[0].successful
 
 
-def test_a_diverging_limb_is_reset_to_its_initial_pose_and_counted(client, node, joint_states, effort):
-    """10^5 N m makes the arm diverge (|v| >= 1000 rad/s) within steps: the simulation resets it to its initial
-    pose, counts and logs the divergence, joint_states stay finite, and ~/reset brings the arm back."""
+def test_a_diverging_limb_is_reset_to_its_initial_pose_and_counted(client, node, arm, joint_states, effort):
+    """10^5 N m on every joint makes the arm diverge (|v| >= 1000 rad/s) within steps: the simulation resets it to
+    its initial pose, counts and logs the divergence, joint_states stay finite, and ~/reset brings the arm back.
+
+    On the shoulder alone 10^5 N m diverges only from some of the states the arm passes through as it falls after
+    the fixture's reset (from none 55-70 ms and most beyond 115 ms into the fall: the learned limit holds it), so
+    whether it diverged depended on how long set_parameters and the command took (5 of 20 runs under load did
+    not); on every joint it diverges within two steps from each state of the fall (library simulator, every 3 ms
+    of the first 1.2 s)."""
     assert set_parameters(client, {"simulate.max_effort": 1e6})[0].successful
     try:
         lines = len(node.lines)
-        effort([1e5, 0.0, 0.0, 0.0])
+        effort([1e5] * ARM.n_dof)
         assert node.wait_for_line("the last sane state is kept", 5.0, start=lines), node.output()
         effort([0.0] * ARM.n_dof)
         since = time.monotonic()
         time.sleep(0.3)
         assert np.all(np.isfinite(arm_poses(joint_states, since)))
-        status = Recorder(client.node, DiagnosticArray, "/diagnostics").wait_for(
-            lambda message: any(s.hardware_id == "left_arm" for s in message.status))  # fmt: skip
-        fields = {item.key: item.value for s in status.status if s.hardware_id == "left_arm" for item in s.values}
+        status = Recorder(client.node, DiagnosticArray, "/diagnostics")
+        try:
+            message = status.wait_for(lambda message: any(s.hardware_id == "left_arm" for s in message.status))
+        finally:
+            status.close()
+        fields = {item.key: item.value for s in message.status if s.hardware_id == "left_arm" for item in s.values}
         assert int(fields["divergences"]) >= 1
+        # Back at the initial pose, and falling from it under gravity from the moment of the reset: the first
+        # state stamped after the answer lies on that fall up to its stamp (a busy tick loop steps up to
+        # MAX_CATCH_UP s at once; under load the elbow was 0.087 rad down, against a fixed 0.05 rad).
+        requested = time.time()
         assert call_service(client, Trigger, "reset", Trigger.Request()).success
-        back = np.asarray(joint_states.stamped_after(time.time()).position)[: ARM.n_dof]
-        np.testing.assert_allclose(np.angle(np.exp(1j * (back - ARM.neutral))), 0.0, atol=0.05)
+        back = joint_states.stamped_after(time.time())
+        since_request = stamp_ns(back.header.stamp) * 1e-9 - requested
+        fall = falling_limb(client, arm, since_request + MAX_CATCH_UP + 0.02)
+        assert off_the_fall(np.asarray(back.position)[: ARM.n_dof], fall) < 0.01, back.position
     finally:
         assert set_parameters(client, {"simulate.max_effort": DEFAULT_MAX_EFFORT})[0].successful
 
@@ -253,7 +271,14 @@ def test_exploration_settings_take_effect_as_the_seeded_torques(client, joint_st
                           seed=PARAMETERS_BY_NAME["simulate.exploration.seed"].default)  # fmt: skip
     dt = PARAMETERS_BY_NAME["simulate.dt"].default
     torques = np.array([source.sample(dt)[-1] for _ in range(20_000)])
-    (first,) = np.flatnonzero(torques == efforts[0, -1])  # where the first published one was drawn
+    # Where each published torque was drawn: a step draws one, so between two messages as many as the steps their
+    # stamps are apart, but for the ticks a stall beyond MAX_CATCH_UP skipped (their steps are not taken, nothing
+    # is drawn, and the tick after the skip takes none): fewer then, possibly none, and only across a gap of more
+    # than MAX_CATCH_UP. Counting steps from the stamps alone failed on every such skip.
+    drawn = [int(np.flatnonzero(torques == effort)[0]) for effort in efforts[:, -1]]  # (random: each drawn once)
     stamps = np.array([stamp_ns(message.header.stamp) for message in explored])
-    steps = first + np.round((stamps - stamps[0]) * 1e-9 / dt).astype(int)
-    np.testing.assert_array_equal(efforts[:, -1], torques[steps])
+    apart = np.round(np.diff(stamps) * 1e-9 / dt).astype(int)
+    taken = np.diff(drawn)
+    stalled = np.diff(stamps) * 1e-9 > MAX_CATCH_UP
+    np.testing.assert_array_equal(taken[~stalled], apart[~stalled])
+    assert np.all((taken[stalled] >= 0) & (taken[stalled] <= apart[stalled])), (taken[stalled], apart[stalled])
