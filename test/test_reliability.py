@@ -49,6 +49,7 @@ from human_limits_ros.testing import (
     running,
     running_node,
     set_parameters,
+    simulator_fields,
     skipped_between,
     stamp_ns,
     start_failure,
@@ -172,11 +173,6 @@ def test_requests_queued_while_the_node_is_stopped_are_all_answered(client, node
 # Real time under heavy requests.
 
 
-def diagnostics_of_the_arm(message: DiagnosticArray) -> dict[str, str]:
-    status = next(status for status in message.status if status.hardware_id == "left_arm")
-    return {item.key: item.value for item in status.values}
-
-
 def heavy_requests(rng: np.random.Generator) -> dict[str, object]:
     """An IK to a point out of reach, the largest light-enough batch with gradients, a projection of a far pose."""
     poses = ARM.sample_box(5 * HEAVY_BATCH, rng)
@@ -232,7 +228,9 @@ def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
         client.call(service, request, timeout=30.0)  # evaluates the anchor poses, once (projection.valid_anchors)
     states = Recorder(client.node, JointState, "/joint_states", depth=1000)
     diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
-    first = diagnostics_of_the_arm(diagnostics.next(timeout=5.0))
+    first = diagnostics.wait_for(lambda message: simulator_fields(message) is not None, timeout=5.0)
+    assert first is not None, "no diagnostics of the arm"
+    first = simulator_fields(first)
     stop, answers = threading.Event(), []
 
     def load(seed: int) -> None:
@@ -252,7 +250,8 @@ def test_joint_states_keep_their_grid_while_heavy_requests_run(client):
     stop.set()
     for worker in workers:
         worker.join(60.0)
-    last = diagnostics_of_the_arm(diagnostics.next(timeout=5.0))
+    last = simulator_fields(diagnostics.next(timeout=5.0))
+    assert last is not None, "no diagnostics of the arm after the load"
     missing, ticks = grid_ticks(states.messages[seen:], PERIOD_NS)
     assert missing <= 0.01 * ticks, (missing, ticks)
     assert int(last["skipped_ticks"]) - int(first["skipped_ticks"]) <= 0.01 * ticks  # stalls beyond MAX_CATCH_UP

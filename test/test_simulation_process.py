@@ -36,12 +36,14 @@ from human_limits_ros.testing import (
     off_the_fall,
     running_node,
     set_parameters,
+    simulator_fields,
     stamp_ns,
 )
 
 pytestmark = pytest.mark.timeout(120)
 
 ARM, LEG = LIMBS["left_arm"], LIMBS["left_leg"]
+ARM_STATUS = "/two/human_limits: left_arm"  # the node's diagnostics status of the arm (namespace /two)
 SIMULATED_EXPLORATION = {"simulate.exploration.enabled": False}
 SIMULATED = {"simulate.limbs": ["left_arm", "left_leg"], **SIMULATED_EXPLORATION}
 PUSH = 1.5  # s a torque is applied for
@@ -202,10 +204,11 @@ def test_a_diverging_limb_is_reset_to_its_initial_pose_and_counted(client, node,
         assert np.all(np.isfinite(arm_poses(joint_states, since)))
         status = Recorder(client.node, DiagnosticArray, "/diagnostics")
         try:
-            message = status.wait_for(lambda message: any(s.hardware_id == "left_arm" for s in message.status))
+            message = status.wait_for(lambda message: simulator_fields(message, ARM_STATUS) is not None)
         finally:
             status.close()
-        fields = {item.key: item.value for s in message.status if s.hardware_id == "left_arm" for item in s.values}
+        assert message is not None, "no diagnostics of the arm"
+        fields = simulator_fields(message, ARM_STATUS)
         assert int(fields["divergences"]) >= 1
         # Back at the initial pose, and falling from it under gravity from the moment of the reset: the first
         # state stamped after the answer lies on that fall up to its stamp (a busy tick loop steps up to
