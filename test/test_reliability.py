@@ -28,7 +28,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from human_limits_ros.cli import SERVICE_QOS, LimitsClient, NodeUnavailable, poll
+from human_limits_ros.cli import FIRST_ANSWER_WAIT, SERVICE_QOS, LimitsClient, NodeUnavailable, poll
 from human_limits_ros.limbs import LIMBS
 from human_limits_ros.messages import float_array
 from human_limits_ros.node import HEAVY_BATCH, HEAVY_WAIT
@@ -62,6 +62,7 @@ HAMMERED = 40  # answers to other clients while one stalls: several times rmw's 
 DEFAULT_DEPTH = 10  # rclpy's default service QoS (rmw_qos_profile_services_default)
 PERIOD_NS = 10_000_000  # joint_states at the default 100 Hz
 LOADED_SECONDS = 6.0
+HEAVY_FIRST_WAITS = 4  # the heavy first request's expected length, in first-answer waits
 
 
 def neutral_request() -> CheckPose.Request:
@@ -337,18 +338,28 @@ def test_heavy_requests_beyond_the_nodes_turns_are_refused_as_busy(client, rng):
 
 
 def test_a_heavy_first_request_slower_than_the_first_answer_wait_is_answered_not_refused(client, rng):
-    """A new client's first check_batch is sent again after FIRST_ANSWER_WAIT (1 s); a batch of 1,000,000 poses
-    with gradients runs for several seconds (7-10 s here) and holds the heavy turn, so the repeat is
-    refused as busy: the call returns the first copy's answer (it returned the refusal before)."""
-    size = 1_000_000
+    """A new client's first check_batch is sent again after FIRST_ANSWER_WAIT (1 s); a batch that runs for
+    several seconds holds the heavy turn, so the repeat is refused as busy: the call returns the first copy's
+    answer (it returned the refusal before). The batch is sized from the rate a batch of 100,000 poses is
+    answered at now, to take about HEAVY_FIRST_WAITS first-answer waits: a fixed 1,000,000 poses took 7-10 s
+    here, and more than the call's 60 s under a CPU quota (docs/reliability.md)."""
+    probe = CheckBatch.Request(limb="left_arm", positions=float_array(ARM.sample_box(100_000, rng)),
+                               with_gradient=True)  # fmt: skip
+    started = time.monotonic()
+    assert client.call("check_batch", probe, 30.0).success
+    rate = 100_000 / (time.monotonic() - started)
+    size = int(np.clip(HEAVY_FIRST_WAITS * FIRST_ANSWER_WAIT * rate, 100_000, 1_000_000))
     request = CheckBatch.Request(limb="left_arm", positions=float_array(ARM.sample_box(size, rng)),
                                  with_gradient=True)  # fmt: skip
     assert set_parameters(client, {"max_batch_size": size})[0].successful
     try:
         with connected_client("test_reliability_first_heavy") as fresh:
+            started = time.monotonic()
             answer = fresh.call("check_batch", request, 60.0)
+            took = time.monotonic() - started
         assert answer.success, answer.message
         assert len(answer.values) == size
+        assert took > FIRST_ANSWER_WAIT, f"{size} poses answered in {took:.2f} s: no copy was sent again"
     finally:
         assert set_parameters(client, {"max_batch_size": 100_000})[0].successful
 
