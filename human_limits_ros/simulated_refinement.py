@@ -21,6 +21,7 @@ from .model import SHIPPED_NETWORKS, LimbModel, ModelError
 from .oracle import PosePrior, PosePriorError
 from .refinement import RefineConfig, mined_margins, refinable, refine_limb
 from .sim_experiments import constraint_satisfaction
+from .training_cli import loss_weight
 
 PRESSED_BAND_DEG = (-0.5, 2.0)  # a configuration is pressed against C = m if m + these bound its C
 
@@ -63,13 +64,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help=f"directory of the networks, refined in place (required, so that no run refines the "
                              f"shipped networks, {SHIPPED_NETWORKS}, unless named)")  # fmt: skip
     parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
+    parser.add_argument("--eikonal-weight", type=loss_weight, default=None,
+                        help="weight of the (|dC/dq| - 1)^2 term while refining (default: the training's)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    config = RefineConfig(eikonal_weight=args.eikonal_weight)
     try:
         oracle = PosePrior(args.poseprior)
         names = list(LIMBS) if args.limb == "all" else [get_limb(args.limb).name]
         for name in names:
-            model = refine_with_simulator(name, args.output, oracle, progress=not args.no_progress)
+            model = refine_with_simulator(name, args.output, oracle, config, progress=not args.no_progress)
             test = model.card["metrics"]["balanced_test"]
             print(f"{name}: refined; balanced accuracy {test['accuracy']:.4f}, safety margin "
                   f"{np.degrees(model.safety_margin or np.nan):.1f}°")  # fmt: skip

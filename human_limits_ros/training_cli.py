@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -41,6 +42,17 @@ def resurvey(name: str, directory: Path, oracle: PosePrior, sizes: dict[str, int
     return load_limb_model(name, directory)
 
 
+def loss_weight(text: str) -> float:
+    """A loss term's weight from the command line: a finite number >= 0 (argparse's type)."""
+    try:
+        weight = float(text)
+    except ValueError:
+        weight = float("nan")
+    if not math.isfinite(weight) or weight < 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number >= 0")
+    return weight
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Train the learned joint-limit network C(q) of one or all limbs.")
     parser.add_argument("--limb", default="all", help=f"limb name or 'all' ({', '.join(LIMBS)})")
@@ -64,10 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths")
     parser.add_argument("--fourier-features", type=int, help="number of random Fourier features")
     parser.add_argument("--fourier-scale", type=float, help="standard deviation of the Fourier projection")
-    parser.add_argument("--eikonal-weight", type=float, help="weight of the (|dC/dq| - 1)^2 term")
+    parser.add_argument("--eikonal-weight", type=loss_weight, help="weight of the (|dC/dq| - 1)^2 term")
     parser.add_argument("--random-rays", type=int, help="random directions of the distance search")
     parser.add_argument("--bin-subdivision", type=int, help="bin-table knots per oracle bin and axis")
-    parser.add_argument("--overshoot-weight", type=float,
+    parser.add_argument("--overshoot-weight", type=loss_weight,
                         help="weight of the squared penalty on C above the oracle's distance")  # fmt: skip
     parser.add_argument("--survey-sizes", type=int, nargs=3, metavar=("UNIFORM", "PERTURBED", "INTERIOR"),
                         help="the margin survey's poses (margins.survey_margins); with --survey they replace "

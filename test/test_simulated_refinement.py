@@ -1,6 +1,8 @@
 """Refinement with the simulator's pressed configurations: the mining, and the command end to end on a quick
 network (real oracle labels, real torch, real DART)."""
 
+import csv
+import dataclasses
 import json
 import shutil
 
@@ -23,13 +25,21 @@ def test_pressed_configurations_lie_against_the_level_set_inside_the_box(models)
 
 
 def test_a_quick_network_is_refined_on_what_the_simulator_pressed(oracle, tmp_path):
+    """... with an eikonal weight of its own (0: the term is left out, and its column of the curve is 0 in the
+    refinement's epochs, not in the training's)."""
     before, after = tmp_path / "trained", tmp_path / "refined"
     assert train(["--limb", "left_leg", "--quick", "--seed", "7", "--output", str(before), "--no-progress"]) == 0
-    config = RefineConfig.quick()
+    config = dataclasses.replace(RefineConfig.quick(), eikonal_weight=0.0)
     refine_with_simulator("left_leg", before, oracle, config, output=after, progress=False)
-    record = json.loads((after / "left_leg.json").read_text())["refinement"]
+    card = json.loads((after / "left_leg.json").read_text())
+    record = card["refinement"]
     assert record["pressed_configurations"] == config.pressed_poses and record["pressed_seeds"] == [100]
     assert record["hard_poses"] > 3 * config.pressed_poses  # the pressed ones jittered, beside the handed-back
+    assert record["eikonal_weight"] == 0.0 and card["training"]["eikonal_weight"] > 0.0
+    with (after / "left_leg.curve.csv").open() as file:
+        eikonal = [float(row["train_eikonal"]) for row in csv.DictReader(file)]
+    refined_epochs = config.epochs
+    assert all(term > 0.0 for term in eikonal[:-refined_epochs]) and eikonal[-refined_epochs:] == [0.0] * refined_epochs
 
 
 def test_the_command_refuses_a_classifier(oracle, tmp_path, capsys):  # the tables load first: skipped without them
@@ -37,6 +47,13 @@ def test_the_command_refuses_a_classifier(oracle, tmp_path, capsys):  # the tabl
         shutil.copy2(path, tmp_path / path.name)
     assert main(["--limb", "left_arm", "--output", str(tmp_path)]) == 2
     assert "no distance" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["nan", "-0.5"])
+def test_the_command_refuses_an_eikonal_weight_that_is_no_weight(value, tmp_path, capsys):
+    with pytest.raises(SystemExit) as refused:
+        main(["--limb", "left_leg", "--output", str(tmp_path), "--eikonal-weight", value])
+    assert refused.value.code == 2 and "is not a finite number >= 0" in capsys.readouterr().err
 
 
 def test_the_command_takes_no_training_options(tmp_path, capsys):

@@ -55,3 +55,12 @@ def test_the_output_directory_must_be_named(capsys):
     with pytest.raises(SystemExit) as stopped:
         main(["--limb", "left_arm", "--quick"])
     assert stopped.value.code == 2 and "--output" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option", ["--eikonal-weight", "--overshoot-weight"])
+@pytest.mark.parametrize("value", ["nan", "inf", "-1", "heavy"])
+def test_a_loss_weight_must_be_a_finite_number_at_least_zero(option, value, tmp_path, capsys):
+    """Refused at parsing, before the tables load or any pose is drawn (a NaN weight made every loss NaN)."""
+    with pytest.raises(SystemExit) as refused:
+        main(["--limb", "left_arm", "--output", str(tmp_path), option, value])
+    assert refused.value.code == 2 and "is not a finite number >= 0" in capsys.readouterr().err
