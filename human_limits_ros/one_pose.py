@@ -88,6 +88,46 @@ def _layout(doubles, ints):  # pragma: no cover - compiled
     )  # fmt: skip
 
 
+@njit(cache=True, fastmath=True, nogil=True, error_model="numpy", inline="always")
+def _add_product(weight, x, out):  # pragma: no cover - compiled
+    """out += x W (W: inputs x outputs), four rows of W a pass over ``out``, which each pass reads and writes once
+    (one row a pass: the one-pose evaluation 10-14 % slower, the same bits; docs/simulator.md)."""
+    rows, columns = weight.shape
+    i = 0
+    while i + 4 <= rows:
+        a, b, c, d = x[i], x[i + 1], x[i + 2], x[i + 3]
+        for j in range(columns):
+            out[j] += (weight[i, j] * a + weight[i + 1, j] * b) + (weight[i + 2, j] * c + weight[i + 3, j] * d)
+        i += 4
+    for k in range(i, rows):
+        for j in range(columns):
+            out[j] += weight[k, j] * x[k]
+
+
+@njit(cache=True, fastmath=True, nogil=True, error_model="numpy", inline="always")
+def _product(weight, y):  # pragma: no cover - compiled
+    """W y (W: inputs x outputs): the dot products of four rows of W with y a pass over y."""
+    rows, columns = weight.shape
+    out = np.empty(rows, dtype=np.float32)
+    i = 0
+    while i + 4 <= rows:
+        t0, t1, t2, t3 = np.float32(0.0), np.float32(0.0), np.float32(0.0), np.float32(0.0)
+        for j in range(columns):
+            yj = y[j]
+            t0 += weight[i, j] * yj
+            t1 += weight[i + 1, j] * yj
+            t2 += weight[i + 2, j] * yj
+            t3 += weight[i + 3, j] * yj
+        out[i], out[i + 1], out[i + 2], out[i + 3] = t0, t1, t2, t3
+        i += 4
+    for k in range(i, rows):
+        total = np.float32(0.0)
+        for j in range(columns):
+            total += weight[k, j] * y[j]
+        out[k] = total
+    return out
+
+
 @njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
 def network_output(q, network):  # pragma: no cover - compiled
     """The network's output z and dz/dq of one pose (n_dof,), before the output's transform, from a packed
@@ -106,10 +146,7 @@ def network_output(q, network):  # pragma: no cover - compiled
     for layer in range(n_hidden):
         weight = _matrix(singles, ints, FIRST_LAYER + 2 * layer)
         out = _vector(singles, ints, FIRST_LAYER + 2 * layer + 1).copy()
-        for i in range(weight.shape[0]):  # rows of W scaled by the inputs: contiguous inner loop
-            x = hidden[i]
-            for j in range(weight.shape[1]):
-                out[j] += weight[i, j] * x
+        _add_product(weight, hidden, out)
         for j in range(out.shape[0]):
             y = tanh32(out[j])
             out[j] = y
@@ -125,13 +162,7 @@ def network_output(q, network):  # pragma: no cover - compiled
         weight = _matrix(singles, ints, FIRST_LAYER + 2 * layer)
         for j in range(weight.shape[1]):
             back[j] *= slopes[layer, j]
-        upstream = np.empty(weight.shape[0], dtype=np.float32)
-        for i in range(weight.shape[0]):
-            total = np.float32(0.0)
-            for j in range(weight.shape[1]):
-                total += weight[i, j] * back[j]
-            upstream[i] = total
-        back = upstream
+        back = _product(weight, back)
     grad = pullback_kernel(back.astype(np.float64).reshape(1, -1), layout, stored)[0]
     for j in range(grad.shape[0]):
         grad[j] *= mirror[j]
