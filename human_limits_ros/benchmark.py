@@ -124,7 +124,7 @@ SIMULATOR_FIGURES = (
 def bench_simulator(network_directory: str | None, quick: bool) -> list[Figure | str]:
     """Steps per second, real-time factor on/off and the network's share of a step, for every limb."""
     progress("in-process: sim_experiments.simulator_benchmark")
-    steps = 2_000 if quick else 20_000
+    steps = 2_400 if quick else 60_000  # 2,500 steps an episode (sim_experiments.BENCHMARK_EPISODES)
     results = simulator_benchmark(list(LIMBS), steps, network_dir=network_directory)
     rows: list[Figure | str] = []
     for limb, figures in results.items():

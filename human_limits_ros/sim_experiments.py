@@ -33,7 +33,10 @@ from .sim import (
 )
 
 START_MARGIN = 0.05  # C that random start poses must clear
-BENCHMARK_EPISODES = 8  # exploration runs, from their own starts, that simulator_benchmark spreads its steps over
+# Exploration runs, from their own starts, that simulator_benchmark spreads its steps over. Eight were too few to
+# stand for the limb: the left arm's first eight evaluate the network 0.80 times a step, the next sixteen 0.65,
+# and the enforced / box-only ratio over the eight lay 0.14-0.22 above that over all 24 (docs/benchmarks.md).
+BENCHMARK_EPISODES = 24
 MODES = ("on", "off")  # simulator_benchmark: the learned limit enforced, and the box limits alone
 
 # Parent poses held fixed for the pose-dependent range (project coordinates, left limb; the flexion entry is

@@ -105,7 +105,7 @@ FULL = Sizes(
     projection_poses=10_000,
     timing_repetitions=2_000,
     timing_batch=100_000,
-    simulator_benchmark_steps=20_000,
+    simulator_benchmark_steps=60_000,
 )
 
 
