@@ -35,7 +35,7 @@ from .sim import (
 START_MARGIN = 0.05  # C that random start poses must clear
 # Exploration runs, from their own starts, that simulator_benchmark spreads its steps over. Eight were too few to
 # stand for the limb: the left arm's first eight evaluate the network 0.80 times a step, the next sixteen 0.65,
-# and the enforced / box-only ratio over the eight lay 0.14-0.22 above that over all 24 (docs/benchmarks.md).
+# and the enforced / box-only ratio over the eight lay 0.09-0.14 above that over all 24 (docs/benchmarks.md).
 BENCHMARK_EPISODES = 24
 MODES = ("on", "off")  # simulator_benchmark: the learned limit enforced, and the box limits alone
 

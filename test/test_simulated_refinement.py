@@ -38,8 +38,7 @@ def test_a_quick_network_is_refined_on_what_the_simulator_pressed(oracle, tmp_pa
     assert record["eikonal_weight"] == 0.0 and card["training"]["eikonal_weight"] > 0.0
     with (after / "left_leg.curve.csv").open() as file:
         eikonal = [float(row["train_eikonal"]) for row in csv.DictReader(file)]
-    refined_epochs = config.epochs
-    assert all(term > 0.0 for term in eikonal[:-refined_epochs]) and eikonal[-refined_epochs:] == [0.0] * refined_epochs
+    assert all(term > 0.0 for term in eikonal[: -config.epochs]) and eikonal[-config.epochs :] == [0.0] * config.epochs
 
 
 def test_the_command_refuses_a_classifier(oracle, tmp_path, capsys):  # the tables load first: skipped without them
