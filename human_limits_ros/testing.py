@@ -35,7 +35,7 @@ from sensor_msgs.msg import JointState
 from human_limits_ros.srv import CheckPose
 
 from .cli import SERVICE_QOS, LimitsClient
-from .limbs import LIMBS
+from .limbs import LIMBS, wrapped_difference
 from .model import SHIPPED_NETWORKS
 
 READY_LINE = re.compile(r"human_limits\]: serving ")  # the node's first log line once its services exist
@@ -415,6 +415,17 @@ def skipped_between(diagnostics: Recorder, first_ns: int, last_ns: int, status: 
     return int(simulator_fields(later, status)["skipped_ticks"]) - int(before[-1]["skipped_ticks"])
 
 
+def grid_after(messages: Sequence[tuple[float, Any]], diagnostics: Recorder, since_ns: int, period_ns: int,
+               status: str = "/human_limits: left_arm") -> tuple[int, int, int]:  # fmt: skip
+    """Of ``messages`` (a Recorder's, stamped) those stamped after ``since_ns``, a diagnostics' stamp (so that
+    skipped_between has one before them): (ticks missing from the grid of ``period_ns``, ticks, ticks the
+    simulator counted as skipped meanwhile). None was lost on the way where missing <= skipped."""
+    window = [(at, message) for at, message in messages if stamp_ns(message.header.stamp) > since_ns]
+    missing, ticks = grid_ticks(window, period_ns)
+    first, last = (stamp_ns(window[end][1].header.stamp) for end in (0, -1))
+    return missing, ticks, skipped_between(diagnostics, first, last, status)
+
+
 def falling_limb(client: LimitsClient, model: Any, seconds: float) -> np.ndarray:
     """The simulated limb's poses (q, one per step) as it falls from its initial pose at rest under gravity alone
     for ``seconds``: the library's simulator with the node's simulate.* settings (what a pose published a moment
@@ -436,8 +447,7 @@ def falling_limb(client: LimitsClient, model: Any, seconds: float) -> np.ndarray
 def off_the_fall(positions: Sequence[float], fall: np.ndarray) -> float:
     """How far (rad, the largest joint's offset, periodic DOFs wrapped) ``positions`` lie from the nearest pose of
     ``fall`` (falling_limb's)."""
-    offsets = np.angle(np.exp(1j * (np.asarray(positions) - fall)))
-    return float(np.abs(offsets).max(axis=1).min())
+    return float(np.abs(wrapped_difference(positions, fall)).max(axis=1).min())
 
 
 def call_service(client: LimitsClient, kind: Any, service: str, request: Any, timeout: float = 10.0) -> Any:

@@ -49,11 +49,10 @@ from human_limits_ros.testing import (
     falling_limb,
     first_answer,
     get_parameter,
-    grid_ticks,
+    grid_after,
     off_the_fall,
     running_node,
     set_parameters,
-    skipped_between,
     stamp_ns,
     start_failure,
 )
@@ -511,14 +510,13 @@ def test_joint_states_are_stamped_on_the_publish_grid(client, joint_states):
     diagnostics = Recorder(client.node, DiagnosticArray, "/diagnostics")
     try:
         since = stamp_ns(arm_diagnostics(diagnostics)[0].header.stamp)  # the window starts after a diagnostics
-        arrived = [(at, state) for at, state in joint_states.during(2.0) if stamp_ns(state.header.stamp) > since]
+        arrived = joint_states.during(2.0)
         for _, message in arrived:
             assert list(message.name) == list(ARM.dof_names)
             assert len(message.position) == len(message.velocity) == len(message.effort) == 4
             assert np.all(np.isfinite(message.position))
-        missing, ticks = grid_ticks(arrived, PERIOD_NS)
-        stamps = [stamp_ns(message.header.stamp) for _, message in arrived]
-        assert ticks > 0 and missing <= skipped_between(diagnostics, stamps[0], stamps[-1]), (missing, ticks)
+        missing, ticks, skipped = grid_after(arrived, diagnostics, since, PERIOD_NS)
+        assert ticks > 0 and missing <= skipped, (missing, ticks, skipped)
     finally:
         diagnostics.close()
 
@@ -552,12 +550,8 @@ def test_services_answer_while_the_simulation_steps(client, joint_states, rng):
     first = stamp_ns(joint_states.messages[published_before][1].header.stamp)
     span = int(0.9 * (finished - started) * 1e9)
     assert joint_states.wait_for(lambda message: stamp_ns(message.header.stamp) - first >= span), "joint_states stopped"
-    window = [(at, state) for at, state in joint_states.messages[published_before:]
-              if stamp_ns(state.header.stamp) > since]  # fmt: skip
-    missing, ticks = grid_ticks(window, PERIOD_NS)
     try:  # every tick missing is one the simulator skipped (counted): none lost
-        skipped = skipped_between(diagnostics, stamp_ns(window[0][1].header.stamp),
-                                  stamp_ns(window[-1][1].header.stamp))  # fmt: skip
+        missing, ticks, skipped = grid_after(joint_states.messages[published_before:], diagnostics, since, PERIOD_NS)
     finally:
         diagnostics.close()
     assert ticks * PERIOD_NS * 1e-9 >= 0.9 * (finished - started) and missing <= skipped, (missing, ticks, skipped)

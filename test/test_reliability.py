@@ -44,6 +44,7 @@ from human_limits_ros.testing import (
     default_params_file,
     ended_with_parent,
     get_parameter,
+    grid_after,
     grid_ticks,
     process_tree,
     running,
@@ -306,10 +307,8 @@ def test_a_refused_publish_rate_leaves_the_old_one_in_force(client):
         seen = len(states.messages)
         # 30 more, however long they take (0.5 s of sleep saw 17 under a CPU quota), on the 100 Hz grid
         assert states.wait_until(lambda messages: len(messages) >= seen + 30, timeout=10.0)
-        arrived = [(at, message) for at, message in states.messages[seen:] if stamp_ns(message.header.stamp) > since]
-        missing, _ = grid_ticks(arrived, PERIOD_NS)
-        first, last = (stamp_ns(arrived[end][1].header.stamp) for end in (0, -1))
-        assert missing <= skipped_between(diagnostics, first, last), missing
+        missing, _, skipped = grid_after(states.messages[seen:], diagnostics, since, PERIOD_NS)
+        assert missing <= skipped, (missing, skipped)
     finally:
         states.close()
         diagnostics.close()
@@ -397,10 +396,8 @@ def test_a_stalled_joint_states_subscriber_does_not_slow_the_simulator(client):
         stamps = np.array([stamp_ns(message.header.stamp) for _, message in states.messages[seen:]])
         # Every tick published meanwhile reached the taking subscriber: whole periods apart, and the ticks missing
         # are ones the simulator skipped (a stall beyond MAX_CATCH_UP, counted), not ones lost on the way.
-        window = [(at, message) for at, message in states.messages[seen:] if stamp_ns(message.header.stamp) > since]
-        missing, _ = grid_ticks(window, PERIOD_NS)
-        first, last = (stamp_ns(window[end][1].header.stamp) for end in (0, -1))
-        assert missing <= skipped_between(diagnostics, first, last), (missing, np.unique(np.diff(stamps)))
+        missing, _, skipped = grid_after(states.messages[seen:], diagnostics, since, PERIOD_NS)
+        assert missing <= skipped, (missing, skipped, np.unique(np.diff(stamps)))
     finally:
         release.set()
         stalled.close()
