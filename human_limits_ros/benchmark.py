@@ -11,7 +11,7 @@ its target:
 - the simulator's figures (``sim_experiments.simulator_benchmark``: >= 20x real
   time, the enforced step <= 2x the box-only step of the same run) and the
   node's joint_states as a subscriber sees them (jitter, stamp to arrival);
-- projection of 10,000 invalid poses beside one batched evaluation of them (<= 10x);
+- projection of 10,000 invalid poses beside one batched evaluation of them, the two in turns (<= 10x);
 - the node's start, launch to its first CheckPose answer (<= 5 s), beside a bare rclpy node's launch to
   the first answer of an empty service.
 Node and client share this machine's cores, so DDS figures include contention.
@@ -49,7 +49,7 @@ from .parameters import PARAMETERS_BY_NAME
 from .projection import project_to_valid
 from .sim_experiments import simulator_benchmark
 from .testing import NodeProcess, call_service, child_environment, ended_with_parent, first_answer, reserved_domain
-from .timing import timings
+from .timing import alternating_timings, timings
 
 BENCH_LIMB = PARAMETERS_BY_NAME["simulate.limbs"].default[0]  # the limb the default configuration simulates
 ENFORCED_RATIO_TARGET = 2.0  # the target: the enforced step at most twice the box-only step of the same run
@@ -139,22 +139,29 @@ def bench_simulator(network_directory: str | None, quick: bool) -> list[Figure |
     return rows
 
 
+PROJECTION_ROUNDS = 7  # rounds of (a batched evaluation, a projection) taking turns; the ratio is their median
+
+
 def bench_projection(network_directory: str | None, quick: bool) -> list[Figure]:
-    """project_to_valid of uniform invalid poses, timed beside one batched evaluation (with gradient) of them."""
+    """project_to_valid of uniform invalid poses, timed beside one batched evaluation (with gradient) of them,
+    the two taking turns: the ratio is the median of the rounds' ratios, each measured at one speed of the host."""
     progress("in-process: project_to_valid")
     figures = []
     for limb in LIMBS:
         model = load_limb_model(limb, network_directory)
         poses = random_poses(model.spec, 40_000, seed=5)
         invalid = poses[model.value(poses) < 0.0][: 2_000 if quick else 10_000]
-        evaluation = np.median(timings(lambda q=invalid, m=model: m.evaluate(q), 3, warmup=1))
-        projection = np.median(timings(lambda q=invalid, m=model: project_to_valid(m, q, m.default_margin), 3,
-                                       warmup=1))  # fmt: skip
+        evaluation, projection = alternating_timings(
+            [lambda q=invalid, m=model: m.evaluate(q),
+             lambda q=invalid, m=model: project_to_valid(m, q, m.default_margin)],
+            3 if quick else PROJECTION_ROUNDS,
+        ).T
         figures += [
-            Figure(f"{limb} projection of {len(invalid):,} invalid poses", len(invalid) / projection, "poses/s"),
-            Figure(f"{limb} batched evaluation of the same poses", len(invalid) / evaluation, "poses/s"),
-            Figure(f"{limb} projection / batched evaluation, same run", projection / evaluation, "x",
-                   PROJECTION_RATIO_TARGET),
+            Figure(f"{limb} projection of {len(invalid):,} invalid poses", len(invalid) / np.median(projection),
+                   "poses/s"),
+            Figure(f"{limb} batched evaluation of the same poses", len(invalid) / np.median(evaluation), "poses/s"),
+            Figure(f"{limb} projection / batched evaluation, same rounds", float(np.median(projection / evaluation)),
+                   "x", PROJECTION_RATIO_TARGET),
         ]  # fmt: skip
     return figures
 

@@ -101,7 +101,8 @@ def joint_distance(model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray
 
 def nearest_anchors(model: LimbModel, q: np.ndarray, anchors: np.ndarray) -> np.ndarray:
     """For each pose of the box (N, n_dof), the nearest anchor by joint_distance: a k-d tree on the torus of
-    the full-circle DOFs (the bounded ones shifted to start at 0, their period wider than twice their range)."""
+    the full-circle DOFs (the bounded ones shifted to start at 0, their period wider than twice their range),
+    queried on all cores as a batched evaluation runs (a query on one took as long as one evaluation)."""
     spec = model.spec
     period = np.where(spec.periodic, 2.0 * np.pi, 2.0 * (spec.upper - spec.lower) + 1.0)
     start = np.where(spec.periodic, 0.0, spec.lower)
@@ -109,7 +110,7 @@ def nearest_anchors(model: LimbModel, q: np.ndarray, anchors: np.ndarray) -> np.
     def on_torus(poses: np.ndarray) -> np.ndarray:
         return np.mod(poses - start, period)
 
-    _, index = cKDTree(on_torus(anchors), boxsize=period).query(on_torus(q))
+    _, index = cKDTree(on_torus(anchors), boxsize=period).query(on_torus(q), workers=-1)
     return anchors[index]
 
 
