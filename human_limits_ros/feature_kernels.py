@@ -109,25 +109,25 @@ def _oracle_frame(direction, direction_jac, reference, softening, out, out_jac, 
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _second_bone(direction, direction_jac, reference, out, out_jac, pull):
+def _second_bone(direction, direction_jac, reference, out, out_jac, s2_jac, pull):
     """The second bone in the oracle's exact frame built from the first (b = -direction, u the first bone's
     vector, v = (reference x u) / |reference x u|) into ``out``, with d/dq into ``out_jac`` when ``pull``;
-    returns s^2 = |reference x u|^2 and its d/dq. The caller weighs by s^2, which vanishes where the frame is
-    undefined (u along the reference); there, exactly, the vector and its derivative are left zero."""
+    returns s^2 = |reference x u|^2, its d/dq into ``s2_jac``. The caller weighs by s^2, which vanishes where
+    the frame is undefined (u along the reference); there, exactly, the vector and its derivative are left zero."""
     u, b = _bone(direction, 0), _bone(direction, 3)
     c = _cross(reference, u)
     s2 = _dot(c, c)
     out[:] = 0.0
     out_jac[:] = 0.0
+    s2_jac[:] = 0.0
     if s2 < 1e-24:
-        return s2, np.zeros(direction_jac.shape[1])
+        return s2
     scale = 1.0 / np.sqrt(s2)
     v = _scaled(c, scale)
     w = _cross(u, v)
     out[0], out[1], out[2] = _dot(u, b), _dot(v, b), _dot(w, b)
-    s2_jac = np.zeros(direction_jac.shape[1])
     if not pull:
-        return s2, s2_jac
+        return s2
     for dof in range(direction_jac.shape[1]):
         du, db = _bone_derivative(direction_jac, 0, dof), _bone_derivative(direction_jac, 3, dof)
         dc = _cross(reference, du)
@@ -137,24 +137,25 @@ def _second_bone(direction, direction_jac, reference, out, out_jac, pull):
         out_jac[0, dof] = _dot(b, du) + _dot(u, db)
         out_jac[1, dof] = _dot(b, dv) + _dot(v, db)
         out_jac[2, dof] = _dot(b, dw) + _dot(w, db)
-    return s2, s2_jac
+    return s2
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _third_bone(direction, direction_jac, reference, fixed, out, out_jac, pull):
+def _third_bone(direction, direction_jac, reference, fixed, out, out_jac, weight_jac, pull):
     """The third bone in the oracle's frame built from the second (u its vector, a = the second bone's frame
     times ``fixed``, v = (a x u) / |a x u|, w = u x v) into ``out``, with d/dq into ``out_jac`` when ``pull``;
-    returns the weight s1^2 s^2 (s1^2 = |reference x first bone|^2, s^2 = |a x u|^2) and its d/dq, which
-    vanishes where either frame is undefined; there the vector and its derivative are left zero."""
+    returns the weight s1^2 s^2 (s1^2 = |reference x first bone|^2, s^2 = |a x u|^2), its d/dq into
+    ``weight_jac``, which vanishes where either frame is undefined; there the vector and its derivative are
+    left zero."""
     n_dof = direction_jac.shape[1]
     u1, u, b = _bone(direction, 0), _bone(direction, 3), _bone(direction, 6)
     c1 = _cross(reference, u1)
     s1 = _dot(c1, c1)
     out[:] = 0.0
     out_jac[:] = 0.0
-    weight_jac = np.zeros(n_dof)
+    weight_jac[:] = 0.0
     if s1 < 1e-24:
-        return 0.0, weight_jac
+        return 0.0
     scale1 = 1.0 / np.sqrt(s1)
     v1 = _scaled(c1, scale1)
     w1 = _cross(u1, v1)
@@ -162,13 +163,13 @@ def _third_bone(direction, direction_jac, reference, fixed, out, out_jac, pull):
     c = _cross(a, u)
     s = _dot(c, c)
     if s < 1e-24:
-        return 0.0, weight_jac
+        return 0.0
     scale = 1.0 / np.sqrt(s)
     v = _scaled(c, scale)
     w = _cross(u, v)
     out[0], out[1], out[2] = _dot(u, b), _dot(v, b), _dot(w, b)
     if not pull:
-        return s1 * s, weight_jac
+        return s1 * s
     for dof in range(n_dof):
         du1, du = _bone_derivative(direction_jac, 0, dof), _bone_derivative(direction_jac, 3, dof)
         db = _bone_derivative(direction_jac, 6, dof)
@@ -183,7 +184,7 @@ def _third_bone(direction, direction_jac, reference, fixed, out, out_jac, pull):
         out_jac[1, dof] = _dot(b, dv) + _dot(v, db)
         out_jac[2, dof] = _dot(b, dw) + _dot(w, db)
         weight_jac[dof] = 2.0 * _dot(c1, dc1) * s + s1 * 2.0 * _dot(c, dc)
-    return s1 * s, weight_jac
+    return s1 * s
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -217,26 +218,32 @@ def _spline_weights(position):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _bin_features(direction, direction_jac, bin_frame, table, out, out_jac, pull):
+def _rotated(frame, x0, x1, x2):
+    """frame (3 x 3) times the vector (x0, x1, x2), as a 3-tuple; each row summed from 0.0 in order."""
+    return (0.0 + frame[0, 0] * x0 + frame[0, 1] * x1 + frame[0, 2] * x2,
+            0.0 + frame[1, 0] * x0 + frame[1, 1] * x1 + frame[1, 2] * x2,
+            0.0 + frame[2, 0] * x0 + frame[2, 1] * x1 + frame[2, 2] * x2)  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _bin_features(direction, direction_jac, bin_frame, table, sums, out, out_jac, pull):
     """The ``bins`` features of one pose: cos^2(elevation) times the table's B-spline at the first bone's
-    (azimuth, elevation) in the oracle's torso frame, with d/dq when ``pull``.
+    (azimuth, elevation) in the oracle's torso frame, with d/dq when ``pull``; ``sums`` (3, >= channels) is
+    the caller's scratch for the spline and its two derivatives.
 
     Knots sit at the bin centres, periodic in azimuth and clamped in elevation. With b the unit bone in the
     oracle's frame and r = cos(elevation) = |b_xy|, r^2 d(azimuth) and r^2 d(elevation) have no 1/r left:
     the gradient stays bounded at the poles, where the features vanish."""
     rows, columns, channels = table.shape
     width = 2.0 * np.pi / columns
-    b, db = np.zeros(3), np.zeros(3)
-    for k in range(3):
-        for m in range(3):
-            b[k] += bin_frame[k, m] * direction[m]
+    b = _rotated(bin_frame, direction[0], direction[1], direction[2])
     r2 = b[0] * b[0] + b[1] * b[1]
     r = np.sqrt(r2)
     azimuth, elevation = np.arctan2(b[1], b[0]), np.arctan2(b[2], r)
     wa, sa, ia = _spline_weights((azimuth + np.pi) / width - 0.5)
     we, se, ie = _spline_weights((elevation + 0.5 * np.pi) / width - 0.5)
-    spline = np.zeros(channels)
-    d_azimuth, d_elevation = np.zeros(channels), np.zeros(channels)
+    spline, d_azimuth, d_elevation = sums[0, :channels], sums[1, :channels], sums[2, :channels]
+    sums[:, :channels] = 0.0
     for e in range(3):
         row = min(max(ie + e - 1, 0), rows - 1)
         for a in range(3):
@@ -251,10 +258,7 @@ def _bin_features(direction, direction_jac, bin_frame, table, out, out_jac, pull
     if not pull:
         return
     for dof in range(direction_jac.shape[1]):
-        for k in range(3):
-            db[k] = 0.0
-            for m in range(3):
-                db[k] += bin_frame[k, m] * direction_jac[m, dof]
+        db = _rotated(bin_frame, direction_jac[0, dof], direction_jac[1, dof], direction_jac[2, dof])
         radial = b[0] * db[0] + b[1] * db[1]  # r dr
         dr2 = 2.0 * radial
         r2_azimuth = b[0] * db[1] - b[1] * db[0]  # r^2 d(azimuth)
@@ -287,7 +291,8 @@ def feature_kernel(qc, layout, pull):
     bin2_jac, plane_jac = np.empty((keep, n_bins2, n_dof)), np.empty((keep, n_planes + n_planes2, n_dof))
     second, second_jac = np.zeros(3), np.zeros((3, n_dof))
     third, third_jac = np.zeros(3), np.zeros((3, n_dof))
-    s2, s2_jac = 0.0, np.zeros(n_dof)
+    s2, s2_jac, weight_jac = 0.0, np.zeros(n_dof), np.zeros(n_dof)
+    sums = np.empty((3, max(n_table, n_table2)))  # _bin_features' scratch, one for every pose
     bins2, one_bin2_jac = np.empty(n_table2), np.empty((n_table2, n_dof))
     planes, one_plane_jac = np.empty(n_planes + n_planes2), np.empty((n_planes + n_planes2, n_dof))
     identity = np.eye(3)
@@ -331,15 +336,15 @@ def feature_kernel(qc, layout, pull):
                 fourier_cos[i, f], fourier_sin[i, f] = c, s
         column += 2 * n_fourier
         if n_table:
-            _bin_features(direction, one_direction_jac, layout.bin_frame, bin_table, bins, one_bin_jac, pull)
+            _bin_features(direction, one_direction_jac, layout.bin_frame, bin_table, sums, bins, one_bin_jac, pull)
             values[i, column : column + n_bins] = bins[:n_bins]
             if pull:
                 bin_jac[i] = one_bin_jac[:n_bins]
             column += n_bins
         if n_table2 or n_planes:
-            s2, s2_jac = _second_bone(direction, one_direction_jac, layout.reference, second, second_jac, pull)
+            s2 = _second_bone(direction, one_direction_jac, layout.reference, second, second_jac, s2_jac, pull)
         if n_table2:
-            _bin_features(second, second_jac, identity, layout.bin_table2, bins2, one_bin2_jac, pull)
+            _bin_features(second, second_jac, identity, layout.bin_table2, sums, bins2, one_bin2_jac, pull)
             for k in range(n_bins2):
                 values[i, column + k] = s2 * bins2[k]
                 if pull:
@@ -350,8 +355,8 @@ def feature_kernel(qc, layout, pull):
             _plane_features(bins, one_bin_jac, n_bins, second, second_jac, s2, s2_jac, n_planes, planes,
                             one_plane_jac, pull)  # fmt: skip
         if n_planes2:
-            weight, weight_jac = _third_bone(direction, one_direction_jac, layout.reference, layout.fixed, third,
-                                             third_jac, pull)  # fmt: skip
+            weight = _third_bone(direction, one_direction_jac, layout.reference, layout.fixed, third, third_jac,
+                                 weight_jac, pull)  # fmt: skip
             _plane_features(bins2, one_bin2_jac, n_bins2, third, third_jac, weight, weight_jac, n_planes2,
                             planes[n_planes:], one_plane_jac[n_planes:], pull)  # fmt: skip
         values[i, column : column + n_planes + n_planes2] = planes
