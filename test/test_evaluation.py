@@ -277,6 +277,29 @@ def test_verdicts_recomputed_from_the_poses_handed_back(report, oracle):
     assert share(run.learned_poses) == pytest.approx(numbers["simulation"]["oracle_valid"])
 
 
+def test_the_simulation_repeats_the_learned_limit_over_seeds(report, oracle):
+    """Each limb's learned-limit experiment at its margin over seeds SEED, SEED + 1, ...: the first is the
+    section's run; the next recomputed here with the library's call on one limb gives the same share."""
+    _, document = report
+    sizes = document["sizes"]
+    for numbers in document["sections"]["simulation"]["limbs"].values():
+        repeated = numbers["learned_by_seed"]
+        assert repeated["seeds"] == [SEED + k for k in range(sizes["simulation_seeds"])] and len(repeated["seeds"]) > 1
+        assert repeated["fraction_oracle_valid"][0] == numbers["learned"]["fraction_oracle_valid"]
+        assert repeated["min_deg"][0] == pytest.approx(numbers["learned"]["min_deg"])
+        assert repeated["all_fraction_oracle_valid"] == pytest.approx(np.mean(repeated["fraction_oracle_valid"]))
+    limb = "right_arm"
+    model = load_limb_model(limb, SHIPPED_NETWORKS)
+    run = constraint_satisfaction(
+        model, seed=SEED + 1, samples=sizes["simulated_configurations"], sample_every=SAMPLE_EVERY,
+        episode_steps=sizes["simulation_episode_steps"], margin=held_margin(model), box_only=False,
+    )  # fmt: skip
+    valid = model.spec.in_box(run.learned_poses) & oracle_valid(oracle, model.spec, run.learned_poses)
+    repeated = document["sections"]["simulation"]["limbs"][limb]["learned_by_seed"]
+    assert float(np.mean(valid)) == pytest.approx(repeated["fraction_oracle_valid"][1])
+    assert np.degrees(run.learned.min()) == pytest.approx(repeated["min_deg"][1])
+
+
 def test_without_the_paper_networks_their_columns_say_not_available(oracle, tmp_path):
     absent = tmp_path / "no_paper_networks"
     output = tmp_path / "out"

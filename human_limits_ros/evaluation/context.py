@@ -34,6 +34,7 @@ class Sizes:
     uniform_samples: int  # uniform samples of the box
     simulated_configurations: int  # per mode, sampled every 5 steps along random-torque runs
     simulation_episode_steps: int  # steps (1 ms) per run before a fresh start pose
+    simulation_seeds: int  # experiments of that size with the learned limit, seeds seed, seed + 1, ...
     ik_targets: int
     ik_restarts: int
     range_scan_points: int  # flexion angles scanned at each held parent pose
@@ -61,6 +62,7 @@ QUICK = Sizes(
     uniform_samples=20_000,
     simulated_configurations=2_000,
     simulation_episode_steps=2_000,
+    simulation_seeds=2,
     ik_targets=32,
     ik_restarts=4,
     range_scan_points=1801,
@@ -87,6 +89,7 @@ FULL = Sizes(
     uniform_samples=200_000,
     simulated_configurations=40_000,
     simulation_episode_steps=20_000,
+    simulation_seeds=5,
     ik_targets=500,
     ik_restarts=8,
     range_scan_points=1801,

@@ -85,16 +85,29 @@ def unlocking_numbers(experiments, model: LimbModel) -> dict:
     }
 
 
-def simulated(ctx: EvalContext, model: LimbModel, margin: float, box_only: bool = True):
-    """sim_experiments.constraint_satisfaction at the margin, run once per network, margin and mode set."""
+def simulated(ctx: EvalContext, model: LimbModel, margin: float, box_only: bool = True, seed: int | None = None):
+    """sim_experiments.constraint_satisfaction at the margin, run once per network, margin, mode set and seed
+    (default: the report's)."""
     experiments, sizes = sim_experiments(), ctx.sizes
+    seed = ctx.seed if seed is None else seed
     return ctx.cached(
-        ("simulation", model.name, model.card["weights_sha256"], margin, box_only),
+        ("simulation", model.name, model.card["weights_sha256"], margin, box_only, seed),
         lambda: experiments.constraint_satisfaction(
-            model, seed=ctx.seed, samples=sizes.simulated_configurations, sample_every=SAMPLE_EVERY,
+            model, seed=seed, samples=sizes.simulated_configurations, sample_every=SAMPLE_EVERY,
             episode_steps=sizes.simulation_episode_steps, margin=margin, box_only=box_only,
         ),
     )  # fmt: skip
+
+
+def by_seed(ctx: EvalContext, model: LimbModel, margin: float, first) -> dict:
+    """The learned limit's experiment ``first`` (the report's seed) repeated with seeds seed + 1, ... up to
+    Sizes.simulation_seeds experiments: one experiment's share swings by a point or more with where its runs
+    dwell (docs/simulator.md). The learned mode runs first in an experiment, so ``first`` holds its run."""
+    seeds = [ctx.seed + k for k in range(ctx.sizes.simulation_seeds)]
+    runs = [first] + [simulated(ctx, model, margin, box_only=False, seed=seed) for seed in seeds[1:]]
+    shares = [float(np.mean(oracle_valid_in_box(ctx, model.spec, run.learned_poses))) for run in runs]
+    return {"seeds": seeds, "fraction_oracle_valid": shares, "all_fraction_oracle_valid": float(np.mean(shares)),
+            "min_deg": [float(np.degrees(run.learned.min())) for run in runs]}  # fmt: skip
 
 
 def measure_simulation(ctx: EvalContext, model: LimbModel) -> dict:
@@ -113,6 +126,7 @@ def measure_simulation(ctx: EvalContext, model: LimbModel) -> dict:
         numbers[key] = value_summary(values, margin) | {
             "fraction_oracle_valid": float(np.mean(oracle_valid_in_box(ctx, model.spec, poses)))
         }
+    numbers["learned_by_seed"] = by_seed(ctx, model, margin, result)
     if model.spec.kind == "arm":
         numbers["shoulder_unlocking"] = unlocking_numbers(experiments, model)
     return numbers
@@ -123,13 +137,15 @@ def render_simulation(ctx: EvalContext, results: dict[str, dict], figures: Figur
     rows, unlocking_rows = [], []
     for axis, (limb, numbers) in zip(axes[0], results.items(), strict=True):
         _histogram_panel(axis, numbers, f"{limb}: {numbers['samples']:,} configurations per mode", "configurations")
-        learned, box = numbers["learned"], numbers["box_only"]
+        learned, box, seeds = numbers["learned"], numbers["box_only"], numbers["learned_by_seed"]
         rows.append(
             [
                 limb,
                 f"{numbers['samples']:,}",
                 numbers["margin_text"],
                 f"{percent(learned['fraction_oracle_valid'], 2)} / {percent(box['fraction_oracle_valid'], 2)}",
+                f"{percent(seeds['all_fraction_oracle_valid'], 2)} ({percent(min(seeds['fraction_oracle_valid']), 2)}"
+                f"–{percent(max(seeds['fraction_oracle_valid']), 2)}); min C {angle(min(seeds['min_deg']), 2)}",
                 percent(learned["fraction_below_margin"], 2),
                 f"{percent(learned['fraction_invalid'], 2)} / {percent(box['fraction_invalid'], 2)}",
                 f"{angle(learned['min_deg'], 2)} / {angle(box['min_deg'], 2)}",
@@ -152,6 +168,7 @@ def render_simulation(ctx: EvalContext, results: dict[str, dict], figures: Figur
                 for key, _ in MODES
             ]
     sizes = ctx.sizes
+    last_seed = ctx.seed + sizes.simulation_seeds - 1
     caption = ctx.seed_note(
         f"C (°) over configurations sampled every {SAMPLE_EVERY} steps along random-torque runs "
         f"({sizes.simulated_configurations:,} per limb and mode, runs of {sizes.simulation_episode_steps:,} steps); "
@@ -162,13 +179,17 @@ def render_simulation(ctx: EvalContext, results: dict[str, dict], figures: Figur
         "with the learned constraint enforced as an LCP row holding C ≥ m, the limb's safety margin (its model "
         "card), or with the box limits only, as in the paper's histogram of joint-limit violation. C is the "
         "network's own value at the sampled configurations, in degrees of distance to the limit (dashed: m); "
-        "oracle-valid: the oracle's verdict on them.\n\n"
+        "oracle-valid: the oracle's verdict on them. One experiment's share swings by a point or more with where "
+        f"its runs dwell, so the learned limit's is repeated with seeds {ctx.seed}–{last_seed} "
+        f"({sizes.simulation_seeds} experiments of {sizes.simulated_configurations:,} configurations): the share "
+        "over all of them, the lowest and highest experiment's, and the lowest C in any.\n\n"
         + table(
             [
                 "limb",
                 "configurations",
                 "margin m",
                 "oracle-valid, learned / box only",
+                f"oracle-valid, learned, seeds {ctx.seed}–{last_seed}: all (lowest–highest)",
                 "C < m, learned",
                 "C ≤ 0, learned / box only",
                 "min C, learned / box only",
