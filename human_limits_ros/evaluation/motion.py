@@ -7,6 +7,8 @@ in the context, so the oracle's verdict on them (verdicts.py) reuses them.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ..ik import TARGET_BALL, IKSolution, random_targets, reach, solve_ik
@@ -17,6 +19,9 @@ from ..sampling import oracle_valid
 from .context import EvalContext, Section, every_limb, sim_experiments
 from .distance import held_margin, margin_text
 from .figures import BOX_COLOUR, LEARNED_COLOUR, FigureWriter, angle, limb_panels, percent, table
+
+if TYPE_CHECKING:
+    from ..sim_experiments import Satisfaction  # imports DART, which the report needs only where it simulates
 
 C_BIN_EDGES_DEG = np.linspace(-30.0, 30.0, 61)  # C in degrees, bins of 1°; beyond ±30° in the end bins
 SAMPLE_EVERY = 5  # simulation steps between sampled configurations
@@ -99,7 +104,7 @@ def simulated(ctx: EvalContext, model: LimbModel, margin: float, box_only: bool 
     )  # fmt: skip
 
 
-def by_seed(ctx: EvalContext, model: LimbModel, margin: float, first) -> dict:
+def by_seed(ctx: EvalContext, model: LimbModel, margin: float, first: Satisfaction) -> dict:
     """The learned limit's experiment ``first`` (the report's seed) repeated with seeds seed + 1, ... up to
     Sizes.simulation_seeds experiments: one experiment's share swings by a point or more with where its runs
     dwell (docs/simulator.md). The learned mode runs first in an experiment, so ``first`` holds its run."""
