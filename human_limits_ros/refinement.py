@@ -48,6 +48,9 @@ class RefineConfig:
     pressed_seeds: tuple[int, ...] = (100, 101, 102)
     pressed_samples: int = 40_000
     pressed_poses: int = 40_000
+    # ... and against the safety margin's own level set too: to hold the margin where the simulator presses
+    # (the right arm), not to lower it (the legs)
+    press_at_margin: bool = False
     epochs: int = 3
     learning_rate: float = 1e-3
     warmup: float = 0.1  # the one-cycle schedule's rising share

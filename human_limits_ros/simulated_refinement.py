@@ -21,7 +21,7 @@ from .model import SHIPPED_NETWORKS, LimbModel, ModelError
 from .oracle import PosePrior, PosePriorError
 from .refinement import RefineConfig, mined_margins, refinable, refine_limb
 from .sim_experiments import constraint_satisfaction
-from .training_cli import loss_weight
+from .training_cli import loss_weight, positive_count, positive_number
 
 PRESSED_BAND_DEG = (-0.5, 2.0)  # a configuration is pressed against C = m if m + these bound its C
 
@@ -44,11 +44,13 @@ def pressed_configurations(model: LimbModel, margins: Sequence[float], seeds: Se
 def refine_with_simulator(name: str, directory: Path, oracle: PosePrior, config: RefineConfig | None = None,
                           output: Path | None = None, progress: bool = True) -> LimbModel:  # fmt: skip
     """``refine_limb`` with the simulator's configurations pressed against the level sets of the margins
-    refinement mines below the network's safety margin (``config``: RefineConfig() unless given)."""
+    refinement mines below the network's safety margin, and at it with ``config.press_at_margin``
+    (``config``: RefineConfig() unless given)."""
     config = config or RefineConfig()
     model = refinable(name, directory)
     rng = np.random.default_rng([model.card["training"]["seed"], 8])  # a stream refinement does not use
-    pressed = pressed_configurations(model, mined_margins(model)[:-1], config.pressed_seeds, config.pressed_samples,
+    margins = mined_margins(model) if config.press_at_margin else mined_margins(model)[:-1]
+    pressed = pressed_configurations(model, margins, config.pressed_seeds, config.pressed_samples,
                                      config.pressed_poses, rng)  # fmt: skip
     return refine_limb(name, directory, oracle, config, output, progress, pressed)
 
@@ -66,9 +68,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
     parser.add_argument("--eikonal-weight", type=loss_weight, default=None,
                         help="weight of the (|dC/dq| - 1)^2 term while refining (default: the training's)")
+    defaults = RefineConfig()
+    parser.add_argument("--learning-rate", type=positive_number, default=defaults.learning_rate,
+                        help=f"the one-cycle schedule's peak (default {defaults.learning_rate:g})")
+    parser.add_argument("--per-category", type=positive_count, default=defaults.per_category,
+                        help=f"fresh balanced poses per category beside the hard ones "
+                             f"(default {defaults.per_category:,})")  # fmt: skip
+    parser.add_argument("--press-at-margin", action="store_true",
+                        help="press the simulator against the safety margin's level set too, not only the two "
+                             "candidates below it: to hold the margin, not to lower it")  # fmt: skip
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-    config = RefineConfig(eikonal_weight=args.eikonal_weight)
+    config = RefineConfig(eikonal_weight=args.eikonal_weight, learning_rate=args.learning_rate,
+                          per_category=args.per_category, press_at_margin=args.press_at_margin)  # fmt: skip
     try:
         oracle = PosePrior(args.poseprior)
         names = list(LIMBS) if args.limb == "all" else [get_limb(args.limb).name]

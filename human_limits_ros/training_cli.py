@@ -53,6 +53,28 @@ def loss_weight(text: str) -> float:
     return weight
 
 
+def positive_number(text: str) -> float:
+    """A learning rate from the command line: a finite number > 0 (argparse's type)."""
+    try:
+        number = float(text)
+    except ValueError:
+        number = float("nan")
+    if not math.isfinite(number) or number <= 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number > 0")
+    return number
+
+
+def positive_count(text: str) -> int:
+    """A number of samples from the command line: a whole number > 0 (argparse's type)."""
+    try:
+        count = int(text)
+    except ValueError:
+        count = 0
+    if count <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number > 0")
+    return count
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Train the learned joint-limit network C(q) of one or all limbs.")
     parser.add_argument("--limb", default="all", help=f"limb name or 'all' ({', '.join(LIMBS)})")

@@ -26,16 +26,18 @@ def test_pressed_configurations_lie_against_the_level_set_inside_the_box(models)
 
 def test_a_quick_network_is_refined_on_what_the_simulator_pressed(oracle, tmp_path):
     """... with an eikonal weight of its own (0: the term is left out, and its column of the curve is 0 in the
-    refinement's epochs, not in the training's)."""
+    refinement's epochs, not in the training's), a learning rate of its own and the simulator pressed against
+    the safety margin's level set too, all recorded in the card."""
     before, after = tmp_path / "trained", tmp_path / "refined"
     assert train(["--limb", "left_leg", "--quick", "--seed", "7", "--output", str(before), "--no-progress"]) == 0
-    config = dataclasses.replace(RefineConfig.quick(), eikonal_weight=0.0)
+    config = dataclasses.replace(RefineConfig.quick(), eikonal_weight=0.0, learning_rate=3e-4, press_at_margin=True)
     refine_with_simulator("left_leg", before, oracle, config, output=after, progress=False)
     card = json.loads((after / "left_leg.json").read_text())
     record = card["refinement"]
     assert record["pressed_configurations"] == config.pressed_poses and record["pressed_seeds"] == [100]
     assert record["hard_poses"] > 3 * config.pressed_poses  # the pressed ones jittered, beside the handed-back
     assert record["eikonal_weight"] == 0.0 and card["training"]["eikonal_weight"] > 0.0
+    assert record["learning_rate"] == 3e-4 and record["press_at_margin"] is True
     with (after / "left_leg.curve.csv").open() as file:
         eikonal = [float(row["train_eikonal"]) for row in csv.DictReader(file)]
     assert all(term > 0.0 for term in eikonal[: -config.epochs]) and eikonal[-config.epochs :] == [0.0] * config.epochs
@@ -48,11 +50,18 @@ def test_the_command_refuses_a_classifier(oracle, tmp_path, capsys):  # the tabl
     assert "no distance" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("value", ["nan", "-0.5"])
-def test_the_command_refuses_an_eikonal_weight_that_is_no_weight(value, tmp_path, capsys):
+@pytest.mark.parametrize(("option", "value", "message"), [
+    ("--eikonal-weight", "nan", "is not a finite number >= 0"),
+    ("--eikonal-weight", "-0.5", "is not a finite number >= 0"),
+    ("--learning-rate", "0", "is not a finite number > 0"),
+    ("--learning-rate", "inf", "is not a finite number > 0"),
+    ("--per-category", "0", "is not a whole number > 0"),
+    ("--per-category", "1.5e5", "is not a whole number > 0"),
+])  # fmt: skip
+def test_the_command_refuses_settings_that_mean_nothing(option, value, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as refused:
-        main(["--limb", "left_leg", "--output", str(tmp_path), "--eikonal-weight", value])
-    assert refused.value.code == 2 and "is not a finite number >= 0" in capsys.readouterr().err
+        main(["--limb", "left_leg", "--output", str(tmp_path), option, value])
+    assert refused.value.code == 2 and message in capsys.readouterr().err
 
 
 def test_the_command_takes_no_training_options(tmp_path, capsys):
