@@ -10,6 +10,7 @@ import dataclasses
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -42,26 +43,26 @@ def resurvey(name: str, directory: Path, oracle: PosePrior, sizes: dict[str, int
     return load_limb_model(name, directory)
 
 
-def loss_weight(text: str) -> float:
-    """A loss term's weight from the command line: a finite number >= 0 (argparse's type)."""
-    try:
-        weight = float(text)
-    except ValueError:
-        weight = float("nan")
-    if not math.isfinite(weight) or weight < 0.0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number >= 0")
-    return weight
-
-
-def positive_number(text: str) -> float:
-    """A learning rate from the command line: a finite number > 0 (argparse's type)."""
+def _finite_number(text: str, allowed: Callable[[float], bool], requirement: str) -> float:
+    """A finite number from the command line that ``allowed`` accepts, else argparse's error naming the
+    ``requirement``."""
     try:
         number = float(text)
     except ValueError:
         number = float("nan")
-    if not math.isfinite(number) or number <= 0.0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number > 0")
+    if not math.isfinite(number) or not allowed(number):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number {requirement}")
     return number
+
+
+def loss_weight(text: str) -> float:
+    """A loss term's weight from the command line: a finite number >= 0 (argparse's type)."""
+    return _finite_number(text, lambda weight: weight >= 0.0, ">= 0")
+
+
+def positive_number(text: str) -> float:
+    """A learning rate from the command line: a finite number > 0 (argparse's type)."""
+    return _finite_number(text, lambda rate: rate > 0.0, "> 0")
 
 
 def positive_count(text: str) -> int:
