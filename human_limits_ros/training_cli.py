@@ -93,18 +93,18 @@ def main(argv: list[str] | None = None) -> int:
     modes.add_argument("--survey", action="store_true",
                        help="train nothing: measure the networks in --output again (gradient, margin survey, "
                             "safety margin) and rewrite their cards")  # fmt: skip
-    parser.add_argument("--per-category", type=int, help="balanced samples per category (K)")
-    parser.add_argument("--epochs", type=int)
+    parser.add_argument("--per-category", type=positive_count, help="balanced samples per category (K)")
+    parser.add_argument("--epochs", type=positive_count)
     parser.add_argument("--features", choices=FEATURE_SETS)
-    parser.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths")
+    parser.add_argument("--hidden", type=positive_count, nargs="+", help="hidden layer widths")
     parser.add_argument("--fourier-features", type=int, help="number of random Fourier features")
     parser.add_argument("--fourier-scale", type=float, help="standard deviation of the Fourier projection")
     parser.add_argument("--eikonal-weight", type=loss_weight, help="weight of the (|dC/dq| - 1)^2 term")
-    parser.add_argument("--random-rays", type=int, help="random directions of the distance search")
-    parser.add_argument("--bin-subdivision", type=int, help="bin-table knots per oracle bin and axis")
+    parser.add_argument("--random-rays", type=positive_count, help="random directions of the distance search")
+    parser.add_argument("--bin-subdivision", type=positive_count, help="bin-table knots per oracle bin and axis")
     parser.add_argument("--overshoot-weight", type=loss_weight,
                         help="weight of the squared penalty on C above the oracle's distance")  # fmt: skip
-    parser.add_argument("--survey-sizes", type=int, nargs=3, metavar=("UNIFORM", "PERTURBED", "INTERIOR"),
+    parser.add_argument("--survey-sizes", type=positive_count, nargs=3, metavar=("UNIFORM", "PERTURBED", "INTERIOR"),
                         help="the margin survey's poses (margins.survey_margins); with --survey they replace "
                              "the card's")  # fmt: skip
     parser.add_argument("--no-progress", action="store_true")
