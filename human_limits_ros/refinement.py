@@ -48,8 +48,8 @@ class RefineConfig:
     pressed_seeds: tuple[int, ...] = (100, 101, 102)
     pressed_samples: int = 40_000
     pressed_poses: int = 40_000
-    # ... and against the safety margin's own level set too: to hold the margin where the simulator presses
-    # (the right arm), not to lower it (the legs)
+    # ... and against the safety margin's own level set too: to hold the margin where the simulator presses,
+    # not to lower it as the legs' refinement does (tried on the arms: networks/RATIONALE.md)
     press_at_margin: bool = False
     epochs: int = 3
     learning_rate: float = 1e-3
