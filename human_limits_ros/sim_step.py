@@ -50,12 +50,13 @@ SKIP_CLEARANCE = np.radians(0.5)
 RELINEARISATION_MOVE = np.radians(0.25)
 MAX_SPLIT = 32
 # A constraint answer may end with at most this fraction more kinetic energy than the free motion (and the
-# answer it is measured against), plus this many joules: the increment over the answer that holds C, and a
-# relinearised step's second answer over its first, which only adds a cutting plane. At a DOF that carries
-# almost none of C's gradient (the shoulder's twist about a straight arm: 0.005-0.02 per rad, almost no
-# inertia), the halfway row asked for C through it and added up to 2,500 J in one solve, and the increment,
-# bounded in speed but not in energy, up to 277 J on a DOF already spinning; under 100 N m pushes the second
-# answer never added more than 0.19 J, 1 % (docs/simulator.md).
+# answer it is measured against), plus this many joules: the increment over the answer that holds C, in a
+# push-back that answer over the free motion, and a relinearised step's second answer over its first, which
+# only adds a cutting plane. At a DOF that carries almost none of C's gradient (the shoulder's twist about a
+# straight arm: 0.005-0.02 per rad, almost no inertia), the halfway row asked for C through it and added up
+# to 2,500 J in one solve, the increment, bounded in speed but not in energy, up to 277 J on a DOF already
+# spinning, and the held answer of a push-back up to 77 J; under 100 N m pushes the second answer never
+# added more than 0.19 J, 1 %, while held answers there must add up to tens of joules (docs/simulator.md).
 ENERGY_FRACTION = 0.05
 ENERGY_SLACK = 0.05
 DIVERGED_SPEED = 1e3  # rad/s: beyond this the state is no longer physical
@@ -217,22 +218,28 @@ def _pushes_too_fast(v_plus, v_free, pushed_back):  # pragma: no cover - compile
 
 @njit(cache=True, nogil=True)
 def _capped_push(v_plus, v_free, mass, implicit, dt, work, scalars, force):  # pragma: no cover - compiled
-    """The LCP solved again with the learned row's increment scaled into its bounds: solved holding C (the
-    increment removed), then with the increment scaled by the largest fraction that keeps every DOF within
-    them, and the kinetic energy within ``_energy_allowance`` over the held answer, along the line between
-    the two answers (exact while the active set stays). Lowers scalars[GOAL] to match, for a
-    relinearisation."""
+    """The LCP solved again with the learned row's target lowered into the bounds: solved holding C where the
+    step begins (the increment removed), then with the target raised back by the largest fraction of the way
+    that keeps every DOF within the increment's speed bounds and the kinetic energy within
+    ``_energy_allowance`` over the held answer, along the line between the two answers (exact while the
+    active set stays). In a push-back (PUSHED_BACK), where the held answer itself would end beyond the
+    allowance over the free motion and asks C up, C is held instead where the free motion's end carries it
+    back to the step's start: the row's target is then 0, G v+ >= 0, which the answer meets by projecting
+    v_free, adding no energy. Lowers scalars[GOAL] to match, for a relinearisation."""
     _, _, _, _, _, rows, targets, impulses = work
-    pushed = v_plus.copy()
-    increment, pushed_back = scalars[INCREMENT], scalars[PUSHED_BACK] > 0.0
-    targets[1] -= increment / dt
+    pushed, pushed_target, pushed_back = v_plus.copy(), targets[1], scalars[PUSHED_BACK] > 0.0
+    targets[1] -= scalars[INCREMENT] / dt
     solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
+    if pushed_back and targets[1] > 0.0 and _kinetic_energy(mass, v_plus) > _energy_allowance(mass, v_free, v_free):
+        targets[1] = 0.0
+        solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
+    lowered = pushed_target - targets[1]
     fraction = 1.0
     for j in range(v_plus.shape[0]):
         held, change = v_plus[j], pushed[j] - v_plus[j]
         if change == 0.0:
             continue
-        room = MAX_INCREMENT_CHANGE  # how far the increment may move the DOF in change's direction
+        room = MAX_INCREMENT_CHANGE  # how far the raised target may move the DOF in change's direction
         if pushed_back:
             bound = max(MAX_PUSH_SPEED, abs(v_free[j]))
             room = min(room, max(bound - held if change > 0.0 else bound + held, 0.0))
@@ -244,8 +251,8 @@ def _capped_push(v_plus, v_free, mass, implicit, dt, work, scalars, force):  # p
         curvature, slope = _kinetic_energy(mass, line), v_plus @ (mass @ line)
         room = allowance - _kinetic_energy(mass, v_plus)
         fraction = min(fraction, (np.sqrt(slope * slope + 4.0 * curvature * room) - slope) / (2.0 * curvature))
-    targets[1] += fraction * increment / dt
-    scalars[GOAL] -= (1.0 - fraction) * increment
+    targets[1] += fraction * lowered
+    scalars[GOAL] -= (1.0 - fraction) * lowered * dt
     solve_rows(rows[1:], targets[1:], v_free, mass, implicit, dt, impulses[1:], force, v_plus)
 
 

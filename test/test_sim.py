@@ -236,13 +236,13 @@ def test_a_strong_constant_push_does_not_cross_the_learned_limit(models, limb, s
     model = models(limb)
     start = random_valid_poses(model, 1, np.random.default_rng(seed))[0]
     torque = push_into_invalid(model, start, 100.0)
-    lowest = {}
-    for enforce in (True, False):
-        sim = LimbSimulator(limb, model=model, enforce_learned_limits=enforce)
-        sim.reset(start)
-        lowest[enforce] = min(_step_value(sim, torque) for _ in range(1500))
-    assert lowest[True] >= TOLERANCE
-    assert lowest[False] < 0.0
+    held = LimbSimulator(limb, model=model)
+    held.reset(start)
+    assert min(_step_value(held, torque) for _ in range(1500)) >= TOLERANCE
+    box_only = LimbSimulator(limb, model=model, enforce_learned_limits=False)
+    box_only.reset(start)
+    # up to the first crossing: pushed on, the free arm can spin up until its state runs away (SimulationDiverged)
+    assert any(_step_value(box_only, torque) < 0.0 for _ in range(1500))
 
 
 def _step_value(sim: LimbSimulator, torque: np.ndarray) -> float:
