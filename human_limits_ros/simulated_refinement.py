@@ -55,7 +55,8 @@ def refine_with_simulator(name: str, directory: Path, oracle: PosePrior, config:
     return refine_limb(name, directory, oracle, config, output, progress, pressed)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def command_line() -> argparse.ArgumentParser:
+    """``human-limits-refine``'s options."""
     parser = argparse.ArgumentParser(
         description="Fine-tune trained distance networks on the poses they hand back (projection, IK, the "
         "simulator pressed against their level sets) with fresh balanced poses, and measure them again. "
@@ -77,10 +78,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--press-at-margin", action="store_true",
                         help="press the simulator against the safety margin's level set too, not only the two "
                              "candidates below it: to hold the margin, not to lower it")  # fmt: skip
+    parser.add_argument("--pressed-runs", type=positive_count, default=len(defaults.pressed_seeds),
+                        help=f"random-torque runs per pressed level set, seeds from {defaults.pressed_seeds[0]} "
+                             f"(default {len(defaults.pressed_seeds)})")  # fmt: skip
+    parser.add_argument("--pressed-poses", type=positive_count, default=defaults.pressed_poses,
+                        help=f"pressed configurations kept at random (default {defaults.pressed_poses:,})")
     parser.add_argument("--no-progress", action="store_true")
-    args = parser.parse_args(argv)
-    config = RefineConfig(eikonal_weight=args.eikonal_weight, learning_rate=args.learning_rate,
-                          per_category=args.per_category, press_at_margin=args.press_at_margin)  # fmt: skip
+    return parser
+
+
+def refine_config(args: argparse.Namespace) -> RefineConfig:
+    """The RefineConfig that ``command_line``'s parsed options ask for."""
+    first = RefineConfig().pressed_seeds[0]
+    return RefineConfig(eikonal_weight=args.eikonal_weight, learning_rate=args.learning_rate,
+                        per_category=args.per_category, press_at_margin=args.press_at_margin,
+                        pressed_seeds=tuple(range(first, first + args.pressed_runs)),
+                        pressed_poses=args.pressed_poses)  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = command_line().parse_args(argv)
+    config = refine_config(args)
     try:
         oracle = PosePrior(args.poseprior)
         names = list(LIMBS) if args.limb == "all" else [get_limb(args.limb).name]

@@ -11,7 +11,14 @@ import pytest
 
 from human_limits_ros.model import SHIPPED_NETWORKS
 from human_limits_ros.refinement import RefineConfig
-from human_limits_ros.simulated_refinement import PRESSED_BAND_DEG, main, pressed_configurations, refine_with_simulator
+from human_limits_ros.simulated_refinement import (
+    PRESSED_BAND_DEG,
+    command_line,
+    main,
+    pressed_configurations,
+    refine_config,
+    refine_with_simulator,
+)
 from human_limits_ros.training_cli import main as train
 
 
@@ -57,11 +64,25 @@ def test_the_command_refuses_a_classifier(oracle, tmp_path, capsys):  # the tabl
     ("--learning-rate", "inf", "is not a finite number > 0"),
     ("--per-category", "0", "is not a whole number > 0"),
     ("--per-category", "1.5e5", "is not a whole number > 0"),
+    ("--pressed-runs", "0", "is not a whole number > 0"),
+    ("--pressed-poses", "2.5", "is not a whole number > 0"),
 ])  # fmt: skip
 def test_the_command_refuses_settings_that_mean_nothing(option, value, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as refused:
         main(["--limb", "left_leg", "--output", str(tmp_path), option, value])
     assert refused.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_command_line_sets_the_refinement(tmp_path):
+    """The options reach RefineConfig; without them it is RefineConfig()'s (the card records what ran)."""
+    parser = command_line()
+    assert refine_config(parser.parse_args(["--output", str(tmp_path)])) == RefineConfig()
+    config = refine_config(parser.parse_args(["--output", str(tmp_path), "--learning-rate", "3e-4", "--per-category",
+                                              "450000", "--press-at-margin", "--pressed-runs", "12",
+                                              "--pressed-poses", "120000", "--eikonal-weight", "0.5"]))  # fmt: skip
+    assert config == dataclasses.replace(RefineConfig(), learning_rate=3e-4, per_category=450_000,
+                                         press_at_margin=True, pressed_seeds=tuple(range(100, 112)),
+                                         pressed_poses=120_000, eikonal_weight=0.5)  # fmt: skip
 
 
 def test_the_command_takes_no_training_options(tmp_path, capsys):
