@@ -57,12 +57,12 @@ def test_evaluate_at_is_the_models_c_and_makes_the_pose_the_bounds_base(models, 
 
 @pytest.mark.parametrize("pushed_back", [True, False])
 def test_a_push_back_through_a_nearly_flat_gradient_adds_no_energy(pushed_back):
-    """The right arm below its 5-degree margin at a ridge of C, the twist and the elbow at their box bounds: what
-    the box leaves of C's gradient lies on the shoulder, 0.004 per rad, and C at the step's start lies 0.0025
-    degrees above where the free motion's end carries it back (the state a refined right arm reached in
-    test_sim's push-back test, seed 15, half a step of 1 ms). Holding C there swung the shoulder to 18 rad/s and
-    added 77 J in one solve; in a push-back the held answer keeps to the energy allowance. Not pushed back (at or
-    above the margin, under a push), the hold stands at whatever energy it takes."""
+    """The right arm below its 5-degree margin at a ridge of C, the elbow at its box bound, the twist 0.6 degrees
+    from its own: what the box leaves of C's gradient lies on the shoulder, 0.004 per rad, and C at the step's
+    start lies 0.0025 degrees above where the free motion's end carries it back (the state a refined right arm
+    reached in test_sim's push-back test, seed 15, half a step of 1 ms). Holding C there swung the shoulder to 18
+    rad/s and added 77 J in one solve; in a push-back the held answer keeps to the energy allowance. Not pushed
+    back (at or above the margin, under a push), the hold stands at whatever energy it takes."""
     spec = get_limb("right_arm")
     damping = np.array(DEFAULT_DAMPING[spec.kind], float)
     skeleton, _, _, _, signs = build_skeleton(spec, np.asarray(spec.segment_lengths, float), damping, BODY_MASS)
@@ -79,7 +79,7 @@ def test_a_push_back_through_a_nearly_flat_gradient_adds_no_energy(pushed_back):
     increment = np.radians(0.0286) if pushed_back else 0.0
     targets = np.zeros(len(rows))
     targets[1] = rows[1] @ v_free + np.radians(0.0025) / dt + increment / dt  # held 0.0025 degrees up, then pushed
-    assert box_violated(q, box, v_free, dt, targets[2:])  # the twist at its bound
+    assert box_violated(q, box, v_free, dt, targets[2:])  # the elbow at its bound
     scalars = np.array([np.radians(4.144), np.radians(4.147) + increment, increment, float(pushed_back)])
     work = (v_free, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4), rows, targets, np.zeros(len(rows)))
     force = np.zeros(4)
