@@ -39,4 +39,6 @@ def test_alternating_timings_take_turns_round_after_round_after_untimed_warmups(
     assert seconds.shape == (3, 2)
     assert np.all(seconds[:, 0] >= 0.001) and np.all(seconds[:, 1] >= 0.004)
     timed = [started for _, started in calls[2:]]
-    assert np.all(np.diff(timed) >= seconds.ravel()[:-1])  # each call timed alone, in the order they ran
+    # each call timed alone, in the order they ran: its time fits between its start and the next call's, up to the
+    # microseconds between a timer's reading and the call's own (a time spanning two calls would be 1-4 ms over)
+    assert np.all(np.diff(timed) >= seconds.ravel()[:-1] - 1e-4)
