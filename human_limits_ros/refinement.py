@@ -55,6 +55,7 @@ class RefineConfig:
     learning_rate: float = 1e-3
     warmup: float = 0.1  # the one-cycle schedule's rising share
     eikonal_weight: float | None = None  # the fine-tune's (|dC/dq| - 1)^2 weight; None: the training's
+    slope_floor_weight: float | None = None  # the fine-tune's relu(floor - |dC/dq|)^2 weight; None: the training's
 
     @classmethod
     def quick(cls) -> RefineConfig:
@@ -155,9 +156,10 @@ def refine_limb(name: str, directory: Path, oracle: PosePrior, config: RefineCon
 
     balance = float((~fresh.valid).sum()) / max(1, int(fresh.valid.sum()))  # the training's, not the hard poses'
     with (directory / f"{name}.curve.csv").open() as file:
-        curve = [{k: int(v) if k == "epoch" else float(v) for k, v in row.items()} for row in csv.DictReader(file)]
-    fit_config = train_config if config.eikonal_weight is None else \
-        dataclasses.replace(train_config, eikonal_weight=config.eikonal_weight)  # fmt: skip
+        curve = [{k: int(v) if k == "epoch" else float(v) for k, v in row.items() if v != ""}
+                 for row in csv.DictReader(file)]  # fmt: skip
+    weights = {"eikonal_weight": config.eikonal_weight, "slope_floor_weight": config.slope_floor_weight}
+    fit_config = dataclasses.replace(train_config, **{k: v for k, v in weights.items() if v is not None})
     curve += fit_epochs(network, list(mlp.parameters()) + list(features.parameters()), spec, data, test,
                         fit_config, balance, config.epochs, config.learning_rate, progress, config.warmup,
                         first_epoch=len(curve) + 1)  # fmt: skip

@@ -21,6 +21,7 @@ from .model import SHIPPED_NETWORKS, LimbModel, ModelError
 from .oracle import PosePrior, PosePriorError
 from .refinement import RefineConfig, mined_margins, refinable, refine_limb
 from .sim_experiments import constraint_satisfaction
+from .training import TrainConfig
 from .training_cli import loss_weight, positive_count, positive_number
 
 PRESSED_BAND_DEG = (-0.5, 2.0)  # a configuration is pressed against C = m if m + these bound its C
@@ -69,6 +70,9 @@ def command_line() -> argparse.ArgumentParser:
     parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
     parser.add_argument("--eikonal-weight", type=loss_weight, default=None,
                         help="weight of the (|dC/dq| - 1)^2 term while refining (default: the training's)")
+    parser.add_argument("--slope-floor-weight", type=loss_weight, default=None,
+                        help=f"weight of the relu({TrainConfig().slope_floor:g} - |dC/dq|)^2 term while refining, "
+                             f"which keeps C from going flat (default: the training's)")  # fmt: skip
     defaults = RefineConfig()
     parser.add_argument("--learning-rate", type=positive_number, default=defaults.learning_rate,
                         help=f"the one-cycle schedule's peak (default {defaults.learning_rate:g})")
@@ -90,7 +94,8 @@ def command_line() -> argparse.ArgumentParser:
 def refine_config(args: argparse.Namespace) -> RefineConfig:
     """The RefineConfig that ``command_line``'s parsed options ask for."""
     first = RefineConfig().pressed_seeds[0]
-    return RefineConfig(eikonal_weight=args.eikonal_weight, learning_rate=args.learning_rate,
+    return RefineConfig(eikonal_weight=args.eikonal_weight, slope_floor_weight=args.slope_floor_weight,
+                        learning_rate=args.learning_rate,
                         per_category=args.per_category, press_at_margin=args.press_at_margin,
                         pressed_seeds=tuple(range(first, first + args.pressed_runs)),
                         pressed_poses=args.pressed_poses)  # fmt: skip

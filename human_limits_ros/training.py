@@ -81,6 +81,8 @@ class TrainConfig:
     sign_weight: float = 0.5  # binary cross-entropy on C / sign_scale (the logit for SIGMOID)
     sign_scale_deg: float = 1.0
     eikonal_weight: float = 3.0  # (|dC/dq| - 1)^2
+    slope_floor_weight: float = 0.0  # relu(slope_floor - |dC/dq|)^2: no flat C, without pulling |dC/dq| to 1
+    slope_floor: float = 0.5
     balance_classes: bool = True  # weigh valid samples by n_invalid / n_valid in the sign and distance terms
     calibrate: bool = True  # shift C so that balanced data are classified best (calibrated_shift)
     random_rays: int = 24  # the distance search's random directions (distance_labels.RaySearch)
@@ -255,15 +257,16 @@ def fit_epochs(network, parameters: list, spec: LimbSpec, data: TrainingSet, tes
     sign_loss = torch.nn.BCEWithLogitsLoss(pos_weight=weight_valid if config.balance_classes else None)
     scale, huber, floor = np.radians(config.sign_scale_deg), np.radians(config.huber_deg), float(MAX_DISTANCE)
     generator = torch.Generator().manual_seed(config.seed + first_epoch - 1)
+    slope_terms = bool(config.eikonal_weight or config.slope_floor_weight)  # the terms on dC/dq
     curve = []
     bar = tqdm(total=epochs * steps_per_epoch, desc=f"train {spec.name}", unit="batch", disable=not progress)
     for epoch in range(first_epoch, first_epoch + epochs):
         order = torch.randperm(len(x), generator=generator)
-        totals = {"sign": 0.0, "distance": 0.0, "eikonal": 0.0}
+        totals = {"sign": 0.0, "distance": 0.0, "eikonal": 0.0, "slope_floor": 0.0}
         for step in range(steps_per_epoch):
             batch = order[step * config.batch_size : (step + 1) * config.batch_size]
             q = x[batch]
-            if config.eikonal_weight:
+            if slope_terms:
                 box = lower + (upper - lower) * torch.rand(config.uniform_batch, spec.n_dof, generator=generator)
                 q = torch.cat([q, box]).requires_grad_(True)
             value = network(q)
@@ -280,11 +283,15 @@ def fit_epochs(network, parameters: list, spec: LimbSpec, data: TrainingSet, tes
                     overshoot = torch.where(far, torch.where(goal < 0, error, 0.0), torch.relu(error))
                     loss = loss + config.overshoot_weight * overshoot**2
                 terms["distance"] = (weight * loss).mean()
-            if config.eikonal_weight:
+            if slope_terms:
                 (gradient,) = torch.autograd.grad(value.sum(), q, create_graph=True)
-                terms["eikonal"] = ((gradient.norm(dim=1) - 1.0) ** 2).mean()
+                slope = gradient.norm(dim=1)
+                if config.eikonal_weight:
+                    terms["eikonal"] = ((slope - 1.0) ** 2).mean()
+                if config.slope_floor_weight:
+                    terms["slope_floor"] = (torch.relu(config.slope_floor - slope) ** 2).mean()
             weights = {"sign": config.sign_weight, "distance": config.distance_weight,
-                       "eikonal": config.eikonal_weight}  # fmt: skip
+                       "eikonal": config.eikonal_weight, "slope_floor": config.slope_floor_weight}  # fmt: skip
             loss = sum(weights[name] * term for name, term in terms.items())
             optimiser.zero_grad()
             loss.backward()
@@ -359,7 +366,8 @@ def write_network(spec: LimbSpec, oracle: PosePrior, config: TrainConfig, model:
         model = dataclasses.replace(model, biases=(*model.biases[:-1], model.biases[-1] + shift))
     output.mkdir(parents=True, exist_ok=True)
     with (output / f"{spec.name}.curve.csv").open("w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=list(curve[0]))
+        # a refinement's epochs may have columns the training's had not (a term added since): left empty there
+        writer = csv.DictWriter(file, fieldnames=list(dict.fromkeys(key for row in curve for key in row)), restval="")
         writer.writeheader()
         writer.writerows(curve)
     metrics = {"balanced_test": classification_metrics(model, test),

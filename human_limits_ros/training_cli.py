@@ -100,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fourier-features", type=int, help="number of random Fourier features")
     parser.add_argument("--fourier-scale", type=float, help="standard deviation of the Fourier projection")
     parser.add_argument("--eikonal-weight", type=loss_weight, help="weight of the (|dC/dq| - 1)^2 term")
+    parser.add_argument("--slope-floor-weight", type=loss_weight,
+                        help=f"weight of the relu({TrainConfig().slope_floor:g} - |dC/dq|)^2 term")  # fmt: skip
     parser.add_argument("--random-rays", type=positive_count, help="random directions of the distance search")
     parser.add_argument("--bin-subdivision", type=positive_count, help="bin-table knots per oracle bin and axis")
     parser.add_argument("--overshoot-weight", type=loss_weight,
@@ -123,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         "fourier_features": args.fourier_features,
         "fourier_scale": args.fourier_scale,
         "eikonal_weight": args.eikonal_weight,
+        "slope_floor_weight": args.slope_floor_weight,
         "random_rays": args.random_rays,
         "overshoot_weight": args.overshoot_weight,
         "bin_subdivision": args.bin_subdivision,

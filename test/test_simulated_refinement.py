@@ -32,22 +32,37 @@ def test_pressed_configurations_lie_against_the_level_set_inside_the_box(models)
 
 
 def test_a_quick_network_is_refined_on_what_the_simulator_pressed(oracle, tmp_path):
-    """... with an eikonal weight of its own (0: the term is left out, and its column of the curve is 0 in the
-    refinement's epochs, not in the training's), a learning rate of its own and the simulator pressed against
-    the safety margin's level set too, all recorded in the card."""
+    """... with loss weights of its own (the eikonal term left out: its column of the curve is 0 in the
+    refinement's epochs, not in the training's; the slope floor's the other way round), a learning rate of its
+    own and the simulator pressed against the safety margin's level set too, all recorded in the card. The
+    network's curve has no slope-floor column, as those trained before the term: the training's rows keep
+    it empty."""
     before, after = tmp_path / "trained", tmp_path / "refined"
     assert train(["--limb", "left_leg", "--quick", "--seed", "7", "--output", str(before), "--no-progress"]) == 0
-    config = dataclasses.replace(RefineConfig.quick(), eikonal_weight=0.0, learning_rate=3e-4, press_at_margin=True)
+    curve = before / "left_leg.curve.csv"
+    with curve.open() as file:
+        rows = [{k: v for k, v in row.items() if k != "train_slope_floor"} for row in csv.DictReader(file)]
+    with curve.open("w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    config = dataclasses.replace(RefineConfig.quick(), eikonal_weight=0.0, slope_floor_weight=10.0,
+                                 learning_rate=3e-4, press_at_margin=True)  # fmt: skip
     refine_with_simulator("left_leg", before, oracle, config, output=after, progress=False)
     card = json.loads((after / "left_leg.json").read_text())
     record = card["refinement"]
     assert record["pressed_configurations"] == config.pressed_poses and record["pressed_seeds"] == [100]
     assert record["hard_poses"] > 3 * config.pressed_poses  # the pressed ones jittered, beside the handed-back
     assert record["eikonal_weight"] == 0.0 and card["training"]["eikonal_weight"] > 0.0
+    assert record["slope_floor_weight"] == 10.0 and card["training"]["slope_floor_weight"] == 0.0
     assert record["learning_rate"] == 3e-4 and record["press_at_margin"] is True
     with (after / "left_leg.curve.csv").open() as file:
-        eikonal = [float(row["train_eikonal"]) for row in csv.DictReader(file)]
+        rows = list(csv.DictReader(file))
+    eikonal = [float(row["train_eikonal"]) for row in rows]
     assert all(term > 0.0 for term in eikonal[: -config.epochs]) and eikonal[-config.epochs :] == [0.0] * config.epochs
+    floor = [row["train_slope_floor"] for row in rows]
+    assert floor[: -config.epochs] == [""] * (len(rows) - config.epochs)
+    assert all(float(term) > 0.0 for term in floor[-config.epochs :])
 
 
 def test_the_command_refuses_a_classifier(oracle, tmp_path, capsys):  # the tables load first: skipped without them
@@ -60,6 +75,7 @@ def test_the_command_refuses_a_classifier(oracle, tmp_path, capsys):  # the tabl
 @pytest.mark.parametrize(("option", "value", "message"), [
     ("--eikonal-weight", "nan", "is not a finite number >= 0"),
     ("--eikonal-weight", "-0.5", "is not a finite number >= 0"),
+    ("--slope-floor-weight", "inf", "is not a finite number >= 0"),
     ("--learning-rate", "0", "is not a finite number > 0"),
     ("--learning-rate", "inf", "is not a finite number > 0"),
     ("--per-category", "0", "is not a whole number > 0"),
@@ -79,10 +95,12 @@ def test_the_command_line_sets_the_refinement(tmp_path):
     assert refine_config(parser.parse_args(["--output", str(tmp_path)])) == RefineConfig()
     config = refine_config(parser.parse_args(["--output", str(tmp_path), "--learning-rate", "3e-4", "--per-category",
                                               "450000", "--press-at-margin", "--pressed-runs", "12",
-                                              "--pressed-poses", "120000", "--eikonal-weight", "0.5"]))  # fmt: skip
+                                              "--pressed-poses", "120000", "--eikonal-weight", "0.5",
+                                              "--slope-floor-weight", "30"]))  # fmt: skip
     assert config == dataclasses.replace(RefineConfig(), learning_rate=3e-4, per_category=450_000,
                                          press_at_margin=True, pressed_seeds=tuple(range(100, 112)),
-                                         pressed_poses=120_000, eikonal_weight=0.5)  # fmt: skip
+                                         pressed_poses=120_000, eikonal_weight=0.5,
+                                         slope_floor_weight=30.0)  # fmt: skip
 
 
 def test_the_command_takes_no_training_options(tmp_path, capsys):

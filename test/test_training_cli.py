@@ -57,7 +57,7 @@ def test_the_output_directory_must_be_named(capsys):
     assert stopped.value.code == 2 and "--output" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("option", ["--eikonal-weight", "--overshoot-weight"])
+@pytest.mark.parametrize("option", ["--eikonal-weight", "--slope-floor-weight", "--overshoot-weight"])
 @pytest.mark.parametrize("value", ["nan", "inf", "-1", "heavy"])
 def test_a_loss_weight_must_be_a_finite_number_at_least_zero(option, value, tmp_path, capsys):
     """Refused at parsing, before the tables load or any pose is drawn (a NaN weight made every loss NaN)."""
