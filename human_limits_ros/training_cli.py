@@ -61,7 +61,7 @@ def loss_weight(text: str) -> float:
 
 
 def positive_number(text: str) -> float:
-    """A learning rate from the command line: a finite number > 0 (argparse's type)."""
+    """A learning rate or a scale from the command line: a finite number > 0 (argparse's type)."""
     return _finite_number(text, lambda rate: rate > 0.0, "> 0")
 
 
@@ -97,8 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--epochs", type=positive_count)
     parser.add_argument("--features", choices=FEATURE_SETS)
     parser.add_argument("--hidden", type=positive_count, nargs="+", help="hidden layer widths")
-    parser.add_argument("--fourier-features", type=int, help="number of random Fourier features")
-    parser.add_argument("--fourier-scale", type=float, help="standard deviation of the Fourier projection")
+    parser.add_argument("--fourier-features", type=positive_count,
+                        help="number of random Fourier features (the feature set says whether there are any)")
+    parser.add_argument("--fourier-scale", type=positive_number, help="standard deviation of the Fourier projection")
     parser.add_argument("--eikonal-weight", type=loss_weight, help="weight of the (|dC/dq| - 1)^2 term")
     parser.add_argument("--slope-floor-weight", type=loss_weight,
                         help=f"weight of the relu({TrainConfig().slope_floor:g} - |dC/dq|)^2 term")  # fmt: skip

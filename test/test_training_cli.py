@@ -66,10 +66,19 @@ def test_a_loss_weight_must_be_a_finite_number_at_least_zero(option, value, tmp_
     assert refused.value.code == 2 and "is not a finite number >= 0" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("option", ["--per-category", "--epochs", "--hidden", "--random-rays", "--bin-subdivision"])
+@pytest.mark.parametrize("option", ["--per-category", "--epochs", "--hidden", "--random-rays", "--bin-subdivision",
+                                    "--fourier-features"])
 @pytest.mark.parametrize("value", ["0", "-3", "2.5", "many"])
 def test_a_count_must_be_a_whole_number_above_zero(option, value, tmp_path, capsys):
     """Refused at parsing, before the tables load."""
     with pytest.raises(SystemExit) as refused:
         main(["--limb", "left_arm", "--output", str(tmp_path), option, value])
     assert refused.value.code == 2 and "is not a whole number > 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "wide"])
+def test_the_fourier_scale_must_be_a_finite_number_above_zero(value, tmp_path, capsys):
+    """Refused at parsing, before the tables load (a scale of 0 gives every pose the same Fourier features)."""
+    with pytest.raises(SystemExit) as refused:
+        main(["--limb", "left_arm", "--output", str(tmp_path), "--fourier-scale", value])
+    assert refused.value.code == 2 and "is not a finite number > 0" in capsys.readouterr().err
