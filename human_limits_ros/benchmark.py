@@ -13,7 +13,8 @@ its target:
   node's joint_states as a subscriber sees them (jitter, stamp to arrival);
 - projection of 10,000 invalid poses beside one batched evaluation of them, the two in turns (<= 10x);
 - the node's start, launch to its first CheckPose answer (<= 5 s), beside a bare rclpy node's launch to
-  the first answer of an empty service.
+  the first answer of an empty service; each limb's first SolveIK beside its second (the anchors IK and
+  projection start from are drawn at the start, not in a first request).
 Node and client share this machine's cores, so DDS figures include contention.
 ``--bodies`` runs the tracked bodies' benchmark instead (``bench_bodies``).
 The figures measured so far and what moved them: docs/benchmarks.md.
@@ -33,10 +34,11 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from geometry_msgs.msg import Point
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from human_limits_ros.srv import CheckBatch, CheckPose
+from human_limits_ros.srv import CheckBatch, CheckPose, SolveIK
 
 from . import bench_bodies
 from .bench_figures import Figure, print_section, progress
@@ -210,6 +212,26 @@ def bench_start(domain_id: int, parameters: dict[str, str]) -> tuple[list[Figure
             Figure("  the node's start / the bare node's", seconds / bare, "x")], process, client  # fmt: skip
 
 
+def bench_first_ik(client: LimitsClient, network_directory: str) -> list[Figure]:
+    """Each limb's first SolveIK round trip beside its second, to the same target (the neutral pose's end point)."""
+    progress("DDS: each limb's first SolveIK, then its second")
+    figures = []
+    for limb in LIMBS:
+        model = load_limb_model(limb, network_directory or None)
+        point = model.end_point(model.spec.neutral[None], jacobian=False)[0][0]
+        request = SolveIK.Request(limb=limb, target=Point(x=point[0], y=point[1], z=point[2]), enforce_limits=True)
+        seconds = []
+        for _ in range(2):
+            started = time.monotonic()
+            answer = client.call("solve_ik", request, timeout=30.0)
+            seconds.append(time.monotonic() - started)
+            if not answer.success:
+                raise RuntimeError(f"solve_ik refused the benchmark's {limb} request: {answer.message}")
+        figures += [Figure(f"{limb} first SolveIK round trip", seconds[0] * 1e3, "ms"),
+                    Figure(f"{limb}   / its second", seconds[0] / seconds[1], "x")]  # fmt: skip
+    return figures
+
+
 def bench_joint_states(client: LimitsClient, seconds: float, publish_rate: float) -> list[Figure | str]:
     """Intervals of joint_states at the subscriber, and the time from each stamp (its tick's time on the
     simulator's grid) to the message's arrival: the loop's lateness and DDS together."""
@@ -246,6 +268,7 @@ def bench_over_dds(domain_id: int, network_directory: str, quick: bool) -> tuple
         start, process, client = bench_start(domain_id, parameters)
         try:
             client.wait(30.0)
+            start += bench_first_ik(client, network_directory)
             services = bench_services(client, quick)
             joint_states = bench_joint_states(client, 3.0 if quick else 10.0, publish_rate=PUBLISH_RATE)
         finally:

@@ -50,7 +50,7 @@ from .limbs import get_limb
 from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
 from .model import LimbModel, ModelError, load_limb_model
 from .parameters import PARAMETERS, PARAMETERS_BY_NAME, Settings
-from .projection import check_margin, valid_anchors
+from .projection import check_margin, start_anchors, valid_anchors
 from .simulation_process import Simulation
 
 NODE_NAME = "human_limits"
@@ -115,8 +115,8 @@ class HumanLimitsNode(Node):
             self.models = {limb: load_limb_model(limb, self.settings.network_directory)
                            for limb in self.settings.joint_map.limbs}  # fmt: skip
             self._check_simulated_margin(self.settings)
-            for model in self.models.values():  # built now, before the threads that search with them
-                self.settings.joint_map.search_model(model)
+            for model in self.models.values():  # built, their anchors drawn, now: before the threads that search
+                start_anchors(self.settings.joint_map.search_model(model))  # with them, not in a first request
             self._check_projected_bodies(self.settings)
         except (ModelError, ValueError) as error:
             if self.simulation:
@@ -176,8 +176,7 @@ class HumanLimitsNode(Node):
 
     def _check_projected_bodies(self, settings: Settings) -> None:
         """ValueError if with bodies.project a limb's joints, within the URDF's limits, reach no pose at the safety
-        margin (what joint_states_valid projects to); else their anchor poses are drawn now, not in the first
-        state's projection."""
+        margin (what joint_states_valid projects to)."""
         if settings.bodies and settings.bodies.project:
             for model in self.models.values():
                 try:
