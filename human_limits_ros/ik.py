@@ -20,14 +20,12 @@ import numpy as np
 from .kinematics import check_poses
 from .limbs import LimbSpec
 from .model import LimbModel, valid
-from .projection import check_margin, project_to_valid, start_anchors, valid_anchors
+from .projection import ROUND_OFF, check_margin, project_to_valid, start_anchors, valid_anchors
 
 TOLERANCE = 1e-4  # metres: converged
-# A step is accepted only this far beyond the margin (radians): float32 evaluations of one pose differ with the
-# batch they are in and the path (batched or one-pose) by up to 2.4e-7 rad (measured), so that an answer at the
-# margin by one evaluation could be a hair below it by the next (the report once counted 8-15 % so). The descent
-# judges a step among the rows still descending, solve_ik judges the answers among all rows: different batches.
-ROUND_OFF = 1e-6
+# A step is accepted only ROUND_OFF beyond the margin (projection): an answer at the margin by one evaluation
+# could be a hair below it by the next (the report once counted 8-15 % so). The descent judges a step among the
+# rows still descending, solve_ik judges the answers among all rows: different batches.
 TARGET_BALL = 0.9  # random IK targets fill a ball of this share of the limb's reach
 RESTARTS = 8  # starts per target: the given pose and the valid anchors nearest the target (the node's default too)
 

@@ -24,6 +24,10 @@ MAX_ITERATIONS = 6  # batched evaluations of the poses still short, per pass
 MAX_STEP = 0.35  # radians per iteration: within the reach of one linearisation of a distance
 STALLED = 0.25  # a step that closes less than this share of the gap to the margin has met a local maximum
 OVERSHOOT = np.radians(0.1)  # aimed past the margin, so that round-off does not land just short of it
+# Radians a moved answer (projection's, IK's) keeps beyond the margin: float32 evaluations of one pose differ with
+# the batch they are in and the path (batched or one-pose) by up to 2.4e-7 rad (measured), so that any later
+# evaluation (CheckPose, one pose at a time) judges it at the margin too.
+ROUND_OFF = 1e-6
 MARGIN_RANGE = (np.radians(-5.0), np.radians(30.0))  # margins that mean something (radians)
 ANCHOR_CLEARANCE = np.radians(3.0)  # the anchors lie this far beyond the margin
 SEGMENT_POINTS = 4  # grid steps on the segment to an anchor (the anchor itself is not evaluated again) ...
@@ -119,7 +123,8 @@ def _newton(
 ) -> tuple[int, np.ndarray]:
     """Newton steps towards C = margin + OVERSHOOT for the poses ``active`` (q and their C in ``values``, in
     place: every pose leaves at a pose it was evaluated at); returns the poses evaluated and those that stalled
-    short of the margin (a local maximum of C, or still short at the end).
+    short of the margin (a local maximum of C, or still short at the end). A pose as given passes at the
+    margin (it comes back unchanged); a stepped one must pass it by ROUND_OFF.
 
     At a face of the box the gradient's outward part is dropped, so the steps slide along the face."""
     spec, evaluated = model.spec, 0
@@ -130,7 +135,7 @@ def _newton(
         value, grad = model.evaluate(q[active])
         evaluated += len(active)
         values[active] = value
-        short = value < margin
+        short = value < margin + (ROUND_OFF if iteration else 0.0)
         active, value, grad, gap_before = active[short], value[short], grad[short], margin - previous[active[short]]
         stuck = (value - previous[active] < STALLED * gap_before) | (iteration == MAX_ITERATIONS - 1)
         stalled.append(active[stuck])  # not stepped: they stay where they were evaluated
@@ -149,27 +154,29 @@ def _newton(
 
 def _first_at_margin(model: LimbModel, start: np.ndarray, anchor: np.ndarray, margin: float) -> tuple[np.ndarray, int]:
     """On each segment start -> anchor (the anchor beyond the margin; the segment takes the short way round the
-    full-circle DOFs, as nearest_anchors measures), a point with C >= margin close to the
+    full-circle DOFs, as nearest_anchors measures), a point with C >= margin + ROUND_OFF close to the
     first one: the inner points of a grid of SEGMENT_POINTS steps, then BISECTIONS halvings of the step that
     crosses the margin. Returns the points and the poses evaluated (the anchor is not evaluated again)."""
     grid = np.linspace(0.0, 1.0, SEGMENT_POINTS + 1)[1:]
     direction = joint_difference(model, anchor, start)  # the short way round on full-circle DOFs
     inner = start[:, None] + grid[None, :-1, None] * direction[:, None]
-    reached = model.value(inner.reshape(-1, start.shape[1])).reshape(len(start), -1) >= margin
+    goal = margin + ROUND_OFF
+    reached = model.value(inner.reshape(-1, start.shape[1])).reshape(len(start), -1) >= goal
     high = grid[np.argmax(np.concatenate([reached, np.ones((len(start), 1), bool)], axis=1), axis=1)]
     low = high - 1.0 / SEGMENT_POINTS
     for _ in range(BISECTIONS):
         middle = 0.5 * (low + high)
-        above = model.value(start + middle[:, None] * direction) >= margin
+        above = model.value(start + middle[:, None] * direction) >= goal
         high, low = np.where(above, middle, high), np.where(above, low, middle)
     return start + high[:, None] * direction, len(start) * (SEGMENT_POINTS - 1 + BISECTIONS)
 
 
-def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float = 0.0) -> Projection:
-    """Move each pose (N, n_dof) to a nearby pose inside the box with C >= margin (radians)."""
+def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float | None = None) -> Projection:
+    """Move each pose (N, n_dof) to a nearby pose inside the box with C >= margin (radians; None: the limb's
+    safety margin, as solve_ik and the node's services default to)."""
     spec = model.spec
     q0 = check_poses(spec, q0)
-    margin = check_margin(margin)
+    margin = check_margin(model.default_margin if margin is None else margin)
     anchors = valid_anchors(model, margin)  # first: a margin the network cannot reach is refused, not tried
     q = spec.clip_to_box(q0)
     value = np.empty(len(q))

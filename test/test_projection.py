@@ -6,6 +6,7 @@ import pytest
 from human_limits_ros.margins import perturbed_valid_poses
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.projection import (
+    ROUND_OFF,
     _first_at_margin,
     joint_distance,
     nearest_anchors,
@@ -47,6 +48,22 @@ def test_a_distance_is_the_way_there(model, rng):
     assert np.median(moved / expected) < 1.5 and np.percentile(moved / expected, 90) < 3.0
 
 
+def test_moved_answers_are_judged_at_the_margin_one_pose_at_a_time(model, rng):
+    """C of a pose differs by up to ~2.4e-7 between batches: a moved answer keeps ROUND_OFF beyond the margin,
+    so that CheckPose, evaluating it alone, calls it safe too. Without it, of 100,000 projections of uniform
+    invalid poses the closest answer lay 8e-8 beyond the margin (left arm, 2026-12-25)."""
+    spec = model.spec
+    q = spec.sample_box(150_000, rng)
+    invalid = q[model.value(q) < 0][:60_000]
+    margin = model.safety_margin
+    result = project_to_valid(model, invalid, margin)
+    assert result.success.all()
+    assert np.all(result.value >= margin + ROUND_OFF - 3e-7)  # the batch's own evaluation, within its spread
+    closest = np.argsort(result.value)[:100]
+    alone = np.array([model.value(result.positions[i : i + 1])[0] for i in closest])
+    assert np.all(alone >= margin + 0.5 * ROUND_OFF)
+
+
 def test_poses_at_the_margin_come_back_unchanged(model, rng):
     spec = model.spec
     q = spec.sample_box(2000, rng)
@@ -77,6 +94,7 @@ def test_outside_the_box_is_brought_inside(model):
     q[0, bounded] = spec.upper[bounded] + 0.3
     result = project_to_valid(model, q)
     assert result.success[0] and spec.in_box(result.positions)[0]
+    assert result.value[0] >= model.safety_margin  # by default the limb's safety margin, as solve_ik's
 
 
 @pytest.mark.parametrize("margin", [np.nan, np.inf, -0.2, 0.7])
