@@ -55,6 +55,11 @@ def valid(in_box: np.ndarray | bool, value: np.ndarray | float, margin: float = 
     return np.logical_and(in_box, np.asarray(value) > margin)
 
 
+def at_margin(in_box: np.ndarray | bool, value: np.ndarray | float, margin: float) -> np.ndarray:
+    """What projection, IK and the simulator hand back, and LimbCheck.safe: inside the box and C >= margin."""
+    return np.logical_and(in_box, np.asarray(value) >= margin)
+
+
 @njit(cache=True, fastmath=True, nogil=True, error_model="numpy")
 def tanh_layer(pre, bias, slope):  # pragma: no cover - compiled
     """A batch's hidden layer in place: pre (N, width) becomes tanh(pre + bias), slope its derivative 1 - tanh^2.
@@ -157,9 +162,9 @@ class LimbModel:
     def _output(self, q: np.ndarray, gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """The network's output z (N,) and dz/dq, before the output's transform (none for DISTANCE)."""
         q = check_poses(self.spec, q)
-        if len(q) == 1 and gradient:
+        if len(q) == 1:  # with or without the gradient, so that one pose's C does not depend on asking for it
             z, grad = network_output(q[0], self.network)
-            return np.array([z]), grad[None]
+            return np.array([z]), (grad[None] if gradient else None)
         if len(q) <= CHUNK:
             # Small products: BLAS threads only add start-up and spin-waits (measured 1.5-25x slower).
             with _BLAS.limit(limits=1, user_api="blas"):

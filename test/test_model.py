@@ -112,6 +112,17 @@ def test_single_pose_path_equals_the_batch_path(model, rng):
         np.testing.assert_allclose(one_grad, grad[i], atol=1e-5 * (1 + np.abs(grad[i]).max()))
 
 
+def test_one_poses_value_does_not_depend_on_asking_for_its_gradient(model, rng):
+    """CheckPose with and without with_gradient, and a projection's answer judged again, see the same C: the
+    batched path differed from the one-pose path by up to 1.5e-7, so that a pose at the margin was safe by one
+    and not by the other (2026-12-25)."""
+    for q in model.spec.sample_box(50, rng):
+        with_gradient, _ = model.evaluate(q[None])
+        alone, none = model.evaluate(q[None], gradient=False)
+        assert alone[0] == with_gradient[0] and none is None
+        assert model.value(q[None])[0] == with_gradient[0]
+
+
 @pytest.mark.parametrize(
     ("poses", "message"),
     [

@@ -64,6 +64,25 @@ def test_moved_answers_are_judged_at_the_margin_one_pose_at_a_time(model, rng):
     assert np.all(alone >= margin + 0.5 * ROUND_OFF)
 
 
+def test_a_pose_at_the_margin_by_a_hair_comes_back_unchanged_and_successful(model, rng):
+    """Poses bisected onto C = margin to within 1e-9 rad, one at a time, as ProjectPose gets them: unchanged, and
+    judged at the margin by the same C (ProjectPose answered "no pose at the margin found" for half of them when
+    one pose's C depended on asking for the gradient)."""
+    spec, margin = model.spec, model.safety_margin
+    q = spec.sample_box(40_000, rng)
+    value = model.value(q)
+    inside, outside = q[value > margin + 0.02][:20], q[value < margin - 0.02][:20]
+    for a, b in zip(inside, outside, strict=True):
+        low, high = 0.0, 1.0
+        for _ in range(40):
+            middle = 0.5 * (low + high)
+            low, high = (middle, high) if model.value((a + middle * (b - a))[None])[0] >= margin else (low, middle)
+        pose = (a + low * (b - a))[None]
+        result = project_to_valid(model, pose, margin)
+        np.testing.assert_array_equal(result.positions, pose)
+        assert result.success[0] and model.value(pose)[0] >= margin
+
+
 def test_poses_at_the_margin_come_back_unchanged(model, rng):
     spec = model.spec
     q = spec.sample_box(2000, rng)
