@@ -293,6 +293,7 @@ class HumanLimitsNode(Node):
             if initial.shape != (len(names),):
                 raise ValueError(f"{spec.name}: initial_positions must hold {len(names)} values ({', '.join(names)}) "
                                  f"or none, got {initial.size}")  # fmt: skip
+            joint_map.split(names, initial, what="initial_positions")  # ValueError naming a NaN or inf joint
         margin = requested_margin(request.margin, model)
         with self._heavy("solve_ik"):
             solution = solve_joints_ik(model, joint_map, target, initial, request.enforce_limits,

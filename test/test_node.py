@@ -433,7 +433,7 @@ BAD_REQUESTS = {
                    "initial_positions must hold 4 values (left_shoulder_z, left_shoulder_x"),
     "ik target": ("solve_ik", SolveIK.Request(limb="left_arm", target=Point(x=NAN)), "target must be finite"),
     "ik initial nan": ("solve_ik", SolveIK.Request(limb="left_arm", initial_positions=[0.1, 0.1, NAN, 0.1]),
-                       "hold NaN or inf"),
+                       "left_arm: initial_positions not finite: left_shoulder_y = nan"),
 }  # fmt: skip
 
 
