@@ -48,6 +48,7 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from .messages import check_verdict, radians_and_degrees
 
 DEFAULT_NODE = "/human_limits"
+DEFAULT_TIMEOUT = 5.0  # s a command waits for the node (--timeout), and LimitsClient.call
 SERVICES = {"check_pose": CheckPose, "check_batch": CheckBatch, "project_pose": ProjectPose, "solve_ik": SolveIK}
 EXIT_REFUSED, EXIT_UNAVAILABLE = 1, 3  # 2: a bad command line (argparse)
 # rmw_fastrtps (Jazzy) sends every response of a service to all of its clients, and a client keeps only its
@@ -172,7 +173,7 @@ class LimitsClient:
             if not client.service_is_ready():
                 raise NodeUnavailable(self._unavailable(f"{self.target}/{name} is not offered", timeout))
 
-    def call(self, service: str, request: Any, timeout: float = 5.0) -> Any:
+    def call(self, service: str, request: Any, timeout: float = DEFAULT_TIMEOUT) -> Any:
         """The node's response, or NodeUnavailable if the service is absent or silent for ``timeout`` s: one
         deadline for the service's discovery and its answer together. ValueError for a timeout that is not a
         finite number > 0 (``checked_timeout``).
@@ -420,8 +421,8 @@ def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--node", type=node_value, default=DEFAULT_NODE,
                         help=f"the node's name with namespace (default {DEFAULT_NODE})")  # fmt: skip
-    common.add_argument("--timeout", type=timeout_value, default=5.0,
-                        help="seconds to wait for the node, a finite number > 0 (default 5)")  # fmt: skip
+    common.add_argument("--timeout", type=timeout_value, default=DEFAULT_TIMEOUT,
+                        help=f"seconds to wait for the node, a number > 0 (default {DEFAULT_TIMEOUT:g})")  # fmt: skip
     common.add_argument("--json", action="store_true", help="print JSON instead of text")
     commands = parser.add_subparsers(dest="command", required=True)
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .kinematics import axis_rotation, forward_kinematics
-from .limbs import TWO_PI, LimbSpec
+from .limbs import FLEXION_DOF, TWO_PI, LimbSpec
 
 STRAIGHT = 1e-9  # |sin| of the elbow/knee angle below which the bend fixes no twist
 SINGULAR = 1e-9  # cos of the shoulder/hip's middle Euler angle below which q1 and q3 turn about one axis
@@ -30,6 +30,11 @@ def normalised(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return v / np.where(norm > 0, norm, 1.0)[..., None], norm
 
 
+def chord_angle(chord: np.ndarray) -> np.ndarray:
+    """The angle (rad) between two unit vectors from the length of their difference."""
+    return 2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0))
+
+
 def coordinates(spec: LimbSpec, directions: np.ndarray) -> np.ndarray:
     """q (N, n_dof) whose segment directions (kinematics.forward_kinematics) are ``directions``.
 
@@ -43,10 +48,10 @@ def coordinates(spec: LimbSpec, directions: np.ndarray) -> np.ndarray:
     d, _ = normalised(np.asarray(directions, dtype=float))
     u, w = d[:, 0], d[:, 1]
     q = np.tile(np.asarray(spec.neutral, dtype=float), (len(d), 1))
-    flexion_sign = spec.joint_axes[3].sign  # the elbow turns by Rx(q4), the knee by Rx(-q4)
+    flexion_sign = spec.joint_axes[FLEXION_DOF].sign  # the elbow turns by Rx(q4), the knee by Rx(-q4)
     cos4 = np.clip(np.sum(u * w, axis=-1), -1.0, 1.0)
     bend, sin4 = normalised(w - cos4[:, None] * u)
-    q[:, 3] = np.arctan2(sin4, cos4)
+    q[:, FLEXION_DOF] = np.arctan2(sin4, cos4)
     # w = cos q4 u - sign sin q4 r_z, with r_z the shoulder/hip frame's third axis and r_y = -u.
     r_z = -flexion_sign * bend
     known = sin4 > STRAIGHT
@@ -74,7 +79,7 @@ def coordinates(spec: LimbSpec, directions: np.ndarray) -> np.ndarray:
     if d.shape[1] == 3:
         shank = (
             axis_rotation(2, q[:, 0]) @ axis_rotation(0, -q[:, 1]) @ axis_rotation(1, q[:, 2])
-            @ axis_rotation(0, flexion_sign * q[:, 3])
+            @ axis_rotation(0, flexion_sign * q[:, FLEXION_DOF])
         )  # fmt: skip
         foot = np.einsum("nji,nj->ni", shank, d[:, 2])  # heel to toe in the shank frame
         sole = np.hypot(foot[:, 1], foot[:, 2])

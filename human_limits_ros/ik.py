@@ -23,12 +23,8 @@ from .model import LimbModel, valid
 from .projection import ROUND_OFF, check_margin, project_to_valid, start_anchors, valid_anchors
 
 TOLERANCE = 1e-4  # metres: converged
-# A step is accepted only ROUND_OFF beyond the margin (projection): an answer at the margin by one evaluation
-# could be a hair below it by the next (the report once counted 8-15 % so). The descent judges a step among the
-# rows still descending, solve_ik judges the answers among all rows: different batches.
 TARGET_BALL = 0.9  # random IK targets fill a ball of this share of the limb's reach
 RESTARTS = 8  # starts per target: the given pose and the valid anchors nearest the target (the node's default too)
-
 
 
 @dataclass(frozen=True)
@@ -95,6 +91,8 @@ def _descend(model, targets, q, enforce, goal, lengths, iterations):
         if enforce:  # C only where the step reaches closer
             closer = np.flatnonzero(accept)
             new_value, new_grad = model.evaluate(candidate[closer])
+            # ROUND_OFF beyond the margin: judged here among the rows still descending, the answers are judged
+            # again among all rows, a different batch (at the margin exactly, the report once found 8-15 % below)
             held = new_value >= goal + ROUND_OFF
             accept[closer[~held]] = False
             value[rows[closer[held]]], grad[rows[closer[held]]] = new_value[held], new_grad[held]

@@ -23,7 +23,7 @@ import numpy as np
 from .ik import solve_ik
 from .kinematics import check_poses
 from .limbs import get_limb
-from .model import LimbModel, valid
+from .model import LimbModel, at_margin, valid
 from .projection import joint_distance, project_to_valid
 
 
@@ -44,7 +44,7 @@ class Judgement:
 
     @property
     def safe(self) -> np.ndarray:
-        return self.in_box & (self.value >= self.margin)
+        return at_margin(self.in_box, self.value, self.margin)
 
 
 @dataclass(frozen=True)
@@ -149,7 +149,6 @@ class JointMap:
             updated[[index[name] for name in self.names(limb)]] = array
         return updated
 
-
     # -- the limb's coordinates: here the joints are q itself (urdf_joints.UrdfJointMap maps a URDF's) ------
     def to_limb(self, limb: str, values: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """q (N, n_dof) of the limb's joint values (N, n_joints), and J = dq/d(joint values) (N, n_dof, n_joints),
@@ -219,7 +218,7 @@ def project_joints(model: LimbModel, joint_map: JointMap, values: np.ndarray, ma
     values = np.atleast_2d(np.asarray(values, dtype=float))
     answer = joint_map.project(model, values, margin)
     judged = joint_map.judge(model, answer)
-    return JointProjection(values=answer, judgement=judged, success=judged.in_box & (judged.value >= margin),
+    return JointProjection(values=answer, judgement=judged, success=at_margin(judged.in_box, judged.value, margin),
                            distance=joint_map.distance(model, answer, values))  # fmt: skip
 
 

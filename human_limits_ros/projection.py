@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from .kinematics import check_poses
 from .limbs import wrapped_difference
-from .model import LimbModel
+from .model import LimbModel, at_margin
 
 MAX_ITERATIONS = 6  # batched evaluations of the poses still short, per pass
 MAX_STEP = 0.35  # radians per iteration: within the reach of one linearisation of a distance
@@ -188,7 +188,7 @@ def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float | None = No
     return Projection(
         positions=q,
         value=value,
-        success=(value >= margin) & spec.in_box(q),
+        success=at_margin(spec.in_box(q), value, margin),
         distance=joint_distance(model, q, q0),
         evaluations=-(-evaluated // max(1, len(q))),
     )

@@ -22,6 +22,7 @@ from .kinematics import checked_lengths
 from .lcp import Box
 from .limbs import LimbSpec, get_limb, wrapped_difference
 from .model import LimbModel, load_limb_model
+from .projection import joint_distance
 from .sim_step import (
     ACTIVATIONS,
     DIVERGED_SPEED,
@@ -174,7 +175,7 @@ class LimbSimulator:
         valid = samples[self.model.value(samples) > NEUTRAL_MARGIN]
         if len(valid) == 0:
             raise RuntimeError(f"{spec.name}: the network finds no clearly valid pose")
-        return valid[np.argmin(np.linalg.norm(valid - spec.neutral, axis=1))]
+        return valid[np.argmin(joint_distance(self.model, valid, spec.neutral[None]))]
 
     def reset(self, q: Sequence[float] | None = None, velocities: Sequence[float] | None = None) -> None:
         """Start over at time 0 at pose q (default: neutral_pose()), at rest unless velocities are given.

@@ -24,9 +24,9 @@ import pinocchio as pin
 import yaml
 
 from .chain import RevoluteChain
-from .directions import coordinates, normalised, segment_directions
+from .directions import chord_angle, coordinates, normalised, segment_directions
 from .kinematics import check_poses
-from .limbs import DOWN, FORWARD, JointBox, LimbSpec, frozen, get_limb
+from .limbs import DOWN, FLEXION_DOF, FORWARD, JointBox, LimbSpec, frozen, get_limb
 
 SEGMENT_LINKS = ("torso", "upper", "lower", "end")
 TOE = "toe"
@@ -313,7 +313,7 @@ class UrdfLimb:
         theirs = derivative.reshape(len(q), 3 * n_segments, self.n_joints)
         jac = np.zeros((len(q), self.spec.n_dof, self.n_joints))
         # Where D has full rank, (D^T D)^-1 D^T E; near the degenerate poses the pseudo-inverse.
-        degenerate = (np.abs(np.sin(q[:, 3])) < 1e-3) | (np.abs(np.cos(q[:, 1])) < 1e-3)
+        degenerate = (np.abs(np.sin(q[:, FLEXION_DOF])) < 1e-3) | (np.abs(np.cos(q[:, 1])) < 1e-3)
         if n_segments == 3:
             degenerate |= np.abs(np.cos(q[:, 5])) < 1e-3
         regular, singular = np.flatnonzero(~degenerate), np.flatnonzero(degenerate)
@@ -331,7 +331,7 @@ class UrdfLimb:
         theirs, _ = self.directions(values)
         ours, _ = segment_directions(self.spec, check_poses(self.spec, np.atleast_2d(q)))
         gap = np.linalg.norm(theirs - ours[:, : theirs.shape[1]], axis=-1)
-        error = np.max(2.0 * np.arcsin(np.clip(gap / 2.0, 0.0, 1.0)), axis=-1)
+        error = np.max(chord_angle(gap), axis=-1)
         return error[0] if values.ndim == 1 and np.ndim(q) == 1 else error
 
     def from_limb(self, q: np.ndarray, seed: np.ndarray | None = None, tracking: bool = False,
@@ -402,7 +402,7 @@ class UrdfLimb:
             damping[active] = np.where(better, np.maximum(damping[active] / 3.0, 1e-9), damping[active] * 5.0)
         final, _ = self.directions(x)
         gap = np.linalg.norm(final - target, axis=-1)
-        return x, np.max(2.0 * np.arcsin(np.clip(gap / 2.0, 0.0, 1.0)), axis=-1)
+        return x, np.max(chord_angle(gap), axis=-1)
 
 
 @dataclass(frozen=True)
