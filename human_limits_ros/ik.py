@@ -118,17 +118,23 @@ def solve_ik(
     ``initial`` (N, n_dof) or None (the neutral pose). With ``enforce_limits`` the answers keep
     C >= margin (None: the limb's safety margin); without, only the box holds and ``margin``, checked, is
     not used: the restarts start from poses at the safety margin (projection.start_anchors). A start that
-    cannot be brought to the margin starts clipped to the box.
+    cannot be brought to the margin starts clipped to the box. ``restarts``: starts per target, at least 1.
     """
     spec = model.spec
     targets = np.asarray(targets, dtype=float)
     if targets.ndim != 2 or targets.shape[1] != 3 or not np.all(np.isfinite(targets)):
         raise ValueError(f"targets must be finite points of shape (N, 3), got shape {targets.shape}")
+    for name, number, least in (("restarts", restarts, 1), ("iterations", iterations, 0)):
+        if isinstance(number, bool) or not isinstance(number, int | np.integer) or number < least:
+            raise ValueError(f"{name} must be a whole number >= {least}, got {number!r}")
     count = len(targets)
     first = np.tile(spec.neutral, (count, 1)) if initial is None else check_poses(spec, initial)
     if len(first) != count:
         raise ValueError(f"{len(first)} initial poses for {count} targets")
     goal = check_margin(model.default_margin if margin is None else margin)
+    if not count:  # as a batched evaluation or projection of no poses
+        empty = np.zeros(0)
+        return IKSolution(positions=first, reach_error=empty, value=empty, valid=np.zeros(0, dtype=bool))
     first = spec.clip_to_box(first)
     if enforce_limits:
         projected = project_to_valid(model, first, goal)

@@ -151,6 +151,20 @@ def test_bad_targets_are_refused(model, targets):
         solve_ik(model, targets)
 
 
+@pytest.mark.parametrize(("settings", "message"), [({"restarts": 0}, "restarts must be a whole number >= 1, got 0"),
+                                                  ({"restarts": 2.5}, "restarts must be a whole number >= 1"),
+                                                  ({"iterations": -1}, "iterations must be a whole number >= 0")])
+def test_bad_restarts_and_iterations_are_refused_not_clamped(model, settings, message):
+    with pytest.raises(ValueError, match=message):
+        solve_ik(model, np.zeros((1, 3)), **settings)
+
+
+def test_no_targets_give_no_answers(model):
+    solution = solve_ik(model, np.zeros((0, 3)))
+    assert solution.positions.shape == (0, model.spec.n_dof) and solution.reach_error.shape == (0,)
+    assert solution.value.shape == solution.valid.shape == (0,)
+
+
 @pytest.mark.parametrize("margin", [np.nan, 1.0])
 def test_bad_margins_are_refused(model, margin):
     with pytest.raises(ValueError, match="margin"):
