@@ -115,8 +115,10 @@ class HumanLimitsNode(Node):
             self.models = {limb: load_limb_model(limb, self.settings.network_directory)
                            for limb in self.settings.joint_map.limbs}  # fmt: skip
             self._check_simulated_margin(self.settings)
-            for model in self.models.values():  # built, their anchors drawn, now: before the threads that search
-                start_anchors(self.settings.joint_map.search_model(model))  # with them, not in a first request
+            for model in self.models.values():  # built now, before the threads that search with them; their
+                space = self.settings.joint_map.search_model(model)  # anchors drawn while the simulation process
+                if self.simulation:  # starts, which the node waits for anyway (without: in the first request)
+                    start_anchors(space)
             self._check_projected_bodies(self.settings)
         except (ModelError, ValueError) as error:
             if self.simulation:
