@@ -13,8 +13,8 @@ its target:
   node's joint_states as a subscriber sees them (jitter, stamp to arrival);
 - projection of 10,000 invalid poses beside one batched evaluation of them, the two in turns (<= 10x);
 - the node's start, launch to its first CheckPose answer (<= 5 s), beside a bare rclpy node's launch to
-  the first answer of an empty service; each limb's first SolveIK beside its second (the anchors IK and
-  projection start from are drawn at the start, not in a first request).
+  the first answer of an empty service; each limb's first SolveIK beside its second (a node that simulates,
+  as this one does, draws the anchors IK and projection start from as it starts, not in a first request).
 Node and client share this machine's cores, so DDS figures include contention.
 ``--bodies`` runs the tracked bodies' benchmark instead (``bench_bodies``).
 The figures measured so far and what moved them: docs/benchmarks.md.
