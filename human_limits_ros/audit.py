@@ -29,7 +29,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from tqdm import tqdm
 
-from .joint_map import JointMap
+from .joint_map import JointMap, repeated_names
 from .limbs import LIMBS
 from .model import LimbModel, ModelError, load_limb_model
 from .urdf import one_line
@@ -151,6 +151,10 @@ def limb_frames(joint_map: JointMap, limb: str, frames: Frames) -> tuple[np.ndar
         column = {name: i for i, name in enumerate(group_names)}
         present = [name in column for name in names]
         if not any(present):
+            continue
+        repeated = [name for name in repeated_names(group_names) if name in names]
+        if repeated:  # the node refuses such a message too (JointMap.split)
+            reasons.append(f"{len(rows)} frames name {', '.join(repeated)} more than once")
             continue
         if not all(present):
             missing = [name for name, here in zip(names, present, strict=True) if not here]

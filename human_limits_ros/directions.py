@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .kinematics import axis_rotation, forward_kinematics
-from .limbs import FLEXION_DOF, TWO_PI, LimbSpec
+from .limbs import FLEXION_DOF, LimbSpec, wrapped_angle
 
 STRAIGHT = 1e-9  # |sin| of the elbow/knee angle below which the bend fixes no twist
 SINGULAR = 1e-9  # cos of the shoulder/hip's middle Euler angle below which q1 and q3 turn about one axis
@@ -18,10 +18,6 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b of (N, 3) vectors (np.cross costs tens of microseconds on a few vectors)."""
     (a1, a2, a3), (b1, b2, b3) = a.T, b.T
     return np.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return np.mod(angle, TWO_PI)
 
 
 def normalised(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -75,7 +71,7 @@ def coordinates(spec: LimbSpec, directions: np.ndarray) -> np.ndarray:
     psi = np.where(psi > high, psi - np.pi, np.where(psi < low, psi + np.pi, psi))
     phi = np.where(flip, phi + np.pi, phi)
     theta = np.where(flip, np.pi - theta, theta)
-    q[:, 0], q[:, 1], q[:, 2] = _wrap(phi), _wrap(-theta), psi
+    q[:, 0], q[:, 1], q[:, 2] = wrapped_angle(phi), wrapped_angle(-theta), psi
     if d.shape[1] == 3:
         shank = (
             axis_rotation(2, q[:, 0]) @ axis_rotation(0, -q[:, 1]) @ axis_rotation(1, q[:, 2])

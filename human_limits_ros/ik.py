@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kinematics import check_poses
-from .limbs import LimbSpec
-from .model import LimbModel, valid
-from .projection import ROUND_OFF, check_margin, project_to_valid, start_anchors, valid_anchors
+from .limbs import LimbSpec, wrapped_angle
+from .model import LimbModel, check_margin, valid
+from .projection import ROUND_OFF, project_to_valid, start_anchors, valid_anchors
 
 TOLERANCE = 1e-4  # metres: converged
 TARGET_BALL = 0.9  # random IK targets fill a ball of this share of the limb's reach
@@ -119,6 +119,7 @@ def solve_ik(
     C >= margin (None: the limb's safety margin); without, only the box holds and ``margin``, checked, is
     not used: the restarts start from poses at the safety margin (projection.start_anchors). A start that
     cannot be brought to the margin starts clipped to the box. ``restarts``: starts per target, at least 1.
+    The answers' full-circle DOFs lie in [0, 2 pi).
     """
     spec = model.spec
     targets = np.asarray(targets, dtype=float)
@@ -154,6 +155,8 @@ def solve_ik(
         lengths,
         iterations,
     )
+    # The full-circle DOFs in [0, 2 pi), as the box samples them: far targets turn them by thousands of radians
+    flat_q = np.where(spec.periodic, wrapped_angle(flat_q), flat_q)
     flat_error, flat_value = flat_error.reshape(count, -1), model.value(flat_q).reshape(count, -1)
     if enforce_limits:  # a start that could not be made valid must not win
         flat_error = np.where(flat_value >= goal, flat_error, np.inf)

@@ -139,15 +139,25 @@ class JointMap:
     def join(self, arrays: Mapping[str, np.ndarray]) -> tuple[list[str], np.ndarray]:
         """Names and concatenated values of the given limbs, in the order given: the reverse of ``split``."""
         names = [name for limb in arrays for name in self.names(limb)]
-        return names, np.concatenate([np.asarray(array, dtype=float) for array in arrays.values()])
+        return names, np.concatenate([self._limb_values(limb, array) for limb, array in arrays.items()])
 
     def replace(self, names: Sequence[str], values: Sequence[float], arrays: Mapping[str, np.ndarray]) -> np.ndarray:
         """A copy of ``values`` (ordered as ``names``) with the given limbs' joints set from ``arrays``."""
         index = {name: i for i, name in enumerate(names)}
         updated = np.array(values, dtype=float)
         for limb, array in arrays.items():
-            updated[[index[name] for name in self.names(limb)]] = array
+            missing = [name for name in self.names(limb) if name not in index]
+            if missing:
+                raise ValueError(f"{limb}: the names lack {', '.join(missing)}")
+            updated[[index[name] for name in self.names(limb)]] = self._limb_values(limb, array)
         return updated
+
+    def _limb_values(self, limb: str, array: np.ndarray) -> np.ndarray:
+        """One value per joint of the limb, as floats, else ValueError."""
+        values, count = np.asarray(array, dtype=float), len(self.names(limb))
+        if values.shape != (count,):
+            raise ValueError(f"{limb}: need {count} joint values ({', '.join(self.names(limb))}), got {values.shape}")
+        return values
 
     # -- the limb's coordinates: here the joints are q itself (urdf_joints.UrdfJointMap maps a URDF's) ------
     def to_limb(self, limb: str, values: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:

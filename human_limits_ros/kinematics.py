@@ -32,7 +32,9 @@ def axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
 
 
 def check_poses(spec: LimbSpec, q: np.ndarray) -> np.ndarray:
-    """Validate a batch of poses: (N, n_dof) finite floats, else ValueError saying which."""
+    """Validate a batch of poses: (N, n_dof) finite real numbers, as floats, else ValueError saying which."""
+    if np.iscomplexobj(q):
+        raise ValueError(f"{spec.name}: poses must be real numbers, got complex ones")
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != spec.n_dof:
         raise ValueError(
@@ -50,11 +52,13 @@ def check_poses(spec: LimbSpec, q: np.ndarray) -> np.ndarray:
 
 
 def checked_lengths(spec: LimbSpec, lengths: Sequence[float] | None) -> np.ndarray:
-    """The limb's segment lengths (m; None: its defaults), or ValueError unless they are one positive number per
-    segment."""
+    """The limb's segment lengths (m; None: its defaults), or ValueError unless they are one positive, finite
+    number per segment."""
     lengths = np.asarray(spec.segment_lengths if lengths is None else lengths, dtype=float)
-    if lengths.shape != (len(spec.segment_directions),) or not np.all(lengths > 0):
-        raise ValueError(f"{spec.name}: need {len(spec.segment_directions)} positive segment lengths, got {lengths}")
+    if lengths.shape != (len(spec.segment_directions),) or not np.all((lengths > 0) & np.isfinite(lengths)):
+        raise ValueError(
+            f"{spec.name}: need {len(spec.segment_directions)} positive, finite segment lengths, got {lengths}"
+        )
     return lengths
 
 
@@ -119,7 +123,7 @@ def forward_kinematics(
     """
     chain = chain_arrays(spec)
     offsets = chain.directions * checked_lengths(spec, lengths)[:, None]
-    q = np.ascontiguousarray(q, dtype=float)
+    q = np.ascontiguousarray(check_poses(spec, q))  # the compiled chain reads n_dof columns of its axes
     points, jac = chain_kinematics(q, chain.axes, chain.signs, chain.points, offsets, jacobian)
     return points, (jac if jacobian else None)
 

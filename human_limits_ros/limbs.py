@@ -47,13 +47,13 @@ class JointBox:
         return len(self.dof_names)
 
     def in_box(self, q: np.ndarray) -> np.ndarray:
-        """(N,) bool: every bounded coordinate inside its closed box interval.
+        """(N,) bool: every bounded coordinate inside its closed box interval, every full-circle one finite.
 
         A pose within BOX_TOLERANCE of a face counts as inside: a simulator's
         limit solver leaves positions that far out while resting on a face.
         """
         inside = (q >= self.lower - BOX_TOLERANCE) & (q <= self.upper + BOX_TOLERANCE)
-        return np.all(inside | self.periodic, axis=-1)
+        return np.all(inside | (self.periodic & np.isfinite(q)), axis=-1)
 
     def sample_box(self, count: int, rng: np.random.Generator) -> np.ndarray:
         """(count, n_dof) poses drawn uniformly from the box (periodic coordinates over [lower, upper))."""
@@ -126,6 +126,12 @@ LEG_JOINT_AXES = (
     JointAxis(1, 1.0, 2),
 )
 DOWN, FORWARD = (0.0, -1.0, 0.0), (0.0, 0.0, -1.0)  # the agent faces -z, +y is up
+
+
+def wrapped_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles in [0, 2 pi): np.mod alone rounds a tiny negative angle up to 2 pi itself."""
+    wrapped = np.mod(angle, TWO_PI)
+    return np.where(wrapped < TWO_PI, wrapped, 0.0)
 
 
 def wrapped_difference(a: np.ndarray, b: np.ndarray, periodic: np.ndarray | bool = True) -> np.ndarray:

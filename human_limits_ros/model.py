@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import numbers
 import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -53,6 +54,23 @@ OUTPUTS = (DISTANCE, SIGMOID)
 def valid(in_box: np.ndarray | bool, value: np.ndarray | float, margin: float = 0.0) -> np.ndarray:
     """The project's one validity rule: inside the training box and C > margin (docs/conventions.md)."""
     return np.logical_and(in_box, np.asarray(value) > margin)
+
+
+MARGIN_RANGE = (np.radians(-5.0), np.radians(30.0))  # margins on C that mean something (radians)
+
+
+def check_margin(margin: float) -> float:
+    """The margin (radians) if it means something, else ValueError saying so."""
+    if isinstance(margin, bool) or not isinstance(margin, numbers.Real):
+        raise ValueError(f"margin must be a number of radians, got {margin!r}")
+    margin = float(margin)
+    low, high = MARGIN_RANGE
+    if not np.isfinite(margin) or not low <= margin <= high:
+        raise ValueError(
+            f"margin must be a finite number of radians in [{low:.4f}, {high:.4f}] "
+            f"([{np.degrees(low):g}°, {np.degrees(high):g}°]), got {margin}"
+        )
+    return margin
 
 
 def at_margin(in_box: np.ndarray | bool, value: np.ndarray | float, margin: float) -> np.ndarray:
@@ -221,8 +239,8 @@ class LimbModel:
         return self.spec.in_box(check_poses(self.spec, q))
 
     def is_valid(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
-        """(N,) bool: inside the box and C > margin (radians for the shipped networks)."""
-        return valid(self.in_box(q), self.value(q), margin)
+        """(N,) bool: inside the box and C > margin (radians for the shipped networks; ``check_margin``)."""
+        return valid(self.in_box(q), self.value(q), check_margin(margin))
 
 
 def sha256_file(path: Path) -> str:

@@ -48,9 +48,9 @@ from .joint_map import JointMap, project_joints, solve_joints_ik
 from .launcher import SimulationChild
 from .limbs import get_limb
 from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
-from .model import LimbModel, ModelError, load_limb_model
+from .model import LimbModel, ModelError, check_margin, load_limb_model
 from .parameters import PARAMETERS, PARAMETERS_BY_NAME, Settings
-from .projection import check_margin, start_anchors, valid_anchors
+from .projection import start_anchors, valid_anchors
 from .simulation_process import Simulation
 
 NODE_NAME = "human_limits"
@@ -85,7 +85,7 @@ def answers_bad_input(handler: Callable) -> Callable:
 
 def requested_margin(margin: Sequence[float], model: LimbModel) -> float:
     """A request's optional margin (radians; empty = the limb's safety margin), checked: ValueError if it is not
-    finite or means nothing (projection.MARGIN_RANGE)."""
+    finite or means nothing (model.MARGIN_RANGE)."""
     return check_margin(margin[0] if len(margin) else model.default_margin)
 
 

@@ -24,7 +24,7 @@ from .ik import RESTARTS
 from .joint_map import JointMap
 from .kinematics import checked_lengths
 from .limbs import LIMBS, get_limb
-from .projection import MARGIN_RANGE
+from .model import MARGIN_RANGE
 from .sim import CORRELATION_TIME, EXPLORATION_TORQUE, MAX_DT
 from .urdf_joints import ROS4HRI_LINKS, UrdfJointMap, urdf_joint_map
 

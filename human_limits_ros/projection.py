@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from .kinematics import check_poses
 from .limbs import wrapped_difference
-from .model import LimbModel, at_margin
+from .model import LimbModel, at_margin, check_margin
 
 MAX_ITERATIONS = 6  # batched evaluations of the poses still short, per pass
 MAX_STEP = 0.35  # radians per iteration: within the reach of one linearisation of a distance
@@ -28,22 +28,9 @@ OVERSHOOT = np.radians(0.1)  # aimed past the margin, so that round-off does not
 # the batch they are in and the path (batched or one-pose) by up to 2.4e-7 rad (measured), so that any later
 # evaluation (CheckPose, one pose at a time) judges it at the margin too.
 ROUND_OFF = 1e-6
-MARGIN_RANGE = (np.radians(-5.0), np.radians(30.0))  # margins that mean something (radians)
 ANCHOR_CLEARANCE = np.radians(3.0)  # the anchors lie this far beyond the margin
 SEGMENT_POINTS = 4  # grid steps on the segment to an anchor (the anchor itself is not evaluated again) ...
 BISECTIONS = 2  # ... then halvings of the step that crosses the margin: the first point there to 1/16
-
-
-def check_margin(margin: float) -> float:
-    """The margin (radians) if it means something, else ValueError saying so."""
-    margin = float(margin)
-    low, high = MARGIN_RANGE
-    if not np.isfinite(margin) or not low <= margin <= high:
-        raise ValueError(
-            f"margin must be a finite number of radians in [{low:.4f}, {high:.4f}] "
-            f"([{np.degrees(low):g}°, {np.degrees(high):g}°]), got {margin}"
-        )
-    return margin
 
 
 @dataclass(frozen=True)
@@ -178,7 +165,7 @@ def project_to_valid(model: LimbModel, q0: np.ndarray, margin: float | None = No
     q0 = check_poses(spec, q0)
     margin = check_margin(model.default_margin if margin is None else margin)
     anchors = valid_anchors(model, margin)  # first: a margin the network cannot reach is refused, not tried
-    q = spec.clip_to_box(q0)
+    q = np.where(spec.in_box(q0)[:, None], q0, spec.clip_to_box(q0))  # in the box within its tolerance: as given
     value = np.empty(len(q))
     evaluated, stuck = _newton(model, q, value, np.arange(len(q)), margin)
     if stuck.size:

@@ -12,6 +12,7 @@ scheme and its measured reasons: docs/simulator.md; the dartpy facts it relies o
 from __future__ import annotations
 
 import math
+import numbers
 import threading
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -21,7 +22,7 @@ import numpy as np
 from .kinematics import checked_lengths
 from .lcp import Box
 from .limbs import LimbSpec, get_limb, wrapped_difference
-from .model import LimbModel, load_limb_model
+from .model import LimbModel, check_margin, load_limb_model
 from .projection import joint_distance
 from .sim_step import (
     ACTIVATIONS,
@@ -146,9 +147,10 @@ class LimbSimulator:
 
     @margin.setter
     def margin(self, margin: float) -> None:
-        margin = float(margin)
-        if not np.isfinite(margin):
-            raise ValueError(f"{self.spec.name}: margin must be finite, got {margin}")
+        try:
+            margin = check_margin(margin)
+        except ValueError as error:
+            raise ValueError(f"{self.spec.name}: {error}") from None
         with self._lock:
             self._margin = margin
 
@@ -218,6 +220,8 @@ class LimbSimulator:
         return int(self._counts[ACTIVATIONS])
 
     def _checked(self, values: Sequence[float], what: str) -> np.ndarray:
+        if np.iscomplexobj(values):
+            raise ValueError(f"{self.spec.name}: {what} must be real numbers, got complex ones")
         values = np.array(values, dtype=float)
         if values.shape != (self.spec.n_dof,):
             raise ValueError(
@@ -232,9 +236,9 @@ class LimbSimulator:
     # -- stepping -------------------------------------------------------------------------------------
     def step(self, torque: Sequence[float]) -> None:
         """Advance one dt under generalised torques (N m) in the project's q order and sign."""
-        torque = np.array(torque, dtype=float)  # a copy: the snapshot keeps it
-        if torque.shape != self._no_torque.shape or not all_finite(torque):
-            self._checked(torque, "torque")
+        torque = np.array(torque)  # a copy: the snapshot keeps it
+        if torque.dtype != np.float64 or torque.shape != self._no_torque.shape or not all_finite(torque):
+            torque = self._checked(torque, "torque")  # refuses what is not n_dof finite real numbers
         with self._lock:
             if self._diverged:
                 raise SimulationDiverged(f"{self.spec.name}: the simulation diverged; call reset()")
@@ -355,7 +359,13 @@ class LimbSimulator:
         """Hold DOFs (indices) at the current pose, or at ``at`` (project coordinates), by joint springs.
 
         DART integrates joint springs implicitly (they enter W = (M + dt D + dt^2 K)^-1), so a stiff hold
-        stays stable and the constraint solve stays exact. Stiffness 0 releases."""
+        stays stable and the constraint solve stays exact. Stiffness (N m / rad, finite, >= 0) 0 releases."""
+        n_dof = self.spec.n_dof
+        if not all(isinstance(dof, numbers.Integral) and not isinstance(dof, bool) and 0 <= dof < n_dof
+                   for dof in dofs):  # fmt: skip
+            raise ValueError(f"{self.spec.name}: dofs must be indices in [0, {n_dof}), got {list(dofs)}")
+        if isinstance(stiffness, bool) or not isinstance(stiffness, numbers.Real) or not 0 <= stiffness < np.inf:
+            raise ValueError(f"{self.spec.name}: stiffness must be a finite number >= 0, got {stiffness!r}")
         target = self.positions if at is None else self._checked(at, "hold pose")
         with self._lock:
             # DART keeps periodic angles unwrapped: rest at its own coordinate plus the shortest way there.

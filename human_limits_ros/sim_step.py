@@ -312,7 +312,8 @@ def to_project(q, v, signs, periodic, positions, velocities):  # pragma: no cove
         sane &= np.isfinite(q[j]) and np.isfinite(v[j]) and abs(v[j]) < DIVERGED_SPEED
         positions[j] = signs[j] * q[j]
         if periodic[j]:
-            positions[j] %= 2.0 * np.pi
+            wrapped = positions[j] % (2.0 * np.pi)
+            positions[j] = wrapped if wrapped < 2.0 * np.pi else 0.0  # a tiny negative angle rounds up to 2 pi
         velocities[j] = signs[j] * v[j]
     return sane
 

@@ -24,8 +24,8 @@ from .ik import solve_ik
 from .joint_map import JointMap, repeated_names
 from .kinematics import check_poses
 from .limbs import JointBox, frozen, get_limb, wrapped_difference
-from .model import LimbModel
-from .projection import MARGIN_RANGE, project_to_valid
+from .model import MARGIN_RANGE, LimbModel
+from .projection import project_to_valid
 from .urdf import UrdfLimb, load_links, one_line
 
 ROS4HRI_LINKS = "ros4hri_links.yaml"
@@ -62,7 +62,7 @@ class JointSpaceModel:
 
     Where the joints map outside the training box in q (ISB's leg with its knee straight within a degree, where the
     shank's twist and so the ankle's angles are ill-defined), C means nothing and no margin is met: the value is
-    the lowest margin accepted (projection.MARGIN_RANGE) minus the largest excess beyond the box, its gradient
+    the lowest margin accepted (model.MARGIN_RANGE) minus the largest excess beyond the box, its gradient
     the way back."""
 
     model: LimbModel

@@ -147,6 +147,21 @@ def test_frames_outside_the_box_are_counted_as_such(tmp_path, networks, models, 
     assert "out of box" in header and cells[:3] == ["left_arm", "15", "33.3%"] and cells[4] == "33.3%"
 
 
+def test_frames_that_name_a_joint_twice_are_left_out_with_the_reason(tmp_path, networks, capsys):
+    """The node refuses such a message (duplicate joint names); judging either copy would make the report depend
+    on their order."""
+    arm = LIMBS["left_arm"]
+    names = list(arm.dof_names)
+    twice = [*names, names[-1]]
+    frames = [(names, arm.neutral)] * 10 + [(twice, np.append(arm.neutral, arm.upper[-1]))] * 3
+    recording = write_recording(tmp_path / "mcap", "mcap", {"/joint_states": frames})
+    status, out, err = run(capsys, recording, "--json", "--network-directory", networks)
+    assert status == 0, err
+    topic = json.loads(out)["topics"]["/joint_states"]
+    assert topic["dropped"]["left_arm"] == f"3 frames name {names[-1]} more than once"
+    assert topic["limbs"]["left_arm"]["frames"] == 10
+
+
 def test_a_second_urdf_human_is_audited_by_its_own_joint_names(tmp_path, networks, models, capsys):
     isb, links = ISB_URDF, ISB_LINKS
     joint_map = urdf_joint_map(isb, links, list(LIMBS))

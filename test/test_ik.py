@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from human_limits_ros import ik
-from human_limits_ros.ik import TOLERANCE, random_targets, solve_ik
+from human_limits_ros.ik import TOLERANCE, random_targets, reach, solve_ik
 from human_limits_ros.model import load_limb_model
 from human_limits_ros.sampling import oracle_valid
 
@@ -81,6 +81,19 @@ def test_unreachable_target_is_approached_by_a_pose_at_the_margin(model):
     far = np.array([[0.0, -0.2, 5.0]])
     solution = solve_ik(model, far)
     assert solution.value[0] >= model.safety_margin - 1e-6 and solution.reach_error[0] > 4.0
+
+
+@pytest.mark.parametrize("enforce_limits", [True, False])
+def test_answers_hold_their_full_circle_dofs_in_zero_to_two_pi(model, enforce_limits):
+    """Far targets turn the full-circle DOFs over and over (a leg's 10 m target by 23 rad, 1 km by thousands)."""
+    targets = np.array([[10.0, 10.0, 0.0], [1e3, 1e3, 0.0], [0.0, -0.2, 5.0]])
+    solution = solve_ik(model, targets, enforce_limits=enforce_limits)
+    periodic = solution.positions[:, model.spec.periodic]
+    assert np.all((periodic >= 0.0) & (periodic < 2.0 * np.pi))
+    shortest = np.linalg.norm(targets, axis=1) - reach(model.spec)  # the limb stretched toward each target
+    assert np.all(solution.reach_error >= shortest - 1e-9)
+    if not enforce_limits:  # the box alone: the limb points at them, stretched
+        np.testing.assert_allclose(solution.reach_error, shortest, atol=1e-3)
 
 
 def test_initial_positions_are_used(model):

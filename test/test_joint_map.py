@@ -54,6 +54,15 @@ def test_join_and_replace_reverse_split(joint_map, rng):
     np.testing.assert_array_equal(replaced, [9.0, *poses["left_arm"]])
 
 
+def test_join_and_replace_refuse_values_that_are_not_one_per_joint(joint_map):
+    with pytest.raises(ValueError, match=r"left_arm: need 4 joint values .*got \(2,\)"):
+        joint_map.join({"left_arm": [1.0, 2.0]})
+    with pytest.raises(ValueError, match=r"left_arm: need 4 joint values .*got \(\)"):
+        joint_map.replace(list(ARM), [0.0] * 4, {"left_arm": np.array(0.5)})
+    with pytest.raises(ValueError, match="left_arm: the names lack left_elbow"):
+        joint_map.replace(list(ARM[:3]), [0.0] * 3, {"left_arm": np.zeros(4)})
+
+
 @pytest.mark.parametrize(
     ("names", "values", "message"),
     [

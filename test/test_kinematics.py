@@ -67,6 +67,7 @@ def test_neutral_arm_hangs_down():
         (np.zeros(4), "shape"),
         (np.array([[0, np.nan, 0, 0]]), "NaN"),
         (np.array([[0, 0, np.inf, 0]]), "inf"),
+        (np.array([[0, 0, 1j, 0]]), "real numbers"),
     ],
 )
 def test_bad_poses_are_refused(poses, message):
@@ -74,6 +75,14 @@ def test_bad_poses_are_refused(poses, message):
         check_poses(LIMBS["left_arm"], poses)
 
 
-def test_bad_lengths_are_refused():
-    with pytest.raises(ValueError, match="positive segment lengths"):
-        forward_kinematics(LIMBS["left_arm"], np.zeros((1, 4)), lengths=[0.3, -0.1])
+@pytest.mark.parametrize("lengths", [[0.3, -0.1], [np.inf, 0.27], [0.3, np.nan]])
+def test_bad_lengths_are_refused(lengths):
+    with pytest.raises(ValueError, match="positive, finite segment lengths"):
+        forward_kinematics(LIMBS["left_arm"], np.zeros((1, 4)), lengths=lengths)
+
+
+@pytest.mark.parametrize("poses", [np.zeros((2, 5)), np.zeros((2, 3)), np.zeros(4), np.array([[0, np.nan, 0, 0]])])
+def test_forward_kinematics_refuses_poses_that_are_not_the_limbs(poses):
+    """The compiled chain reads one axis per column: five columns on an arm read past its four (a crash)."""
+    with pytest.raises(ValueError, match="left_arm"):
+        forward_kinematics(LIMBS["left_arm"], poses)

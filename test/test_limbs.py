@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from human_limits_ros.limbs import LIMBS, get_limb, wrapped_difference
+from human_limits_ros.limbs import LIMBS, TWO_PI, get_limb, wrapped_angle, wrapped_difference
 
 
 def test_four_limbs_with_axis_names():
@@ -25,6 +25,21 @@ def test_box_bounds_only_the_bounded_dofs():
     assert spec.in_box(np.array([[-0.5, 7.0, 0.0, 1.0]]))[0]  # shoulder z/x are full circles
     assert not spec.in_box(np.array([[0.0, 0.0, 0.0, -0.1]]))[0]  # elbow hyperextended
     assert spec.in_box(np.array([[0.0, 0.0, np.pi / 3, np.pi]]))[0]  # closed at the edges
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_a_full_circle_dof_that_is_not_a_number_is_outside_the_box(value):
+    spec = LIMBS["left_arm"]
+    assert not spec.in_box(np.array([[value, 0.0, 0.0, 1.0]]))[0]
+    assert not spec.in_box(np.array([[0.0, 0.0, 0.0, value]]))[0]
+
+
+def test_a_wrapped_angle_lies_in_zero_to_two_pi():
+    angles = np.array([-1e-17, -TWO_PI, TWO_PI, 7.0, -0.5, 0.0])
+    wrapped = wrapped_angle(angles)
+    assert np.all((wrapped >= 0.0) & (wrapped < TWO_PI))
+    np.testing.assert_allclose(wrapped, [0.0, 0.0, 0.0, 7.0 - TWO_PI, TWO_PI - 0.5, 0.0])
+    assert np.mod(-1e-17, TWO_PI) == TWO_PI  # what np.mod alone gives
 
 
 def test_unknown_limb_names_the_choices():

@@ -82,6 +82,12 @@ def test_is_valid_needs_the_box_and_c_beyond_the_margin(model, rng):
     assert not model.is_valid(outside).any()
 
 
+@pytest.mark.parametrize("margin", [np.nan, np.inf, 0.7, "0.1", True])
+def test_is_valid_refuses_a_margin_that_means_nothing(model, margin):
+    with pytest.raises(ValueError, match="margin must be a"):
+        model.is_valid(model.spec.neutral[None], margin=margin)
+
+
 def test_the_papers_sigmoid_output_loads_and_evaluates(network_copy, rng):
     """A card saying 'sigmoid(logit) - 0.5' makes C the paper's: sigmoid of the same network, minus a half."""
     card = json.loads((network_copy / "left_arm.json").read_text())

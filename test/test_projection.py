@@ -93,6 +93,20 @@ def test_poses_at_the_margin_come_back_unchanged(model, rng):
     assert result.success.all() and np.all(result.distance == 0)
 
 
+def test_poses_at_the_margin_within_the_box_tolerance_of_a_face_come_back_unchanged(model, rng):
+    """in_box counts a pose within BOX_TOLERANCE of a face as inside (a simulator resting on it sits there)."""
+    spec = model.spec
+    q = spec.sample_box(40_000, rng)  # a leg has 0.4 % of them at the margin with a DOF on a face
+    dof = rng.choice(np.flatnonzero(~spec.periodic), size=len(q))
+    rows = np.arange(len(q))
+    q[rows, dof] = np.where(rng.random(len(q)) < 0.5, spec.lower[dof] - 5e-7, spec.upper[dof] + 5e-7)
+    q = q[model.value(q) >= model.safety_margin][:20]
+    assert len(q) == 20 and spec.in_box(q).all()
+    result = project_to_valid(model, q)
+    np.testing.assert_array_equal(result.positions, q)
+    assert result.success.all() and np.all(result.distance == 0)
+
+
 def test_projections_at_the_safety_margin_are_valid_by_the_oracle(model, oracle):
     """Fresh seeds: uniform invalid poses and perturbed valid ones, projected, then judged by the oracle."""
     rng = np.random.default_rng(20261216)
@@ -116,9 +130,9 @@ def test_outside_the_box_is_brought_inside(model):
     assert result.value[0] >= model.safety_margin  # by default the limb's safety margin, as solve_ik's
 
 
-@pytest.mark.parametrize("margin", [np.nan, np.inf, -0.2, 0.7])
+@pytest.mark.parametrize("margin", [np.nan, np.inf, -0.2, 0.7, "0.1"])
 def test_margins_that_mean_nothing_are_refused(model, margin):
-    with pytest.raises(ValueError, match="margin must be a finite number of radians"):
+    with pytest.raises(ValueError, match="margin must be a"):
         project_to_valid(model, model.spec.neutral[None], margin=margin)
 
 

@@ -210,13 +210,18 @@ def test_the_margin_is_held_and_far_from_it_no_network_is_evaluated(models, limb
     assert resting.evaluations == 0
 
 
-def test_the_margin_can_be_changed_but_not_to_nan(models):
+@pytest.mark.parametrize("margin", [float("nan"), 3.0, -3.0, "0.1"])
+def test_the_margin_can_be_changed_but_not_to_one_that_means_nothing(models, margin):
+    """The margins projection and IK take (model.MARGIN_RANGE): at 3 rad the leg was driven at its push cap
+    toward C's peak, every step a violation."""
     sim = LimbSimulator("left_arm", model=models("left_arm"))
     sim.margin = 0.1
     assert sim.margin == 0.1
-    with pytest.raises(ValueError, match="margin must be finite"):
-        sim.margin = float("nan")
+    with pytest.raises(ValueError, match="left_arm: margin must be a"):
+        sim.margin = margin
     assert sim.margin == 0.1
+    with pytest.raises(ValueError, match="left_arm: margin must be a"):
+        LimbSimulator("left_arm", model=models("left_arm"), margin=margin)
 
 
 def push_into_invalid(model: LimbModel, start: np.ndarray, magnitude: float) -> np.ndarray:
@@ -385,6 +390,8 @@ def test_bad_construction_is_refused(models):
         LimbSimulator("left_arm", model=arm, gravity=(0.0, -9.81))
     with pytest.raises(ValueError, match="segment lengths"):
         LimbSimulator("left_arm", model=arm, lengths=(0.3, -0.2))
+    with pytest.raises(ValueError, match="positive, finite segment lengths"):
+        LimbSimulator("left_arm", model=arm, lengths=(np.inf, 0.27))
 
 
 def test_bad_poses_and_torques_are_refused_with_clear_messages(models):
@@ -404,7 +411,41 @@ def test_bad_poses_and_torques_are_refused_with_clear_messages(models):
         sim.step([0.0, np.inf, 0.0, 0.0])
     with pytest.raises(ValueError, match="not finite"):
         sim.step([np.nan, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="torque must be real numbers"):
+        sim.step(np.array([1j, 0.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="pose must be real numbers"):
+        sim.reset(np.array([0.0, 0.0, 0.0, 0.5 + 1j]))
     assert sim.state is before  # nothing stepped
+    sim.step([0, 0, 0, 1])  # integers are numbers
+    assert sim.state is not before
+
+
+@pytest.mark.parametrize(
+    ("dofs", "stiffness", "message"),
+    [
+        ([4], 100.0, r"dofs must be indices in \[0, 4\)"),
+        ([-1], 100.0, "dofs must be indices"),
+        ([1.7], 100.0, "dofs must be indices"),
+        ([0, True], 100.0, "dofs must be indices"),
+        ([0], float("nan"), "stiffness must be a finite number >= 0"),
+        ([0], -100.0, "stiffness must be a finite number >= 0"),
+        ([0], float("inf"), "stiffness must be a finite number >= 0"),
+    ],
+)
+def test_bad_holds_are_refused(models, dofs, stiffness, message):
+    """DART took a NaN or negative stiffness as 0 (a release) with a warning; a DOF of 1.7 held DOF 1."""
+    sim = LimbSimulator("left_arm", model=models("left_arm"))
+    with pytest.raises(ValueError, match=f"left_arm: {message}"):
+        sim.hold(dofs, stiffness)
+
+
+def test_a_full_circle_dof_reads_in_zero_to_two_pi_even_a_hair_below_zero(models):
+    """x % 2 pi rounds a tiny negative angle up to 2 pi itself; SimState promises [0, 2 pi)."""
+    sim = LimbSimulator("left_arm", model=models("left_arm"), gravity=NO_GRAVITY)
+    sim.reset([-1e-17, 0.0, 0.0, 0.5])
+    assert 0.0 <= sim.positions[0] < 2.0 * np.pi
+    sim.step(np.zeros(4))
+    assert np.all((sim.positions[sim.spec.periodic] >= 0.0) & (sim.positions[sim.spec.periodic] < 2.0 * np.pi))
 
 
 def test_a_runaway_state_raises_and_needs_a_reset(models):
