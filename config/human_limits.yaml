@@ -52,7 +52,7 @@
     simulate:
       enabled: true                 # (start only)
       limbs: [left_arm]             # each must be among limbs (start only)
-      dt: 0.001                     # s (start only)
+      dt: 0.001                     # s, in [0.0001, 0.01] (start only)
       publish_rate: 100.0           # Hz, joint_states; markers at up to 30 Hz, diagnostics at 1 Hz
       gravity: [0.0, -9.81, 0.0]    # m/s^2, body frame, +y up (start only)
       enforce_learned_limits: true  # false = box limits only; ~/set_enforcement sets this too

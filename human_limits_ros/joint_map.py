@@ -173,6 +173,11 @@ class JointMap:
         """The limb's DOFs the joints cannot move, held at the limb's neutral value (none here)."""
         return ()
 
+    def beyond_limits(self, limb: str, values: np.ndarray) -> list[str]:
+        """The joints of joint values (n_joints,) beyond limits of their own, which projection and IK keep: none
+        here (the training box is the limits, and ``in_box`` says it)."""
+        return []
+
     def distance(self, model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(N,) the distance between joint values (N, n_joints): here projection.joint_distance."""
         return joint_distance(model, np.atleast_2d(a), np.atleast_2d(b))

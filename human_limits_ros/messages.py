@@ -8,7 +8,7 @@ people also read degrees.
 from __future__ import annotations
 
 import array
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -59,6 +59,14 @@ def held_note(joint_map: JointMap, limbs: Iterable[str]) -> str:
     """For people: the DOFs of these limbs that the joints cannot move (a URDF's legs without ankles), if any."""
     held = [name for limb in limbs for name in joint_map.held(limb)]
     return f"; held at the neutral pose (no URDF joint moves them): {', '.join(held)}" if held else ""
+
+
+def beyond_limits_note(joint_map: JointMap, values: Mapping[str, np.ndarray]) -> str:
+    """For people: the joints of the given limbs' values beyond the URDF's limits, which a projection brings within
+    them (though CheckPose may call the pose safe), if any."""
+    beyond = [(limb, joint_map.beyond_limits(limb, v)) for limb, v in values.items()]
+    return "".join(f"; {limb}: {', '.join(names)} beyond the URDF's limits, brought within them"
+                   for limb, names in beyond if names)  # fmt: skip
 
 
 def urdf_joints_line(joint_map: JointMap) -> str:

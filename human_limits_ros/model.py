@@ -67,10 +67,17 @@ def check_margin(margin: float) -> float:
     low, high = MARGIN_RANGE
     if not np.isfinite(margin) or not low <= margin <= high:
         raise ValueError(
-            f"margin must be a finite number of radians in [{low:.4f}, {high:.4f}] "
+            f"margin must be a finite number of radians in [{exact_number(low)}, {exact_number(high)}] "
             f"([{np.degrees(low):g}°, {np.degrees(high):g}°]), got {margin}"
         )
     return margin
+
+
+def exact_number(value: float) -> str:
+    """A bound as a message states it: short where that is the number itself, else every digit, so that the
+    number read back is the bound (0.523599 is not 30 degrees in radians, and would be refused)."""
+    short = f"{value:g}"
+    return short if float(short) == value else repr(float(value))
 
 
 def at_margin(in_box: np.ndarray | bool, value: np.ndarray | float, margin: float) -> np.ndarray:

@@ -47,7 +47,15 @@ from .cli import BUSY, SERVICE_QOS, spin_until
 from .joint_map import JointMap, project_joints, solve_joints_ik
 from .launcher import SimulationChild
 from .limbs import get_limb
-from .messages import describe_checks, float_array, held_note, limb_check, radians_and_degrees, urdf_joints_line
+from .messages import (
+    beyond_limits_note,
+    describe_checks,
+    float_array,
+    held_note,
+    limb_check,
+    radians_and_degrees,
+    urdf_joints_line,
+)
 from .model import LimbModel, ModelError, check_margin, load_limb_model
 from .parameters import PARAMETERS, PARAMETERS_BY_NAME, Settings
 from .projection import start_anchors, valid_anchors
@@ -187,6 +195,9 @@ class HumanLimitsNode(Node):
                     raise ValueError(f"parameter bodies.project: {error}") from None
 
     def _validate_parameters(self, changes: list[Parameter]) -> SetParametersResult:
+        ended = self.simulation.ended() if self.simulation else ""
+        if ended and any(change.name.startswith("simulate.") for change in changes):
+            return SetParametersResult(successful=False, reason=f"{ended}: simulate.* cannot take effect")
         try:
             self._check_simulated_margin(Settings.from_parameters(self._parameter_values(changes)))
         except ValueError as error:
@@ -261,6 +272,11 @@ class HumanLimitsNode(Node):
     def _project_pose(self, settings: Settings, request: ProjectPose.Request, response: ProjectPose.Response) -> None:
         state, joint_map = request.state, settings.joint_map
         values = joint_map.split(state.name, state.position)
+        for field in ("velocity", "effort"):  # handed back as given, so they must be a JointState's
+            given = len(getattr(state, field))
+            if given not in (0, len(state.name)):
+                raise ValueError(f"state.{field} must be empty or hold one value per name ({len(state.name)}), "
+                                 f"got {given}")  # fmt: skip
         margins = {limb: requested_margin(request.margin, self.models[limb]) for limb in values}
         projections = {limb: project_joints(self.models[limb], joint_map, v, margins[limb])
                        for limb, v in values.items()}  # fmt: skip
@@ -280,6 +296,7 @@ class HumanLimitsNode(Node):
             + ", ".join(f"{limb} (C >= {radians_and_degrees(margins[limb])})" for limb in failed) + "; "
             if failed else f"moved {response.distance:.4f} rad ({np.degrees(response.distance):.2f}°); "
         ) + describe_checks(response.limbs) + held_note(joint_map, values)  # fmt: skip
+        response.message += beyond_limits_note(joint_map, values)
 
     @answers_bad_input
     def _solve_ik(self, settings: Settings, request: SolveIK.Request, response: SolveIK.Response) -> None:

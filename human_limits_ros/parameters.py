@@ -24,13 +24,17 @@ from .ik import RESTARTS
 from .joint_map import JointMap
 from .kinematics import checked_lengths
 from .limbs import LIMBS, get_limb
-from .model import MARGIN_RANGE
+from .model import MARGIN_RANGE, exact_number
 from .sim import CORRELATION_TIME, EXPLORATION_TORQUE, MAX_DT
 from .urdf_joints import ROS4HRI_LINKS, UrdfJointMap, urdf_joint_map
 
 MARKER_RATE = 30.0  # Hz at most: RViz and Foxglove need no more, and MarkerArrays are big
 LARGEST_INTEGER = 2**63 - 1  # a ROS integer parameter is int64
 
+
+# s: the node's shortest step. A step costs 25-100 us (docs/benchmarks.md), so that a shorter one asks for more
+# than a core per limb to keep real time: at 1e-9 s the limbs never reached the first tick and nothing was published.
+MIN_REAL_TIME_DT = 1e-4
 
 @dataclass(frozen=True)
 class Interval:
@@ -57,14 +61,15 @@ class Interval:
     def words(self) -> str:
         """The interval as a refusal says it: 'in [0, 0.5)', '> 0 and finite', 'an integer >= 1'."""
         finite = "" if self.integer else " and finite"
+        low, high = exact_number(self.low), exact_number(self.high)
         if math.isinf(self.low) and math.isinf(self.high):
             text = "finite"
         elif math.isinf(self.high):
-            text = f"{'>' if self.low_open else '>='} {self.low:g}{finite}"
+            text = f"{'>' if self.low_open else '>='} {low}{finite}"
         elif math.isinf(self.low):
-            text = f"{'<' if self.high_open else '<='} {self.high:g}{finite}"
+            text = f"{'<' if self.high_open else '<='} {high}{finite}"
         else:
-            text = f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+            text = f"in {'(' if self.low_open else '['}{low}, {high}{')' if self.high_open else ']'}"
         text = f"an integer {text}" if self.integer else text
         return f"{text} {self.unit}" if self.unit else text
 
@@ -178,7 +183,7 @@ def _parameter_table() -> tuple[ParameterSpec, ...]:
                       requirement=limb_list, accept=_limb_list, read_only=True),
         ParameterSpec("simulate.dt", 0.001,
                       "Physics time step (s); each tick of joint_states steps the limbs to its time.",
-                      Interval(0.0, MAX_DT, low_open=True), read_only=True),
+                      Interval(MIN_REAL_TIME_DT, MAX_DT, unit="s"), read_only=True),
         ParameterSpec("simulate.publish_rate", 100.0,
                       f"joint_states rate (Hz); markers follow at up to {MARKER_RATE:g} Hz, diagnostics at 1 Hz.",
                       Interval(1.0, 1000.0, unit="Hz")),
@@ -229,6 +234,7 @@ PARAMETERS_BY_NAME = {spec.name: spec for spec in PARAMETERS}
 class SimulationSettings:
     limbs: tuple[str, ...]
     joint_map: JointMap  # the simulated limbs only: effort commands for other joints are refused
+    unsimulated: Mapping[str, tuple[str, ...]]  # served limbs not simulated: their joint names (efforts ignored)
     dt: float
     publish_rate: float
     gravity: tuple[float, ...]
@@ -270,6 +276,8 @@ class Settings:
         value = {name: PARAMETERS_BY_NAME[name].check(values[name]) for name in PARAMETERS_BY_NAME}
         limbs = tuple(value["limbs"])
         try:
+            for limb in LIMBS:  # each limb's names alone, served or not: a value the node takes is a value it checks
+                JointMap.build((limb,), {limb: value[f"joints.{limb}"]})
             joint_map = JointMap.build(limbs, {limb: value[f"joints.{limb}"] for limb in limbs})
         except ValueError as error:
             raise ValueError(f"parameters joints.*: {error}") from None
@@ -358,6 +366,7 @@ def _simulation_settings(value: Mapping[str, Any], joint_map: JointMap) -> Simul
     return SimulationSettings(
         limbs=limbs,
         joint_map=joint_map.subset(limbs),
+        unsimulated={limb: joint_map.names(limb) for limb in joint_map.limbs if limb not in limbs},
         dt=value["simulate.dt"],
         publish_rate=value["simulate.publish_rate"],
         gravity=tuple(value["simulate.gravity"]),

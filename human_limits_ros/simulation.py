@@ -90,6 +90,7 @@ class SimulationLoop:
             for limb in settings.limbs
         }  # fmt: skip
         self.lagged_steps = self.skipped_ticks = 0
+        self._ignored_limbs: set[str] = set()  # served, not simulated limbs whose efforts came and were ignored
         self._published: dict[str, np.ndarray] = {}  # each limb's joint values last published: the next seed
         self.configure(settings)
         self._reset_all()
@@ -295,6 +296,13 @@ class SimulationLoop:
         except ValueError as error:
             self._node.get_logger().warning(f"effort_command rejected: {error}", throttle_duration_sec=1.0)
             return
+        named = set(message.name)
+        for limb, names in self.settings.unsimulated.items():
+            if limb not in self._ignored_limbs and named.intersection(names):
+                self._ignored_limbs.add(limb)  # said once per limb: whole-body commands may name it every time
+                self._node.get_logger().warning(
+                    f"effort_command: {limb} is served but not simulated (simulate.limbs: "
+                    f"{', '.join(self.settings.limbs)}); its efforts are ignored")  # fmt: skip
         joint_map = self.settings.joint_map
         with self._lock:
             torques = {}

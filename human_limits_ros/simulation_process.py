@@ -32,6 +32,7 @@ from .simulation import SimulationLoop, SimulationNames
 
 START_TIMEOUT = 60.0  # s the node waits for the simulation process to be stepping (imports, DART, models)
 ANSWER_TIMEOUT = 5.0  # s the node waits for the process to answer a reset or a configure
+WATCH_PERIOD = 1.0  # s between the node's looks at whether the process still runs
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,7 @@ class Simulation:
         with contextlib.suppress(OSError):  # a process that died in its imports: wait_until_stepping says so
             self._child.connection.send(("start", SimulationStart(names, settings, network_directory)))
         self._lock = threading.Lock()  # one exchange on the pipe at a time
+        self._stopping = threading.Event()  # set by stop: an end asked for is no news
 
     def wait_until_stepping(self) -> None:
         """Wait until the process steps and publishes, then serve ``~/reset`` and ``~/set_enforcement``;
@@ -76,6 +78,19 @@ class Simulation:
         node.create_service(Trigger, "~/reset", self._on_reset, qos_profile=SERVICE_QOS, callback_group=control)
         node.create_service(SetBool, "~/set_enforcement", self._on_set_enforcement, qos_profile=SERVICE_QOS,
                             callback_group=control)  # fmt: skip
+        self._watch = node.create_timer(WATCH_PERIOD, self._log_an_end, callback_group=control)
+
+    def ended(self) -> str:
+        """Why the process no longer simulates, "" while it runs (set_parameters refuses simulate.* then)."""
+        process = self._child.process
+        return "" if process.is_alive() else f"the simulation process ended (exit code {process.exitcode})"
+
+    def _log_an_end(self) -> None:
+        """Say once, when it happens, that the process has ended: joint_states stop with it."""
+        reason = self.ended()
+        if reason and not self._stopping.is_set():
+            self._watch.cancel()
+            self._node.get_logger().error(f"{reason}: no more joint_states; restart the node to simulate again")
 
     def configure(self, settings: SimulationSettings) -> None:
         """Apply runtime-changeable settings (enforcement, margin, exploration, rates) in the process, and wait
@@ -92,6 +107,7 @@ class Simulation:
             self._node.get_logger().error(f"simulate.* not confirmed by the simulation process: {detail}")
 
     def stop(self) -> None:
+        self._stopping.set()
         with self._lock:
             self._child.end()
 

@@ -23,7 +23,7 @@ import numpy as np
 from .ik import solve_ik
 from .joint_map import JointMap, repeated_names
 from .kinematics import check_poses
-from .limbs import JointBox, frozen, get_limb, wrapped_difference
+from .limbs import BOX_TOLERANCE, JointBox, frozen, get_limb, wrapped_difference
 from .model import MARGIN_RANGE, LimbModel
 from .projection import project_to_valid
 from .urdf import UrdfLimb, load_links, one_line
@@ -169,6 +169,14 @@ class UrdfJointMap(JointMap):
 
     def held(self, limb: str) -> tuple[str, ...]:
         return self._map(limb).held
+
+    def beyond_limits(self, limb: str, values: np.ndarray) -> list[str]:
+        """The joints beyond the URDF's limits: projection and IK answer within them, while CheckPose's in_box is
+        the training box in q (the simulator's URDF joints may lie beyond them: docs/urdf.md)."""
+        box = self._map(limb).joint_box
+        values = np.asarray(values, dtype=float)
+        beyond = ~box.periodic & ((values < box.lower - BOX_TOLERANCE) | (values > box.upper + BOX_TOLERANCE))
+        return [name for name, out in zip(self.names(limb), beyond, strict=True) if out]
 
     def distance(self, model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(N,) Euclidean distance of joint values, continuous joints on the circle."""

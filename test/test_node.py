@@ -193,7 +193,8 @@ def test_parameter_clients_see_the_ranges(client):
 @pytest.mark.parametrize(
     ("values", "reason"),
     [
-        ({"simulate.margin": 0.7}, "parameter simulate.margin: must be in [-0.0872665, 0.523599] rad, got 0.7"),
+        ({"simulate.margin": 0.7},
+         "parameter simulate.margin: must be in [-0.08726646259971647, 0.5235987755982988] rad, got 0.7"),
         ({"max_batch_size": 0}, "parameter max_batch_size: must be an integer >= 1"),
         ({"simulate.publish_rate": 0.0}, "parameter simulate.publish_rate: must be in [1, 1000] Hz"),
         ({"joints.left_arm": list(LIMBS["right_arm"].dof_names)}, "used twice: right_shoulder_z"),
@@ -250,7 +251,7 @@ def test_runtime_parameter_change_takes_effect(client):
     ("parameters", "message"),
     [
         ({"network_directory": "/nonexistent"}, "no network for left_arm: /nonexistent/left_arm.json not found"),
-        ({"simulate.dt": 0.5}, "parameter simulate.dt: must be in (0, 0.01], got 0.5"),
+        ({"simulate.dt": 0.5}, "parameter simulate.dt: must be in [0.0001, 0.01] s, got 0.5"),
         ({"simulate.dt": 1}, "expecting type 'DOUBLE'"),
         ({"simulate.limbs": ["left_leg"], "limbs": ["left_arm"]}, "simulate.limbs: left_leg not among the served"),
         # a leg's C reaches about 0.47 rad: held at 0.45 rad (+ 3° of clearance) the leg would chase nothing
@@ -416,9 +417,11 @@ BAD_REQUESTS = {
     "batch nan": ("check_batch", CheckBatch.Request(limb="left_arm", positions=[0.1] * 4 + [0.1, 0.1, 0.1, NAN]),
                   "hold NaN or inf (first: pose 1, left_elbow = NaN)"),
     "margin": ("project_pose", ProjectPose.Request(state=pose_state({"left_arm": ARM.neutral}), margin=[0.6]),
-               "margin must be a finite number of radians in [-0.0873, 0.5236] ([-5°, 30°]), got 0.6"),
+               "margin must be a finite number of radians in [-0.08726646259971647, 0.5235987755982988] "
+               "([-5°, 30°]), got 0.6"),
     "margin nan": ("project_pose", ProjectPose.Request(state=pose_state({"left_arm": ARM.neutral}), margin=[NAN]),
-                   "margin must be a finite number of radians in [-0.0873, 0.5236] ([-5°, 30°]), got nan"),
+                   "margin must be a finite number of radians in [-0.08726646259971647, 0.5235987755982988] "
+               "([-5°, 30°]), got nan"),
     "margin negative": ("solve_ik", SolveIK.Request(limb="left_arm", enforce_limits=True, margin=[-1.0]),
                         "margin must be a finite number of radians"),
     "margin beyond reach": ("project_pose", ProjectPose.Request(state=pose_state({"left_leg": LEG.neutral}),
@@ -428,6 +431,12 @@ BAD_REQUESTS = {
                                "left_leg: margin 0.5000 rad (28.6°) is beyond what the network reaches"),
     "project partial": ("project_pose", ProjectPose.Request(state=JointState(name=["left_elbow"], position=[0.1])),
                         "left_arm: joints only partly present"),
+    "project velocity": ("project_pose", ProjectPose.Request(state=JointState(
+                             name=list(ARM.dof_names), position=ARM.neutral.tolist(), velocity=[0.1])),
+                         "state.velocity must be empty or hold one value per name (4), got 1"),
+    "project effort": ("project_pose", ProjectPose.Request(state=JointState(
+                           name=list(ARM.dof_names), position=ARM.neutral.tolist(), effort=[0.0] * 5)),
+                       "state.effort must be empty or hold one value per name (4), got 5"),
     "ik limb": ("solve_ik", SolveIK.Request(limb=""), "unknown limb ''"),
     "ik initial": ("solve_ik", SolveIK.Request(limb="left_arm", initial_positions=[0.1] * 3),
                    "initial_positions must hold 4 values (left_shoulder_z, left_shoulder_x"),

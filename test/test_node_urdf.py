@@ -204,6 +204,25 @@ def test_project_pose_returns_urdf_values_at_the_margin(client, joint_map, model
         assert not refused.success and "that the URDF's joints reach" in refused.message
 
 
+def test_a_pose_beyond_the_urdfs_limits_is_brought_within_them_and_said_so(client, joint_map, models, rng):
+    """CheckPose judges the training box in q, so such a pose can be safe; ProjectPose answers within the URDF's
+    limits, as IK does, and now says which joints it brought back (before: only "moved ... rad")."""
+    model, limb_map = models["left_arm"], joint_map.maps["left_arm"]
+    box = limb_map.joint_box
+    limited = np.flatnonzero(~box.periodic)
+    values = box.sample_box(4000, rng)
+    joint = limited[rng.integers(len(limited), size=len(values))]
+    values[np.arange(len(values)), joint] = box.upper[joint] + 0.05
+    q, value, _ = expected(model, joint_map, values)
+    pick = int(np.flatnonzero((value >= model.default_margin + 0.01) & model.spec.in_box(q))[0])
+    state = state_of(joint_map, {"left_arm": values[pick]})
+    assert client.call("check_pose", CheckPose.Request(state=state)).limbs[0].safe
+    answer = client.call("project_pose", ProjectPose.Request(state=state), timeout=30.0)
+    name = joint_map.names("left_arm")[joint[pick]]
+    assert answer.success and f"left_arm: {name} beyond the URDF's limits, brought within them" in answer.message
+    assert box.in_box(np.asarray(answer.projected.position)[None])[0]
+
+
 def isb_wrist(values: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
     """The ISB left hand's origin from the humerus' (m, body axes) at these URDF joint values, by pinocchio on
     the whole URDF: the point a SolveIK target names."""

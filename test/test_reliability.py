@@ -27,6 +27,7 @@ from geometry_msgs.msg import Point
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool
 
 from human_limits_ros.cli import FIRST_ANSWER_WAIT, SERVICE_QOS, LimitsClient, NodeUnavailable, poll
 from human_limits_ros.limbs import LIMBS
@@ -37,6 +38,7 @@ from human_limits_ros.srv import CheckBatch, CheckPose, ProjectPose, SolveIK
 from human_limits_ros.testing import (
     NodeProcess,
     Recorder,
+    call_service,
     child_environment,
     connected_client,
     console_script,
@@ -218,6 +220,26 @@ def test_a_node_that_does_not_simulate_ends_the_simulation_process_started_for_i
     try:
         assert simulation_processes(process.process.pid) == []
         assert process.wait_for_line("simulating nothing", 0.0) is not None, process.output()
+    finally:
+        assert process.stop() == 0, process.output()
+
+
+def test_a_simulation_process_that_ends_by_itself_is_logged_and_refuses_simulate_changes(ros, domain, networks):
+    """Before, the node said nothing, set_parameters took simulate.* and ~/set_enforcement answered "box limits only"
+    with nothing simulating any more."""
+    process = NodeProcess(domain, {"network_directory": str(networks)}, namespace="/orphaned").start()
+    try:
+        (simulation,) = simulation_processes(process.process.pid)
+        os.kill(simulation, signal.SIGTERM)
+        assert process.wait_for_line("the simulation process ended", 10.0) is not None, process.output()
+        with connected_client("test_orphaned_client", node="/orphaned/human_limits") as client:
+            (result,) = set_parameters(client, {"simulate.margin": 0.05})
+            assert not result.successful and "the simulation process ended" in result.reason
+            assert get_parameter(client, "simulate.margin") == 0.0
+            answer = call_service(client, SetBool, "set_enforcement", SetBool.Request(data=False))
+            assert not answer.success and "the simulation process ended" in answer.message
+            (result,) = set_parameters(client, {"ik.restarts": 4})  # the rest still changes, and the node serves
+            assert result.successful and client.call("check_pose", neutral_request()).success
     finally:
         assert process.stop() == 0, process.output()
 

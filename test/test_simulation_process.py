@@ -8,6 +8,7 @@ with the model and the library (human_limits_ros.simulation_process, docs/reliab
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Iterator
 
@@ -135,6 +136,25 @@ def test_joint_states_report_the_commanded_effort(joint_states, effort):
     state = joint_states.wait_for(lambda message: message.effort[ARM.n_dof - 1] == 3.0, timeout=5.0)
     assert state is not None, "the command's effort never appeared"
     assert list(state.effort) == [0.0, 0.0, 0.0, 3.0] + [0.0] * LEG.n_dof  # no exploration: the command alone
+
+
+def test_efforts_for_a_served_limb_that_is_not_simulated_are_said_to_be_ignored(client, node, joint_states):
+    """The right arm is served, not simulated: its part of a command was dropped without a word, even at 1e6 N m,
+    while the simulated arm's was applied (as it still is: whole-body commands name every joint)."""
+    publisher = client.node.create_publisher(JointState, "/two/human_limits/effort_command", 10)
+    assert poll(publisher.get_subscription_count, 5.0)
+    right = LIMBS["right_arm"]
+    lines = len(node.lines)
+    for _ in range(3):
+        publisher.publish(JointState(name=[*ARM.dof_names, *right.dof_names],
+                                     effort=[0.0, 0.0, 0.0, 2.0] + [1e6] * right.n_dof))  # fmt: skip
+        time.sleep(0.1)
+    said = "effort_command: right_arm is served but not simulated (simulate.limbs: left_arm, left_leg)"
+    assert node.wait_for_line(re.escape(said), 5.0, start=lines) is not None, node.output()
+    assert sum(said in line for line in node.lines[lines:]) == 1  # once, not for every command
+    state = joint_states.wait_for(lambda message: message.effort[ARM.n_dof - 1] == 2.0, timeout=5.0)
+    assert state is not None, "the simulated arm's efforts were not applied"
+    client.node.destroy_publisher(publisher)
 
 
 def test_max_effort_and_frame_id_take_effect_at_run_time(client, node, joint_states, effort):
