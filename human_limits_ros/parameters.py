@@ -32,9 +32,10 @@ MARKER_RATE = 30.0  # Hz at most: RViz and Foxglove need no more, and MarkerArra
 LARGEST_INTEGER = 2**63 - 1  # a ROS integer parameter is int64
 
 
-# s: the node's shortest step. A step costs 25-100 us (docs/benchmarks.md), so that a shorter one asks for more
-# than a core per limb to keep real time: at 1e-9 s the limbs never reached the first tick and nothing was published.
+# s: the node's shortest step. A step costs 30-100 us (docs/simulator.md, "Where a step's time goes"), so that a
+# shorter one asks for most of a core per limb to keep real time; at 1e-9 s nothing was ever published.
 MIN_REAL_TIME_DT = 1e-4
+
 
 @dataclass(frozen=True)
 class Interval:

@@ -360,7 +360,7 @@ class LimbSimulator:
 
         DART integrates joint springs implicitly (they enter W = (M + dt D + dt^2 K)^-1), so a stiff hold
         stays stable and the constraint solve stays exact. Stiffness (N m / rad, finite, >= 0) 0 releases."""
-        n_dof = self.spec.n_dof
+        n_dof, dofs = self.spec.n_dof, list(dofs)
         if not all(isinstance(dof, numbers.Integral) and not isinstance(dof, bool) and 0 <= dof < n_dof
                    for dof in dofs):  # fmt: skip
             raise ValueError(f"{self.spec.name}: dofs must be indices in [0, {n_dof}), got {list(dofs)}")
