@@ -71,8 +71,8 @@ class SimState(NamedTuple):
 class LimbSimulator:
     """One limb with a fixed torso; ``step(torque)`` advances dt holding C(q) >= margin (docs/simulator.md).
 
-    ``margin`` is in C's units: radians of distance to the limit for the shipped networks.
-    Thread-safe: every public call holds one lock, and ``state`` is replaced whole after each step."""
+    ``margin`` is in C's units: radians of distance to the limit for the shipped networks, within
+    model.MARGIN_RANGE. Thread-safe: every public call holds one lock, and ``state`` is replaced whole after each step."""
 
     def __init__(
         self,
