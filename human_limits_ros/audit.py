@@ -241,15 +241,14 @@ def audit(path: Path, topics: Sequence[str] = (), urdf: str | None = None, links
             raise AuditError(f"--urdf/--links: {one_line(error)}") from None
     elif links:
         raise AuditError("--links needs --urdf (the URDF whose links it names)")
+    elif body_id:
+        raise AuditError("--id needs --urdf (the id the URDF was expanded with)")
     frames, storage = read_joint_states(path, topics)
     maps = {topic: topic_map(topic, urdf_map) for topic in frames}
     try:
         models = {limb: load_limb_model(limb, network_directory) for limb in LIMBS}
     except ModelError as error:
         raise AuditError(str(error)) from None
-    except (OSError, UnicodeDecodeError) as error:  # load_limb_model lets these through: a file, a card not text
-        where = f"--network-directory {network_directory}" if network_directory else "the shipped networks"
-        raise AuditError(f"{where}: not readable networks ({type(error).__name__}: {one_line(error)})") from None
     start = min(int(f.times[0]) for f in frames.values() if len(f.times))
     return [audit_topic(topic, frames[topic], maps[topic], models, start) for topic in frames], storage
 

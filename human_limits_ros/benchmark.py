@@ -45,7 +45,7 @@ from .bench_figures import Figure, print_section, progress
 from .cli import LimitsClient
 from .limbs import LIMBS, LimbSpec, get_limb
 from .messages import float_array
-from .model import load_limb_model
+from .model import ModelError, load_limb_model
 from .oracle import PosePrior, default_poseprior_dir, poseprior_available
 from .parameters import PARAMETERS_BY_NAME
 from .projection import project_to_valid
@@ -288,6 +288,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--urdf", default="", help="with --bodies: ROS4HRI's model expanded for body b1 (default: "
                         "expand human-tpl.xacro from ../shared/models with xacro)")  # fmt: skip
     args = parser.parse_args(argv)
+    if args.urdf and not args.bodies:
+        parser.error("--urdf is read only with --bodies")
+    try:  # what the runs need, before they start: one line, not a traceback minutes in
+        for limb in LIMBS:
+            load_limb_model(limb, args.network_directory or None)
+        if args.urdf and not Path(args.urdf).is_file():
+            raise ValueError(f"--urdf {args.urdf}: no such file")
+    except (ModelError, ValueError) as error:
+        print(f"human-limits-bench: {error}", file=sys.stderr)
+        return 2
     if args.bodies:
         with reserved_domain() as domain_id, tempfile.TemporaryDirectory() as scratch:
             return bench_bodies.main(args.urdf, args.network_directory, args.quick, domain_id, Path(scratch))

@@ -307,6 +307,26 @@ def save_limb_model(
     return path
 
 
+def _check_card_numbers(card: dict, card_path: Path) -> None:
+    """ModelError unless the numbers the package acts on are numbers that mean something: the safety margin (a
+    margin, check_margin) and the gradient bound (> 0) where the card gives them."""
+    section = card.get("safety_margin", {})
+    margin = section.get("safety_margin_rad") if isinstance(section, dict) else section
+    if not isinstance(section, dict) or (margin is not None and not _is_margin(margin)):
+        raise ModelError(f"{card_path}: safety_margin.safety_margin_rad is no margin in radians: {margin!r}")
+    bound = card.get("gradient_bound")
+    if bound is not None and not (isinstance(bound, numbers.Real) and 0.0 < bound < np.inf):
+        raise ModelError(f"{card_path}: gradient_bound is no bound > 0: {bound!r}")
+
+
+def _is_margin(margin: object) -> bool:
+    try:
+        check_margin(margin)
+    except ValueError:
+        return False
+    return True
+
+
 def load_limb_model(name: str, directory: str | os.PathLike | None = None) -> LimbModel:
     """Load the network of limb ``name`` (shipped ones by default), checking its weights' sha256."""
     spec = get_limb(name)
@@ -316,8 +336,10 @@ def load_limb_model(name: str, directory: str | os.PathLike | None = None) -> Li
         card = json.loads(card_path.read_text())
     except FileNotFoundError:
         raise ModelError(f"no network for {spec.name}: {card_path} not found") from None
-    except json.JSONDecodeError as error:
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise ModelError(f"{card_path}: not a valid model card ({error})") from None
+    except OSError as error:  # the folder is a file, the card a folder, no permission
+        raise ModelError(f"no network for {spec.name}: {card_path} cannot be read ({error.strerror})") from None
     try:
         npz = directory / card["weights_file"]
         expected = card["weights_sha256"]
@@ -327,6 +349,7 @@ def load_limb_model(name: str, directory: str | os.PathLike | None = None) -> Li
         raise ModelError(f"{card_path}: model card lacks {error}") from None
     if card.get("limb") != spec.name:
         raise ModelError(f"{card_path}: card is for limb {card.get('limb')!r}, not {spec.name!r}")
+    _check_card_numbers(card, card_path)
     if feature_set not in FEATURE_SETS or activation not in ACTIVATIONS or output not in OUTPUTS:
         raise ModelError(
             f"{card_path}: unknown features {feature_set!r}, activation {activation!r} or output {output!r}"

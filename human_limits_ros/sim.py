@@ -72,7 +72,8 @@ class LimbSimulator:
     """One limb with a fixed torso; ``step(torque)`` advances dt holding C(q) >= margin (docs/simulator.md).
 
     ``margin`` is in C's units: radians of distance to the limit for the shipped networks, within
-    model.MARGIN_RANGE. Thread-safe: every public call holds one lock, and ``state`` is replaced whole after each step."""
+    model.MARGIN_RANGE. Thread-safe: every public call holds one lock, and ``state`` is replaced whole after
+    each step."""
 
     def __init__(
         self,

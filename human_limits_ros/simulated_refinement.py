@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .arguments import loss_weight, positive_count, positive_number
 from .limbs import LIMBS, get_limb
 from .model import SHIPPED_NETWORKS, LimbModel, ModelError
 from .oracle import PosePrior, PosePriorError
 from .refinement import RefineConfig, mined_margins, refinable, refine_limb
 from .sim_experiments import constraint_satisfaction
 from .training import TrainConfig
-from .training_cli import loss_weight, positive_count, positive_number
 
 PRESSED_BAND_DEG = (-0.5, 2.0)  # a configuration is pressed against C = m if m + these bound its C
 

@@ -8,13 +8,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from .arguments import loss_weight, positive_count, positive_number, seed_value, writable_folder
 from .features import FEATURE_SETS
 from .limbs import LIMBS, get_limb
 from .model import DISTANCE, SHIPPED_NETWORKS, LimbModel, ModelError, load_limb_model
@@ -43,37 +42,10 @@ def resurvey(name: str, directory: Path, oracle: PosePrior, sizes: dict[str, int
     return load_limb_model(name, directory)
 
 
-def _finite_number(text: str, allowed: Callable[[float], bool], requirement: str) -> float:
-    """A finite number from the command line that ``allowed`` accepts, else argparse's error naming the
-    ``requirement``."""
-    try:
-        number = float(text)
-    except ValueError:
-        number = float("nan")
-    if not math.isfinite(number) or not allowed(number):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number {requirement}")
-    return number
-
-
-def loss_weight(text: str) -> float:
-    """A loss term's weight from the command line: a finite number >= 0 (argparse's type)."""
-    return _finite_number(text, lambda weight: weight >= 0.0, ">= 0")
-
-
-def positive_number(text: str) -> float:
-    """A learning rate or a scale from the command line: a finite number > 0 (argparse's type)."""
-    return _finite_number(text, lambda rate: rate > 0.0, "> 0")
-
-
-def positive_count(text: str) -> int:
-    """A number of samples from the command line: a whole number > 0 (argparse's type)."""
-    try:
-        count = int(text)
-    except ValueError:
-        count = 0
-    if count <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number > 0")
-    return count
+# What only a training uses: --survey refuses them rather than leave them unused.
+TRAINING_ONLY = ("--seed", "--mirror-from", "--per-category", "--epochs", "--features", "--hidden",
+                 "--fourier-features", "--fourier-scale", "--eikonal-weight", "--slope-floor-weight", "--random-rays",
+                 "--bin-subdivision", "--overshoot-weight")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"directory for networks and cards (required, so that no run overwrites the shipped "
                              f"networks, {SHIPPED_NETWORKS}, unless named)")  # fmt: skip
     parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed_value, default=0)
     parser.add_argument(
         "--mirror-from", type=Path, help="where the left networks are, to measure them mirrored (default: --output)"
     )
@@ -112,9 +84,15 @@ def main(argv: list[str] | None = None) -> int:
                              "the card's")  # fmt: skip
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    given = [option for option in TRAINING_ONLY
+             if getattr(args, option[2:].replace("-", "_")) != parser.get_default(option[2:].replace("-", "_"))]
+    if args.survey and given:
+        parser.error(f"--survey trains nothing: {', '.join(given)} would not be used")
     try:
         oracle = PosePrior(args.poseprior)
         names = list(LIMBS) if args.limb == "all" else [get_limb(args.limb).name]
+        if not args.survey:  # a survey rewrites the cards of networks already there
+            writable_folder(args.output)
     except (PosePriorError, ValueError) as error:
         print(f"human-limits-train: {error}", file=sys.stderr)
         return 2

@@ -147,6 +147,13 @@ def test_frames_outside_the_box_are_counted_as_such(tmp_path, networks, models, 
     assert "out of box" in header and cells[:3] == ["left_arm", "15", "33.3%"] and cells[4] == "33.3%"
 
 
+def test_an_id_without_a_urdf_is_refused(tmp_path, capsys):
+    """--links without --urdf was refused, --id let through unused."""
+    recording = broken(tmp_path, "mcap", "fine")
+    status, out, err = run(capsys, recording, "--id", "b1")
+    assert status == 2 and not out and "--id needs --urdf" in err, err
+
+
 def test_frames_that_name_a_joint_twice_are_left_out_with_the_reason(tmp_path, networks, capsys):
     """The node refuses such a message (duplicate joint names); judging either copy would make the report depend
     on their order."""
@@ -322,7 +329,7 @@ def test_the_documented_vector_body_axes_audit_as_their_axis_names(tmp_path, net
 
 @pytest.mark.parametrize("how", ["a file", "card a folder", "card not text"])
 def test_unreadable_networks_end_with_one_line_and_exit_2(tmp_path, networks, capsys, how):
-    """load_limb_model lets an OSError or UnicodeDecodeError through for these: the audit says it in one line."""
+    """load_limb_model says what is wrong with these (it once let an OSError or UnicodeDecodeError through)."""
     recording = broken(tmp_path, "mcap", "fine")
     directory = tmp_path / "networks"
     if how == "a file":
@@ -337,8 +344,9 @@ def test_unreadable_networks_end_with_one_line_and_exit_2(tmp_path, networks, ca
             card.write_bytes(b"\xff\xfe\x00" * 8)
     status, out, err = run(capsys, recording, "--network-directory", directory)
     assert status == 2 and not out
-    kind = {"a file": "NotADirectoryError", "card a folder": "IsADirectoryError", "card not text": "UnicodeDecodeError"}
-    assert err.count("\n") == 1 and f"--network-directory {directory}: not readable networks ({kind[how]}: " in err, err
+    said = {"a file": "cannot be read (Not a directory)", "card a folder": "cannot be read (Is a directory)",
+            "card not text": "not a valid model card"}
+    assert err.count("\n") == 1 and f"{directory / 'left_arm.json'}" in err and said[how] in err, err
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,7 @@ import subprocess
 
 import pytest
 
+from human_limits_ros.benchmark import main
 from human_limits_ros.oracle import poseprior_available
 from human_limits_ros.testing import child_environment, console_script, reserved_domain
 
@@ -47,3 +48,14 @@ def test_the_quick_benchmark_reports_every_section():
     assert len(values) >= 8 and all(math.isfinite(value) and value > 0 for value in values), done.stdout
     assert ("skipped: the pose prior tables" in done.stdout) != poseprior_available()
     assert re.fullmatch(r"all targets met|targets missed: \d+", lines[-1]), lines[-1]
+
+
+def test_bad_arguments_are_refused_before_any_run(tmp_path, capsys):
+    """A missing network folder ended in a traceback after the first sections; --urdf without --bodies ran unused."""
+    assert main(["--quick", "--network-directory", str(tmp_path / "none")]) == 2
+    assert "human-limits-bench: no network for left_arm" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as refused:
+        main(["--quick", "--urdf", str(tmp_path / "human.urdf")])
+    assert refused.value.code == 2 and "--urdf is read only with --bodies" in capsys.readouterr().err
+    assert main(["--bodies", "--urdf", str(tmp_path / "human.urdf")]) == 2
+    assert f"--urdf {tmp_path / 'human.urdf'}: no such file" in capsys.readouterr().err

@@ -108,6 +108,19 @@ def test_the_same_seed_gives_the_same_numbers(report, oracle, tmp_path):
         assert again["sections"][key] == first["sections"][key], key
 
 
+def test_an_output_that_cannot_be_a_folder_is_refused_before_any_section(oracle, tmp_path, capsys):
+    """It was found when the report was written, after every section's work."""
+    (tmp_path / "afile").write_text("")
+    assert main(["--quick", "--sections", "timing", "--output", str(tmp_path / "afile"), "--no-progress"]) == 2
+    assert f"--output {tmp_path / 'afile'}: not a folder that can be written" in capsys.readouterr().err
+
+
+def test_a_negative_seed_is_refused(capsys):
+    with pytest.raises(SystemExit) as refused:
+        main(["--quick", "--seed", "-5"])
+    assert refused.value.code == 2 and "'-5' is not a whole number >= 0" in capsys.readouterr().err
+
+
 def test_missing_oracle_tables_exit_with_a_clear_message(tmp_path, capsys):
     assert main(["--quick", "--poseprior", str(tmp_path), "--output", str(tmp_path / "out")]) == 2
     assert "jointAngleModel_v2.mat" in capsys.readouterr().err

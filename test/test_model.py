@@ -1,5 +1,6 @@
 import hashlib
 import json
+import re
 import shutil
 
 import numpy as np
@@ -163,6 +164,42 @@ def test_tampered_weights_are_refused(network_copy):
 def test_missing_network_is_a_clear_error(tmp_path):
     with pytest.raises(ModelError, match="no network for left_leg"):
         load_limb_model("left_leg", tmp_path)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("safety_margin", "abc", "safety_margin.safety_margin_rad is no margin in radians: 'abc'"),
+        ("safety_margin_rad", "abc", "is no margin in radians: 'abc'"),
+        ("safety_margin_rad", float("nan"), "is no margin in radians: nan"),
+        ("safety_margin_rad", -5.0, "is no margin in radians: -5.0"),
+        ("gradient_bound", 0.0, "gradient_bound is no bound > 0: 0.0"),
+        ("gradient_bound", "2", "gradient_bound is no bound > 0: '2'"),
+    ],
+)
+def test_card_numbers_that_mean_nothing_are_refused(network_copy, field, value, message):
+    """A NaN safety margin made every pose unsafe, -5 rad none, and a string one failed deep in numpy."""
+    card = json.loads((network_copy / "left_arm.json").read_text())
+    if field == "safety_margin_rad":
+        card["safety_margin"][field] = value
+    else:
+        card[field] = value
+    (network_copy / "left_arm.json").write_text(json.dumps(card))
+    with pytest.raises(ModelError, match=re.escape(message)):
+        load_limb_model("left_arm", network_copy)
+
+
+@pytest.mark.parametrize("kind", ["the folder a file", "the card a folder", "the card not text"])
+def test_unreadable_networks_are_a_clear_error(tmp_path, kind):
+    directory = tmp_path / "networks"
+    if kind == "the folder a file":
+        directory.write_text("")
+    else:
+        directory.mkdir()
+        card = directory / "left_arm.json"
+        card.mkdir() if kind == "the card a folder" else card.write_bytes(b"\xff\xfe\x00" * 8)
+    with pytest.raises(ModelError, match=re.escape(str(directory / "left_arm.json"))):
+        load_limb_model("left_arm", directory)
 
 
 def test_card_for_another_limb_is_refused(network_copy):

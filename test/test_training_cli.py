@@ -82,3 +82,27 @@ def test_the_fourier_scale_must_be_a_finite_number_above_zero(value, tmp_path, c
     with pytest.raises(SystemExit) as refused:
         main(["--limb", "left_arm", "--output", str(tmp_path), "--fourier-scale", value])
     assert refused.value.code == 2 and "is not a finite number > 0" in capsys.readouterr().err
+
+
+def test_a_seed_must_be_a_whole_number_at_least_zero(tmp_path, capsys):
+    """numpy's generators refuse a negative seed: it ended a run in a traceback."""
+    with pytest.raises(SystemExit) as refused:
+        main(["--limb", "left_arm", "--output", str(tmp_path), "--seed", "-1"])
+    assert refused.value.code == 2 and "'-1' is not a whole number >= 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["a file", "under a file"])
+def test_an_output_that_cannot_be_a_folder_is_refused_before_training(oracle, tmp_path, capsys, kind):
+    """It was found when the trained network was written, after the whole training."""
+    (tmp_path / "afile").write_text("")
+    output = tmp_path / "afile" if kind == "a file" else tmp_path / "afile" / "networks"
+    assert main(["--limb", "left_arm", "--quick", "--no-progress", "--output", str(output)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--output {output}: not a folder that can be written" in err, err
+
+
+def test_survey_refuses_the_options_of_a_training(tmp_path, capsys):
+    with pytest.raises(SystemExit) as refused:
+        main(["--limb", "left_arm", "--survey", "--output", str(tmp_path), "--epochs", "7", "--seed", "99"])
+    assert refused.value.code == 2
+    assert "--survey trains nothing: --seed, --epochs would not be used" in capsys.readouterr().err

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from ..arguments import seed_value, writable_folder
 from ..limbs import LIMBS
 from ..model import SHIPPED_NETWORKS, LimbModel, ModelError, load_limb_model
 from ..oracle import PosePrior, PosePriorError, poseprior_hashes
@@ -290,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
         description="Evaluate the learned joint-limit networks against the oracle; write report.md, figures "
         "and report.json into a folder (e.g. docs/report for the README).",
     )
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed_value, default=0)
     parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help=f"report folder (default {DEFAULT_OUTPUT})")
     parser.add_argument("--poseprior", type=Path, default=None, help="folder of Akhter & Black's tables")
     parser.add_argument("--networks", type=Path, default=None, help="network folder (default: the shipped networks)")
@@ -309,7 +310,8 @@ def main(argv: list[str] | None = None) -> int:
         models = {name: load_limb_model(name, args.networks) for name in LIMBS}
         paper_dir = PAPER_NETWORKS if args.paper_networks is None else args.paper_networks
         paper_models, paper_note = load_paper_networks(paper_dir)
-    except (PosePriorError, ModelError) as error:
+        writable_folder(args.output)  # before the sections' work, not after it
+    except (PosePriorError, ModelError, ValueError) as error:
         print(f"human-limits-eval: {error}", file=sys.stderr)
         return 2
     sizes = QUICK if args.quick else FULL
