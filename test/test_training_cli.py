@@ -17,7 +17,7 @@ def test_survey_measures_a_trained_network_again(trained, tmp_path, capsys):
         shutil.copy2(path, tmp_path / path.name)
     card_path = tmp_path / "left_arm.json"
     original = json.loads(card_path.read_text())
-    changed = original | {"safety_margin": {"safety_margin_rad": 1.0}, "gradient": {}}
+    changed = original | {"safety_margin": {"safety_margin_rad": 0.3}, "gradient": {}}  # no candidate of the rule
     card_path.write_text(json.dumps(changed))
     assert main(["--limb", "left_arm", "--survey", "--output", str(tmp_path)]) == 0
     again = json.loads(card_path.read_text())
