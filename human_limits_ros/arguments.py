@@ -36,13 +36,7 @@ def positive_number(text: str) -> float:
 
 def seed_value(text: str) -> int:
     """A random seed from the command line: a whole number >= 0, as numpy's generators take (argparse's type)."""
-    try:
-        seed = int(text)
-    except ValueError:
-        seed = -1
-    if seed < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 0")
-    return seed
+    return _whole_number(text, 0, ">= 0")
 
 
 def writable_folder(path: Path, option: str = "--output") -> Path:
@@ -59,10 +53,15 @@ def writable_folder(path: Path, option: str = "--output") -> Path:
 
 def positive_count(text: str) -> int:
     """A number of samples from the command line: a whole number > 0 (argparse's type)."""
+    return _whole_number(text, 1, "> 0")
+
+
+def _whole_number(text: str, least: int, requirement: str) -> int:
+    """A whole number >= ``least`` from the command line, else argparse's error naming the ``requirement``."""
     try:
-        count = int(text)
+        number = int(text)
     except ValueError:
-        count = 0
-    if count <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number > 0")
-    return count
+        number = least - 1
+    if number < least:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number {requirement}")
+    return number
