@@ -47,13 +47,15 @@ class JointBox:
         return len(self.dof_names)
 
     def in_box(self, q: np.ndarray) -> np.ndarray:
-        """(N,) bool: every bounded coordinate inside its closed box interval, every full-circle one finite.
+        """(N,) bool: every bounded coordinate inside its closed box interval, every full-circle one finite."""
+        return ~np.any(self.outside(q), axis=-1)
 
-        A pose within BOX_TOLERANCE of a face counts as inside: a simulator's
-        limit solver leaves positions that far out while resting on a face.
-        """
+    def outside(self, q: np.ndarray) -> np.ndarray:
+        """(..., n_dof) bool: the coordinates that leave the box, bounded ones beyond a face, full-circle ones
+        not finite. A coordinate within BOX_TOLERANCE of a face counts as inside: a simulator's limit solver
+        leaves positions that far out while resting on a face."""
         inside = (q >= self.lower - BOX_TOLERANCE) & (q <= self.upper + BOX_TOLERANCE)
-        return np.all(inside | (self.periodic & np.isfinite(q)), axis=-1)
+        return ~(inside | (self.periodic & np.isfinite(q)))
 
     def sample_box(self, count: int, rng: np.random.Generator) -> np.ndarray:
         """(count, n_dof) poses drawn uniformly from the box (periodic coordinates over [lower, upper))."""
@@ -93,7 +95,7 @@ class LimbSpec(JointBox):
     def outside_box(self, q: np.ndarray) -> str:
         """Where the pose q (n_dof,) leaves the box, in words: "outside the training box in <dof> = <value>
         (box [<low>, <high>]), ..."; for the refusals of a pose."""
-        outside = (~self.periodic) & ((q < self.lower) | (q > self.upper))
+        outside = self.outside(q)
         return "outside the training box in " + ", ".join(
             f"{name} = {x:g} (box [{low:g}, {high:g}])"
             for name, x, low, high in zip(np.array(self.dof_names)[outside], q[outside], self.lower[outside],

@@ -23,7 +23,7 @@ import numpy as np
 from .ik import solve_ik
 from .joint_map import JointMap, repeated_names
 from .kinematics import check_poses
-from .limbs import BOX_TOLERANCE, JointBox, frozen, get_limb, wrapped_difference
+from .limbs import JointBox, frozen, get_limb, wrapped_difference
 from .model import MARGIN_RANGE, LimbModel
 from .projection import project_to_valid
 from .urdf import UrdfLimb, load_links, one_line
@@ -173,9 +173,7 @@ class UrdfJointMap(JointMap):
     def beyond_limits(self, limb: str, values: np.ndarray) -> list[str]:
         """The joints beyond the URDF's limits: projection and IK answer within them, while CheckPose's in_box is
         the training box in q (the simulator's URDF joints may lie beyond them: docs/urdf.md)."""
-        box = self._map(limb).joint_box
-        values = np.asarray(values, dtype=float)
-        beyond = ~box.periodic & ((values < box.lower - BOX_TOLERANCE) | (values > box.upper + BOX_TOLERANCE))
+        beyond = self._map(limb).joint_box.outside(np.asarray(values, dtype=float))
         return [name for name, out in zip(self.names(limb), beyond, strict=True) if out]
 
     def distance(self, model: LimbModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
